@@ -1,0 +1,4 @@
+//! Geometry that is naturally sequential or small: rigid transforms, oriented boxes, voxels, kNN,
+//! clustering, rotated IoU and NMS. Plain Rust (with rayon where it pays), no tensors.
+pub mod boxes;
+pub mod transform;

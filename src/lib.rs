@@ -1,0 +1,11 @@
+//! ghostpoint: self-supervised pretraining of LiDAR backbones by hallucinating occluded structure
+//! (the GhostPoint method: DOS Softmaps + PointINS centre offsets + a neighbourhood predictor), and its
+//! transfer to CenterPoint 3D detection. The crate mirrors the data flow, one folder a stage:
+//! `data` → `geom` → `nn` → `ssl` → `tasks` → `eval` → `viz`. See docs/ARCHITECTURE.md.
+pub mod config;
+pub mod data;
+pub mod error;
+pub mod geom;
+pub mod util;
+
+pub use error::{Error, Result};

@@ -1,0 +1,5 @@
+//! Small shared helpers: deterministic randomness, atomic file output, progress bars, run directories.
+pub mod fsx;
+pub mod progress;
+pub mod rng;
+pub mod rundir;
