@@ -3,3 +3,4 @@
 //! features `[x, y, z, intensity/255, Δt]`.
 pub mod classes;
 pub mod scan;
+pub mod source;
