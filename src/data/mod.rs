@@ -4,3 +4,6 @@
 pub mod classes;
 pub mod scan;
 pub mod source;
+pub mod warnings;
+pub mod pcd;
+pub mod nuscenes;

@@ -1,5 +1,6 @@
 //! Small shared helpers: deterministic randomness, atomic file output, progress bars, run directories.
 pub mod fsx;
+pub mod npz;
 pub mod progress;
 pub mod rng;
 pub mod rundir;
