@@ -4,6 +4,8 @@
 pub mod classes;
 pub mod scan;
 pub mod source;
+pub mod loader;
+pub mod transforms;
 pub mod warnings;
 pub mod pcd;
 pub mod nuscenes;

@@ -1,0 +1,307 @@
+//! The streaming loader: worker threads load and prepare scans ahead of the consumer, a bounded number
+//! of batches at a time, in an order that is a deterministic shuffle of the epoch (from the seed) and
+//! independent of the number of workers. Each scan gets its own RNG, derived from (seed, epoch, scan),
+//! so augmentations are reproducible too.
+//!
+//! The per-scan work is a closure (`prepare`), so detection (one augmented, grid-sampled view) and
+//! pretraining (two views, masking) share the machinery.
+use crate::data::scan::{Annotation, Point, Scan};
+use crate::data::source::ScanSource;
+use crate::data::transforms::{augment, Augment, ViewTransform};
+use crate::error::{Error, Result};
+use crate::geom::voxel::grid_sample;
+use crate::util::rng::Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+
+/// Loader settings.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoaderConfig {
+    /// Scans per batch.
+    pub batch_size: usize,
+    /// Worker threads (0 = number of cores).
+    pub workers: usize,
+    /// Batches prepared ahead of the consumer.
+    pub prefetch: usize,
+    /// Shuffle the scan order every epoch (deterministically from the seed).
+    pub shuffle: bool,
+    /// Drop the last incomplete batch.
+    pub drop_last: bool,
+}
+
+impl Default for LoaderConfig {
+    fn default() -> Self {
+        LoaderConfig { batch_size: 2, workers: 0, prefetch: 4, shuffle: true, drop_last: false }
+    }
+}
+
+impl LoaderConfig {
+    pub fn validate(&self, key: &str) -> Result<()> {
+        if self.batch_size == 0 {
+            return Err(Error::config(format!("{key}.batch_size"), "must be at least 1"));
+        }
+        if self.prefetch == 0 {
+            return Err(Error::config(format!("{key}.prefetch"), "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// The per-scan preparation run on a worker: `(scan, its RNG) → item`.
+pub type Prepare<T> = Arc<dyn Fn(Scan, &mut Rng) -> Result<T> + Send + Sync>;
+
+pub struct Loader<T> {
+    source: Arc<dyn ScanSource>,
+    cfg: LoaderConfig,
+    seed: u64,
+    prepare: Prepare<T>,
+    /// Optional subset of source indices (label fractions); None = all.
+    subset: Option<Vec<usize>>,
+}
+
+impl<T: Send + 'static> Loader<T> {
+    pub fn new(source: Arc<dyn ScanSource>, cfg: LoaderConfig, seed: u64, prepare: Prepare<T>) -> Loader<T> {
+        Loader { source, cfg, seed, prepare, subset: None }
+    }
+
+    pub fn with_subset(mut self, subset: Vec<usize>) -> Loader<T> {
+        self.subset = Some(subset);
+        self
+    }
+
+    pub fn source(&self) -> &Arc<dyn ScanSource> {
+        &self.source
+    }
+
+    pub fn num_scans(&self) -> usize {
+        self.subset.as_ref().map(|s| s.len()).unwrap_or(self.source.len())
+    }
+
+    pub fn batches_per_epoch(&self) -> usize {
+        let n = self.num_scans();
+        if self.cfg.drop_last {
+            n / self.cfg.batch_size
+        } else {
+            n.div_ceil(self.cfg.batch_size)
+        }
+    }
+
+    /// The scan order of an epoch (indices into the source).
+    pub fn order(&self, epoch: u64) -> Vec<usize> {
+        let mut base: Vec<usize> = self.subset.clone().unwrap_or_else(|| (0..self.source.len()).collect());
+        if self.cfg.shuffle {
+            Rng::derived(self.seed, &[0x5348_5546, epoch]).shuffle(&mut base);
+        }
+        base
+    }
+
+    /// Iterate the batches of one epoch, starting at batch `skip` (for resuming mid-epoch).
+    pub fn epoch(&self, epoch: u64, skip: usize) -> EpochIter<T> {
+        let order = self.order(epoch);
+        let bs = self.cfg.batch_size;
+        let nb = self.batches_per_epoch();
+        let batches: Vec<Vec<usize>> = (0..nb).map(|b| order[b * bs..((b + 1) * bs).min(order.len())].to_vec()).collect();
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State { results: BTreeMap::new(), consumed: skip }),
+            cv: Condvar::new(),
+            next: AtomicUsize::new(skip),
+            stop: AtomicBool::new(false),
+        });
+        let workers = if self.cfg.workers == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2) } else { self.cfg.workers };
+        let batches = Arc::new(batches);
+        let mut handles = Vec::new();
+        for _ in 0..workers.min(nb.saturating_sub(skip)).max(1) {
+            let (shared, batches, source, prepare) = (shared.clone(), batches.clone(), self.source.clone(), self.prepare.clone());
+            let (prefetch, seed) = (self.cfg.prefetch, self.seed);
+            handles.push(std::thread::spawn(move || loop {
+                let b = shared.next.fetch_add(1, Ordering::SeqCst);
+                if b >= batches.len() || shared.stop.load(Ordering::SeqCst) {
+                    return;
+                }
+                {
+                    // Bounded prefetch: wait until the consumer is within `prefetch` batches.
+                    let mut st = shared.state.lock().unwrap_or_else(|e| e.into_inner());
+                    while b >= st.consumed + prefetch && !shared.stop.load(Ordering::SeqCst) {
+                        st = shared.cv.wait(st).unwrap_or_else(|e| e.into_inner());
+                    }
+                }
+                if shared.stop.load(Ordering::SeqCst) {
+                    return;
+                }
+                let result: Result<Vec<T>> = batches[b]
+                    .iter()
+                    .map(|&i| {
+                        let mut rng = Rng::derived(seed, &[epoch, i as u64]);
+                        let scan = source.load(i)?;
+                        prepare(scan, &mut rng)
+                    })
+                    .collect();
+                let mut st = shared.state.lock().unwrap_or_else(|e| e.into_inner());
+                st.results.insert(b, result);
+                shared.cv.notify_all();
+            }));
+        }
+        EpochIter { shared, handles, cursor: skip, total: nb, wait_ns: 0 }
+    }
+}
+
+struct State<T> {
+    results: BTreeMap<usize, Result<Vec<T>>>,
+    consumed: usize,
+}
+
+struct Shared<T> {
+    state: Mutex<State<T>>,
+    cv: Condvar,
+    next: AtomicUsize,
+    stop: AtomicBool,
+}
+
+pub struct EpochIter<T> {
+    shared: Arc<Shared<T>>,
+    handles: Vec<std::thread::JoinHandle<()>>,
+    cursor: usize,
+    total: usize,
+    /// Nanoseconds the consumer spent waiting for batches (0 when the loader keeps up).
+    pub wait_ns: u64,
+}
+
+impl<T> EpochIter<T> {
+    /// Index of the next batch.
+    pub fn position(&self) -> usize {
+        self.cursor
+    }
+}
+
+impl<T> Iterator for EpochIter<T> {
+    type Item = Result<Vec<T>>;
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.cursor >= self.total {
+            return None;
+        }
+        let t0 = std::time::Instant::now();
+        let mut st = self.shared.state.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if let Some(r) = st.results.remove(&self.cursor) {
+                self.cursor += 1;
+                st.consumed = self.cursor;
+                self.shared.cv.notify_all();
+                self.wait_ns += t0.elapsed().as_nanos() as u64;
+                return Some(r);
+            }
+            st = self.shared.cv.wait(st).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+}
+
+impl<T> Drop for EpochIter<T> {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        self.shared.cv.notify_all();
+        for h in self.handles.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
+
+/// One augmented, grid-sampled view of a scan: what detection and probing train on.
+#[derive(Debug, Clone)]
+pub struct View {
+    pub id: String,
+    /// Features `[x, y, z, intensity/255, Δt]` of the kept points (one per 0.05 m voxel), view frame.
+    pub points: Vec<Point>,
+    /// Grid coordinates (grid-sample minimum subtracted).
+    pub grid_coord: Vec<[i32; 3]>,
+    /// Minimum integer cell subtracted, so `floor(p / grid) = grid_coord + grid_origin`.
+    pub grid_origin: [i64; 3],
+    /// Original-scan → view transform.
+    pub transform: ViewTransform,
+    /// Boxes in the view frame.
+    pub boxes: Vec<Annotation>,
+    /// lidarseg label per kept point, if the scan had them.
+    pub semantic: Option<Vec<u8>>,
+    pub scan_timestamp_us: i64,
+}
+
+/// Augment, then grid-sample at `grid` metres (random representative per voxel).
+pub fn prepare_view(mut scan: Scan, augs: &[Augment], grid: f32, rng: &mut Rng) -> Result<View> {
+    let transform = augment(&mut scan, augs, rng);
+    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid, Some(rng));
+    let points = gs.kept.iter().map(|&i| scan.points[i]).collect();
+    let semantic = scan.semantic.as_ref().map(|s| gs.kept.iter().map(|&i| s[i]).collect());
+    Ok(View {
+        id: scan.id,
+        points,
+        grid_coord: gs.grid_coord,
+        grid_origin: gs.origin,
+        transform,
+        boxes: scan.boxes,
+        semantic,
+        scan_timestamp_us: scan.timestamp_us,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Fake(usize);
+    impl ScanSource for Fake {
+        fn describe(&self) -> String {
+            "fake".into()
+        }
+        fn len(&self) -> usize {
+            self.0
+        }
+        fn id(&self, i: usize) -> String {
+            i.to_string()
+        }
+        fn load(&self, i: usize) -> Result<Scan> {
+            if i == 999 {
+                return Err(Error::data("fake", "bad scan"));
+            }
+            std::thread::sleep(std::time::Duration::from_millis((i % 3) as u64));
+            Ok(Scan { id: i.to_string(), points: vec![[i as f32, 0.0, 0.0, 0.0, 0.0]], ..Default::default() })
+        }
+    }
+
+    fn ids(workers: usize, epoch: u64) -> Vec<String> {
+        let cfg = LoaderConfig { batch_size: 3, workers, prefetch: 2, shuffle: true, drop_last: false };
+        let prep: Prepare<(String, f64)> = Arc::new(|s: Scan, r: &mut Rng| Ok((s.id, r.uniform())));
+        let l = Loader::new(Arc::new(Fake(20)), cfg, 42, prep);
+        l.epoch(epoch, 0).flat_map(|b| b.unwrap()).map(|(id, u)| format!("{id}:{u}")).collect()
+    }
+
+    #[test]
+    fn order_is_deterministic_and_independent_of_workers() {
+        let a = ids(1, 0);
+        assert_eq!(a.len(), 20);
+        assert_eq!(a, ids(4, 0));
+        assert_ne!(a, ids(2, 1));
+        let mut seen: Vec<String> = a.iter().map(|s| s.split(':').next().unwrap().to_string()).collect();
+        seen.sort();
+        seen.dedup();
+        assert_eq!(seen.len(), 20);
+    }
+
+    #[test]
+    fn skip_resumes_mid_epoch_and_errors_surface() {
+        let cfg = LoaderConfig { batch_size: 4, workers: 2, prefetch: 1, shuffle: false, drop_last: false };
+        let prep: Prepare<String> = Arc::new(|s: Scan, _: &mut Rng| Ok(s.id));
+        let l = Loader::new(Arc::new(Fake(10)), cfg.clone(), 1, prep.clone());
+        let rest: Vec<Vec<String>> = l.epoch(0, 2).map(|b| b.unwrap()).collect();
+        assert_eq!(rest, vec![vec!["8".to_string(), "9".to_string()]]);
+        let l = Loader::new(Arc::new(Fake(1000)), cfg, 1, prep).with_subset(vec![3, 999]);
+        let r: Vec<Result<Vec<String>>> = l.epoch(0, 0).collect();
+        assert!(r[0].as_ref().unwrap_err().to_string().contains("bad scan"));
+        // Dropping an iterator early joins its workers without hanging.
+        let cfg = LoaderConfig { batch_size: 1, workers: 2, prefetch: 1, shuffle: false, drop_last: false };
+        let l = Loader::new(Arc::new(Fake(50)), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id)));
+        let mut it = l.epoch(0, 0);
+        assert!(it.next().is_some());
+        drop(it);
+    }
+}
