@@ -2,10 +2,12 @@
 //! (the GhostPoint method: DOS Softmaps + PointINS centre offsets + a neighbourhood predictor), and its
 //! transfer to CenterPoint 3D detection. The crate mirrors the data flow, one folder a stage:
 //! `data` → `geom` → `nn` → `ssl` → `tasks` → `eval` → `viz`. See docs/ARCHITECTURE.md.
+pub mod cli;
 pub mod config;
 pub mod data;
 pub mod error;
 pub mod geom;
+pub mod tasks;
 pub mod util;
 
 pub use error::{Error, Result};

@@ -1,0 +1,73 @@
+//! Command-line definitions (clap). Subcommands exist only when they really work.
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// ghostpoint: self-supervised LiDAR pretraining (GhostPoint / DOS / PointINS) and 3D detection transfer.
+#[derive(Parser, Debug)]
+#[command(version, about, propagate_version = true)]
+pub struct Cli {
+    /// More log output (-v info, -vv debug, -vvv trace); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Inspect a file or dataset: .pcd.bin, nuScenes dataroot.
+    Inspect(InspectArgs),
+    /// Benchmarks: `loader` streams a dataset through the loader and reports throughput.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Args, Debug)]
+pub struct InspectArgs {
+    /// File or dataset root.
+    pub path: PathBuf,
+    /// nuScenes table version (auto-detected when the root holds one).
+    #[arg(long)]
+    pub version: Option<String>,
+    /// Print JSON (kind, points, frames, labels_by_type, topics, ...).
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Stream a nuScenes tree through the loader (augment + 0.05 m grid sampling) and report scans/s.
+    Loader(BenchLoaderArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchLoaderArgs {
+    #[arg(long, default_value = "data/synth-mini")]
+    pub dataroot: PathBuf,
+    #[arg(long, default_value = "v1.0-mini")]
+    pub version: String,
+    #[arg(long, default_value = "all")]
+    pub split: String,
+    /// Sweeps per scan including the keyframe.
+    #[arg(long, default_value_t = 1)]
+    pub sweeps: usize,
+    #[arg(long, default_value_t = 4)]
+    pub batch_size: usize,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub workers: usize,
+    #[arg(long, default_value_t = 1)]
+    pub epochs: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--occlusion`.
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum OcclusionArg {
+    Normal,
+    Heavy,
+}

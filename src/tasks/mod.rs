@@ -1,0 +1,4 @@
+//! The jobs behind the subcommands. Each reads top to bottom: resolve config, build, loop, write.
+pub mod bench;
+pub mod inspect;
+
