@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 /// ghostpoint: self-supervised LiDAR pretraining (GhostPoint / DOS / PointINS) and 3D detection transfer.
 #[derive(Parser, Debug)]
-#[command(version, about, propagate_version = true)]
+#[command(version, about)]
 pub struct Cli {
     /// More log output (-v info, -vv debug, -vvv trace); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
