@@ -20,3 +20,106 @@ pub fn scratch(name: &str) -> PathBuf {
     std::fs::create_dir_all(&base).expect("create scratch dir");
     base
 }
+
+use ghostpoint::data::nuscenes::schema::*;
+
+/// Write a minimal, valid nuScenes tree by hand: one scene, two keyframes (each 4 points) and one
+/// sweep, one annotated car present in both keyframes. Returns the dataroot.
+pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
+    let v = dir.join("v1.0-test");
+    std::fs::create_dir_all(&v).unwrap();
+    std::fs::create_dir_all(dir.join("samples/LIDAR_TOP")).unwrap();
+    std::fs::create_dir_all(dir.join("sweeps/LIDAR_TOP")).unwrap();
+    let w = |name: &str, value: serde_json::Value| std::fs::write(v.join(format!("{name}.json")), serde_json::to_vec_pretty(&value).unwrap()).unwrap();
+    let cat = Category { token: "cat-car".into(), name: "vehicle.car".into(), description: "car".into(), index: Some(17) };
+    w("category", serde_json::json!([cat]));
+    w("attribute", serde_json::json!([Attribute { token: "attr-parked".into(), name: "vehicle.parked".into(), description: "".into() }]));
+    w("visibility", serde_json::json!([Visibility { token: "4".into(), level: "v80-100".into(), description: "".into() }]));
+    w("sensor", serde_json::json!([Sensor { token: "sensor-lidar".into(), channel: "LIDAR_TOP".into(), modality: "lidar".into() }]));
+    w(
+        "calibrated_sensor",
+        serde_json::json!([CalibratedSensor {
+            token: "calib".into(),
+            sensor_token: "sensor-lidar".into(),
+            translation: [0.9, 0.0, 1.8],
+            rotation: [1.0, 0.0, 0.0, 0.0],
+            camera_intrinsic: vec![]
+        }]),
+    );
+    let ego = |t: &str, ts: i64, x: f64| EgoPose { token: t.into(), timestamp: ts, rotation: [1.0, 0.0, 0.0, 0.0], translation: [x, 0.0, 0.0] };
+    w("ego_pose", serde_json::json!([ego("ego0", 1_000_000, 0.0), ego("ego1", 1_250_000, 1.0), ego("ego2", 1_500_000, 2.0)]));
+    w("log", serde_json::json!([Log { token: "log".into(), logfile: "l".into(), vehicle: "v".into(), date_captured: "2018-01-01".into(), location: "x".into() }]));
+    w("map", serde_json::json!([Map { token: "map".into(), log_tokens: vec!["log".into()], category: "semantic_prior".into(), filename: "maps/map.png".into() }]));
+    w(
+        "scene",
+        serde_json::json!([Scene {
+            token: "scene".into(),
+            log_token: "log".into(),
+            nbr_samples: 2,
+            first_sample_token: "s0".into(),
+            last_sample_token: "s1".into(),
+            name: "scene-0001".into(),
+            description: "".into()
+        }]),
+    );
+    w(
+        "sample",
+        serde_json::json!([
+            Sample { token: "s0".into(), timestamp: 1_000_000, prev: "".into(), next: "s1".into(), scene_token: "scene".into() },
+            Sample { token: "s1".into(), timestamp: 1_500_000, prev: "s0".into(), next: "".into(), scene_token: "scene".into() }
+        ]),
+    );
+    let sd = |t: &str, s: &str, e: &str, ts: i64, key: bool, f: &str, prev: &str, next: &str| SampleData {
+        token: t.into(),
+        sample_token: s.into(),
+        ego_pose_token: e.into(),
+        calibrated_sensor_token: "calib".into(),
+        timestamp: ts,
+        fileformat: "pcd".into(),
+        is_key_frame: key,
+        height: 0,
+        width: 0,
+        filename: f.into(),
+        prev: prev.into(),
+        next: next.into(),
+    };
+    w(
+        "sample_data",
+        serde_json::json!([
+            sd("sd0", "s0", "ego0", 1_000_000, true, "samples/LIDAR_TOP/k0.pcd.bin", "", "sd1"),
+            sd("sd1", "s1", "ego1", 1_250_000, false, "sweeps/LIDAR_TOP/w1.pcd.bin", "sd0", "sd2"),
+            sd("sd2", "s1", "ego2", 1_500_000, true, "samples/LIDAR_TOP/k1.pcd.bin", "sd1", "")
+        ]),
+    );
+    let ann = |t: &str, s: &str, x: f64, prev: &str, next: &str| SampleAnnotation {
+        token: t.into(),
+        sample_token: s.into(),
+        instance_token: "inst".into(),
+        visibility_token: "4".into(),
+        attribute_tokens: vec!["attr-parked".into()],
+        translation: [x, 0.0, 0.8],
+        size: [1.9, 4.5, 1.6],
+        rotation: [1.0, 0.0, 0.0, 0.0],
+        prev: prev.into(),
+        next: next.into(),
+        num_lidar_pts: 2,
+        num_radar_pts: 0,
+    };
+    w("sample_annotation", serde_json::json!([ann("a0", "s0", 10.0, "", "a1"), ann("a1", "s1", 11.0, "a0", "")]));
+    w(
+        "instance",
+        serde_json::json!([Instance {
+            token: "inst".into(),
+            category_token: "cat-car".into(),
+            nbr_annotations: 2,
+            first_annotation_token: "a0".into(),
+            last_annotation_token: "a1".into()
+        }]),
+    );
+    let pts: Vec<[f32; 5]> = vec![[9.1, 0.0, -1.0, 100.0, 3.0], [9.2, 0.5, -0.5, 50.0, 4.0], [30.0, 5.0, -1.8, 10.0, 1.0], [0.5, 0.2, -1.8, 1.0, 0.0]];
+    std::fs::write(dir.join("samples/LIDAR_TOP/k0.pcd.bin"), ghostpoint::data::pcd::encode(&pts)).unwrap();
+    std::fs::write(dir.join("samples/LIDAR_TOP/k1.pcd.bin"), ghostpoint::data::pcd::encode(&pts)).unwrap();
+    std::fs::write(dir.join("sweeps/LIDAR_TOP/w1.pcd.bin"), ghostpoint::data::pcd::encode(&pts)).unwrap();
+    std::fs::write(v.join("splits.json"), br#"{"train": ["scene-0001"], "val": []}"#).unwrap();
+    dir.to_path_buf()
+}
