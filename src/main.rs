@@ -12,7 +12,8 @@ fn init_logging(verbose: u8) {
         2 => "debug",
         _ => "trace",
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("ghostpoint={level},warn")));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("ghostpoint={level},warn")));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }
 
@@ -27,7 +28,8 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Bench(BenchCommand::Loader(a)) => {
-            let view = NuScenesView { dataroot: a.dataroot, version: a.version, split: a.split, sweeps: a.sweeps, point_labels: true };
+            let view =
+                NuScenesView { dataroot: a.dataroot, version: a.version, split: a.split, sweeps: a.sweeps, point_labels: true };
             let cfg = LoaderConfig { batch_size: a.batch_size, workers: a.workers, ..Default::default() };
             cfg.validate("bench")?;
             let r = tasks::bench::bench_loader(view, cfg, a.epochs, a.seed)?;

@@ -40,8 +40,10 @@ fn demo_sweep_points_and_oracle_box_counts() {
 fn mmdet3d_test_sweeps_parse() {
     let Some(shared) = common::shared("mmdet3d_test_sweeps_parse") else { return };
     let dir = shared.join("data/real/nuscenes/mmdet3d_tests");
-    let (a, _) = pcd::read(&dir.join("samples/LIDAR_TOP/n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin")).unwrap();
-    let (b, _) = pcd::read(&dir.join("sweeps/LIDAR_TOP/n008-2018-09-18-12-07-26-0400__LIDAR_TOP__1537287083900561.pcd.bin")).unwrap();
+    let (a, _) =
+        pcd::read(&dir.join("samples/LIDAR_TOP/n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin")).unwrap();
+    let (b, _) =
+        pcd::read(&dir.join("sweeps/LIDAR_TOP/n008-2018-09-18-12-07-26-0400__LIDAR_TOP__1537287083900561.pcd.bin")).unwrap();
     assert_eq!(a.len(), 100);
     assert_eq!(b.len(), 400);
     assert_eq!(&b[..100], &a[..]);

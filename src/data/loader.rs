@@ -110,7 +110,11 @@ impl<T: Send + 'static> Loader<T> {
             next: AtomicUsize::new(skip),
             stop: AtomicBool::new(false),
         });
-        let workers = if self.cfg.workers == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2) } else { self.cfg.workers };
+        let workers = if self.cfg.workers == 0 {
+            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)
+        } else {
+            self.cfg.workers
+        };
         let batches = Arc::new(batches);
         let mut handles = Vec::new();
         for _ in 0..workers.min(nb.saturating_sub(skip)).max(1) {

@@ -2,10 +2,10 @@
 //! and the augmentations. Every source yields [`scan::Scan`]s in the keyframe's LiDAR frame with point
 //! features `[x, y, z, intensity/255, Δt]`.
 pub mod classes;
+pub mod loader;
+pub mod nuscenes;
+pub mod pcd;
 pub mod scan;
 pub mod source;
-pub mod loader;
 pub mod transforms;
 pub mod warnings;
-pub mod pcd;
-pub mod nuscenes;

@@ -46,7 +46,10 @@ impl Augment {
             Augment::RangeFilter { min, max } => {
                 for a in 0..3 {
                     if !(min[a] < max[a]) {
-                        return Err(crate::Error::config(format!("{key}.min[{a}]"), format!("{} must be below max[{a}] = {}", min[a], max[a])));
+                        return Err(crate::Error::config(
+                            format!("{key}.min[{a}]"),
+                            format!("{} must be below max[{a}] = {}", min[a], max[a]),
+                        ));
                     }
                 }
                 Ok(())
@@ -220,8 +223,12 @@ fn crop(scan: &mut Scan, frac: f64, rng: &mut Rng) {
         return;
     }
     let c = scan.points[rng.below(n as u64) as usize];
-    let mut d: Vec<(f32, usize)> =
-        scan.points.iter().enumerate().map(|(i, p)| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2), i)).collect();
+    let mut d: Vec<(f32, usize)> = scan
+        .points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2), i))
+        .collect();
     d.select_nth_unstable_by(keep_n - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     let mut keep = vec![false; n];
     for &(_, i) in &d[..keep_n] {
@@ -256,7 +263,8 @@ mod tests {
 
     #[test]
     fn recorded_transform_maps_points_boxes_and_vectors() {
-        let augs = vec![Augment::RotateZ { max_angle: 3.1, p: 1.0 }, Augment::Scale { min: 0.9, max: 1.1 }, Augment::Flip { p: 0.5 }];
+        let augs =
+            vec![Augment::RotateZ { max_angle: 3.1, p: 1.0 }, Augment::Scale { min: 0.9, max: 1.1 }, Augment::Flip { p: 0.5 }];
         for seed in 0..20 {
             let orig = scan();
             let mut s = scan();

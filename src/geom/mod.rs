@@ -2,5 +2,6 @@
 //! clustering, rotated IoU and NMS. Plain Rust (with rayon where it pays), no tensors.
 pub mod boxes;
 pub mod hash;
-pub mod voxel;
+pub mod knn;
 pub mod transform;
+pub mod voxel;

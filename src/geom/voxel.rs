@@ -45,7 +45,8 @@ pub struct GridSample {
 pub fn grid_sample(xyz: impl ExactSizeIterator<Item = [f32; 3]>, size: f32, mut rng: Option<&mut Rng>) -> GridSample {
     let n = xyz.len();
     let inv = 1.0 / size;
-    let cells: Vec<[i64; 3]> = xyz.map(|p| [(p[0] * inv).floor() as i64, (p[1] * inv).floor() as i64, (p[2] * inv).floor() as i64]).collect();
+    let cells: Vec<[i64; 3]> =
+        xyz.map(|p| [(p[0] * inv).floor() as i64, (p[1] * inv).floor() as i64, (p[2] * inv).floor() as i64]).collect();
     if n == 0 {
         return GridSample::default();
     }

@@ -41,8 +41,14 @@ pub fn detect_version(root: &Path) -> Result<String> {
     found.sort();
     match found.len() {
         1 => Ok(found.remove(0)),
-        0 => Err(Error::data(root, "not a nuScenes dataroot: no <version>/sample.json inside (known kinds: .pcd.bin file, nuScenes dataroot)")),
-        _ => Err(Error::config("--version", format!("{} holds several versions ({}); choose one", root.display(), found.join(", ")))),
+        0 => Err(Error::data(
+            root,
+            "not a nuScenes dataroot: no <version>/sample.json inside (known kinds: .pcd.bin file, nuScenes dataroot)",
+        )),
+        _ => Err(Error::config(
+            "--version",
+            format!("{} holds several versions ({}); choose one", root.display(), found.join(", ")),
+        )),
     }
 }
 
@@ -107,13 +113,18 @@ fn inspect_nuscenes(root: &Path, version: &str) -> Result<Value> {
         .iter()
         .enumerate()
         .filter(|(_, &n)| n > 0)
-        .map(|(i, &n)| (names.get(&(i as u32)).cloned().unwrap_or_else(|| NUSCENES_CATEGORIES.get(i).map(|c| c.0.to_string()).unwrap_or(format!("#{i}"))), n))
+        .map(|(i, &n)| {
+            (
+                names
+                    .get(&(i as u32))
+                    .cloned()
+                    .unwrap_or_else(|| NUSCENES_CATEGORIES.get(i).map(|c| c.0.to_string()).unwrap_or(format!("#{i}"))),
+                n,
+            )
+        })
         .collect();
-    let scenes: Vec<Value> = db
-        .scene
-        .iter()
-        .map(|s| json!({"name": s.name, "samples": s.nbr_samples, "description": s.description}))
-        .collect();
+    let scenes: Vec<Value> =
+        db.scene.iter().map(|s| json!({"name": s.name, "samples": s.nbr_samples, "description": s.description})).collect();
     Ok(json!({
         "kind": "nuscenes",
         "dataroot": root.display().to_string(),
@@ -146,10 +157,17 @@ pub fn render(v: &Value) -> String {
     match kind {
         "pcd_bin" => {
             s += &format!("{} (.pcd.bin, fields x y z intensity ring)\n", v["path"].as_str().unwrap_or(""));
-            s += &format!("  points: {}  (non-finite dropped: {})\n  rings: {}\n", v["points"], v["non_finite_dropped"], v["rings"]);
+            s += &format!(
+                "  points: {}  (non-finite dropped: {})\n  rings: {}\n",
+                v["points"], v["non_finite_dropped"], v["rings"]
+            );
             let (lo, hi) = (&v["bounds"]["min"], &v["bounds"]["max"]);
             for (k, name) in ["x", "y", "z", "intensity", "ring"].iter().enumerate() {
-                s += &format!("  {name:>9}: [{:.2}, {:.2}]\n", lo[k].as_f64().unwrap_or(f64::NAN), hi[k].as_f64().unwrap_or(f64::NAN));
+                s += &format!(
+                    "  {name:>9}: [{:.2}, {:.2}]\n",
+                    lo[k].as_f64().unwrap_or(f64::NAN),
+                    hi[k].as_f64().unwrap_or(f64::NAN)
+                );
             }
         }
         "nuscenes" => {

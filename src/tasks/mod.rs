@@ -1,4 +1,3 @@
 //! The jobs behind the subcommands. Each reads top to bottom: resolve config, build, loop, write.
 pub mod bench;
 pub mod inspect;
-

@@ -49,7 +49,10 @@ pub fn parse_npy<'a>(path: &Path, bytes: &'a [u8], descr: &str, elem: usize) -> 
     }
     let data = &bytes[start + hlen..];
     if data.len() != dims[0] * elem {
-        return Err(Error::data(path, format!("array of {} elements needs {} bytes, file has {}", dims[0], dims[0] * elem, data.len())));
+        return Err(Error::data(
+            path,
+            format!("array of {} elements needs {} bytes, file has {}", dims[0], dims[0] * elem, data.len()),
+        ));
     }
     Ok((dims[0], data))
 }
@@ -122,7 +125,10 @@ fn rd32(b: &[u8], at: usize) -> Option<u32> {
 /// Extract entry `name` from a zip archive (via the central directory).
 pub fn zip_entry(path: &Path, zip: &[u8], name: &str) -> Result<Vec<u8>> {
     let bad = |m: &str| Error::data(path, format!("bad zip archive: {m}"));
-    let eocd = (0..zip.len().saturating_sub(21)).rev().find(|&i| rd32(zip, i) == Some(0x0605_4b50)).ok_or_else(|| bad("no end-of-central-directory record"))?;
+    let eocd = (0..zip.len().saturating_sub(21))
+        .rev()
+        .find(|&i| rd32(zip, i) == Some(0x0605_4b50))
+        .ok_or_else(|| bad("no end-of-central-directory record"))?;
     let count = rd16(zip, eocd + 10).ok_or_else(|| bad("short EOCD"))? as usize;
     let mut at = rd32(zip, eocd + 16).ok_or_else(|| bad("short EOCD"))? as usize;
     let mut names = Vec::new();
@@ -156,7 +162,10 @@ pub fn zip_entry(path: &Path, zip: &[u8], name: &str) -> Result<Vec<u8>> {
             0 => comp.to_vec(),
             8 => {
                 let mut d = Vec::with_capacity(usize_.min(1 << 28));
-                DeflateDecoder::new(comp).take(usize_ as u64 + 1).read_to_end(&mut d).map_err(|e| bad(&format!("inflate: {e}")))?;
+                DeflateDecoder::new(comp)
+                    .take(usize_ as u64 + 1)
+                    .read_to_end(&mut d)
+                    .map_err(|e| bad(&format!("inflate: {e}")))?;
                 d
             }
             m => return Err(bad(&format!("unsupported compression method {m}"))),

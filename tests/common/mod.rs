@@ -30,12 +30,20 @@ pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
     std::fs::create_dir_all(&v).unwrap();
     std::fs::create_dir_all(dir.join("samples/LIDAR_TOP")).unwrap();
     std::fs::create_dir_all(dir.join("sweeps/LIDAR_TOP")).unwrap();
-    let w = |name: &str, value: serde_json::Value| std::fs::write(v.join(format!("{name}.json")), serde_json::to_vec_pretty(&value).unwrap()).unwrap();
+    let w = |name: &str, value: serde_json::Value| {
+        std::fs::write(v.join(format!("{name}.json")), serde_json::to_vec_pretty(&value).unwrap()).unwrap()
+    };
     let cat = Category { token: "cat-car".into(), name: "vehicle.car".into(), description: "car".into(), index: Some(17) };
     w("category", serde_json::json!([cat]));
-    w("attribute", serde_json::json!([Attribute { token: "attr-parked".into(), name: "vehicle.parked".into(), description: "".into() }]));
+    w(
+        "attribute",
+        serde_json::json!([Attribute { token: "attr-parked".into(), name: "vehicle.parked".into(), description: "".into() }]),
+    );
     w("visibility", serde_json::json!([Visibility { token: "4".into(), level: "v80-100".into(), description: "".into() }]));
-    w("sensor", serde_json::json!([Sensor { token: "sensor-lidar".into(), channel: "LIDAR_TOP".into(), modality: "lidar".into() }]));
+    w(
+        "sensor",
+        serde_json::json!([Sensor { token: "sensor-lidar".into(), channel: "LIDAR_TOP".into(), modality: "lidar".into() }]),
+    );
     w(
         "calibrated_sensor",
         serde_json::json!([CalibratedSensor {
@@ -46,10 +54,32 @@ pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
             camera_intrinsic: vec![]
         }]),
     );
-    let ego = |t: &str, ts: i64, x: f64| EgoPose { token: t.into(), timestamp: ts, rotation: [1.0, 0.0, 0.0, 0.0], translation: [x, 0.0, 0.0] };
+    let ego = |t: &str, ts: i64, x: f64| EgoPose {
+        token: t.into(),
+        timestamp: ts,
+        rotation: [1.0, 0.0, 0.0, 0.0],
+        translation: [x, 0.0, 0.0],
+    };
     w("ego_pose", serde_json::json!([ego("ego0", 1_000_000, 0.0), ego("ego1", 1_250_000, 1.0), ego("ego2", 1_500_000, 2.0)]));
-    w("log", serde_json::json!([Log { token: "log".into(), logfile: "l".into(), vehicle: "v".into(), date_captured: "2018-01-01".into(), location: "x".into() }]));
-    w("map", serde_json::json!([Map { token: "map".into(), log_tokens: vec!["log".into()], category: "semantic_prior".into(), filename: "maps/map.png".into() }]));
+    w(
+        "log",
+        serde_json::json!([Log {
+            token: "log".into(),
+            logfile: "l".into(),
+            vehicle: "v".into(),
+            date_captured: "2018-01-01".into(),
+            location: "x".into()
+        }]),
+    );
+    w(
+        "map",
+        serde_json::json!([Map {
+            token: "map".into(),
+            log_tokens: vec!["log".into()],
+            category: "semantic_prior".into(),
+            filename: "maps/map.png".into()
+        }]),
+    );
     w(
         "scene",
         serde_json::json!([Scene {
@@ -116,7 +146,8 @@ pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
             last_annotation_token: "a1".into()
         }]),
     );
-    let pts: Vec<[f32; 5]> = vec![[9.1, 0.0, -1.0, 100.0, 3.0], [9.2, 0.5, -0.5, 50.0, 4.0], [30.0, 5.0, -1.8, 10.0, 1.0], [0.5, 0.2, -1.8, 1.0, 0.0]];
+    let pts: Vec<[f32; 5]> =
+        vec![[9.1, 0.0, -1.0, 100.0, 3.0], [9.2, 0.5, -0.5, 50.0, 4.0], [30.0, 5.0, -1.8, 10.0, 1.0], [0.5, 0.2, -1.8, 1.0, 0.0]];
     std::fs::write(dir.join("samples/LIDAR_TOP/k0.pcd.bin"), ghostpoint::data::pcd::encode(&pts)).unwrap();
     std::fs::write(dir.join("samples/LIDAR_TOP/k1.pcd.bin"), ghostpoint::data::pcd::encode(&pts)).unwrap();
     std::fs::write(dir.join("sweeps/LIDAR_TOP/w1.pcd.bin"), ghostpoint::data::pcd::encode(&pts)).unwrap();

@@ -61,7 +61,10 @@ fn read_table<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Vec<T>> {
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(Error::data(&path, format!("missing table '{name}' (a nuScenes version folder holds 13 tables: {})", TABLES.join(", "))))
+            return Err(Error::data(
+                &path,
+                format!("missing table '{name}' (a nuScenes version folder holds 13 tables: {})", TABLES.join(", ")),
+            ))
         }
         Err(e) => return Err(Error::io(&path, e)),
     };
@@ -91,7 +94,10 @@ fn index_of<T>(rows: &[T], table: &str, dir: &Path, token: impl Fn(&T) -> &str) 
 /// Resolve a link: `key` of row `row` in `table` must name a row of `target`.
 fn link(idx: &Index, token: &str, dir: &Path, table: &str, row: &str, key: &str, target: &str) -> Result<usize> {
     idx.get(token).copied().ok_or_else(|| {
-        Error::data(dir.join(format!("{table}.json")), format!("broken link: row {row}: {key} = '{token}' is not a token of table '{target}'"))
+        Error::data(
+            dir.join(format!("{table}.json")),
+            format!("broken link: row {row}: {key} = '{token}' is not a token of table '{target}'"),
+        )
     })
 }
 
@@ -109,7 +115,10 @@ impl NuScenesDb {
         let dataroot = dataroot.as_ref().to_path_buf();
         let dir = dataroot.join(version);
         if !dir.is_dir() {
-            return Err(Error::data(&dir, format!("not a nuScenes version folder (expected <dataroot>/{version}/ with the 13 tables)")));
+            return Err(Error::data(
+                &dir,
+                format!("not a nuScenes version folder (expected <dataroot>/{version}/ with the 13 tables)"),
+            ));
         }
         let category: Vec<Category> = read_table(&dir, "category")?;
         let attribute: Vec<Attribute> = read_table(&dir, "attribute")?;
@@ -162,7 +171,15 @@ impl NuScenesDb {
         for (i, sd) in sample_data.iter().enumerate() {
             let si = link(&idx.sample, &sd.sample_token, &dir, "sample_data", &sd.token, "sample_token", "sample")?;
             link(&idx.ego_pose, &sd.ego_pose_token, &dir, "sample_data", &sd.token, "ego_pose_token", "ego_pose")?;
-            let ci = link(&idx.calibrated_sensor, &sd.calibrated_sensor_token, &dir, "sample_data", &sd.token, "calibrated_sensor_token", "calibrated_sensor")?;
+            let ci = link(
+                &idx.calibrated_sensor,
+                &sd.calibrated_sensor_token,
+                &dir,
+                "sample_data",
+                &sd.token,
+                "calibrated_sensor_token",
+                "calibrated_sensor",
+            )?;
             opt_link(&idx.sample_data, &sd.prev, &dir, "sample_data", &sd.token, "prev")?;
             opt_link(&idx.sample_data, &sd.next, &dir, "sample_data", &sd.token, "next")?;
             let sensor_row = &sensor[idx.sensor[&calibrated_sensor[ci].sensor_token]];
@@ -174,9 +191,25 @@ impl NuScenesDb {
         for (i, a) in sample_annotation.iter().enumerate() {
             let si = link(&idx.sample, &a.sample_token, &dir, "sample_annotation", &a.token, "sample_token", "sample")?;
             let ii = link(&idx.instance, &a.instance_token, &dir, "sample_annotation", &a.token, "instance_token", "instance")?;
-            link(&idx.category, &instance[ii].category_token, &dir, "instance", &instance[ii].token, "category_token", "category")?;
+            link(
+                &idx.category,
+                &instance[ii].category_token,
+                &dir,
+                "instance",
+                &instance[ii].token,
+                "category_token",
+                "category",
+            )?;
             if !a.visibility_token.is_empty() {
-                link(&idx.visibility, &a.visibility_token, &dir, "sample_annotation", &a.token, "visibility_token", "visibility")?;
+                link(
+                    &idx.visibility,
+                    &a.visibility_token,
+                    &dir,
+                    "sample_annotation",
+                    &a.token,
+                    "visibility_token",
+                    "visibility",
+                )?;
             }
             for t in &a.attribute_tokens {
                 link(&idx.attribute, t, &dir, "sample_annotation", &a.token, "attribute_tokens", "attribute")?;
@@ -224,7 +257,10 @@ impl NuScenesDb {
             Some(&i) if i != usize::MAX => Ok(&self.sample_data[i]),
             _ => Err(Error::data(
                 self.version_dir().join("sample_data.json"),
-                format!("sample {} has no LIDAR_TOP keyframe sample_data", self.sample.get(si).map(|s| s.token.as_str()).unwrap_or("?")),
+                format!(
+                    "sample {} has no LIDAR_TOP keyframe sample_data",
+                    self.sample.get(si).map(|s| s.token.as_str()).unwrap_or("?")
+                ),
             )),
         }
     }
@@ -257,7 +293,12 @@ impl NuScenesDb {
                 let known: Vec<String> = self.splits.as_ref().map(|m| m.keys().cloned().collect()).unwrap_or_default();
                 Err(Error::config(
                     "split",
-                    format!("unknown split '{split}' for {}: known are all, mini_train, mini_val{}{}", self.version, if known.is_empty() { "" } else { ", " }, known.join(", ")),
+                    format!(
+                        "unknown split '{split}' for {}: known are all, mini_train, mini_val{}{}",
+                        self.version,
+                        if known.is_empty() { "" } else { ", " },
+                        known.join(", ")
+                    ),
                 ))
             }
         }
@@ -269,7 +310,10 @@ impl NuScenesDb {
         let mut out = Vec::new();
         for name in &names {
             let scene = self.scene.iter().find(|s| &s.name == name).ok_or_else(|| {
-                Error::data(self.version_dir().join("scene.json"), format!("split '{split}' names scene '{name}', which is not in this version"))
+                Error::data(
+                    self.version_dir().join("scene.json"),
+                    format!("split '{split}' names scene '{name}', which is not in this version"),
+                )
             })?;
             let mut tok = scene.first_sample_token.as_str();
             let mut guard = 0;
@@ -279,7 +323,10 @@ impl NuScenesDb {
                 tok = &self.sample[si].next;
                 guard += 1;
                 if guard > self.sample.len() {
-                    return Err(Error::data(self.version_dir().join("sample.json"), format!("cycle in the next links of scene {name}")));
+                    return Err(Error::data(
+                        self.version_dir().join("sample.json"),
+                        format!("cycle in the next links of scene {name}"),
+                    ));
                 }
             }
         }

@@ -32,7 +32,13 @@ pub struct NuScenesView {
 
 impl Default for NuScenesView {
     fn default() -> Self {
-        NuScenesView { dataroot: PathBuf::from("data/synth-mini"), version: "v1.0-mini".into(), split: "mini_train".into(), sweeps: 1, point_labels: true }
+        NuScenesView {
+            dataroot: PathBuf::from("data/synth-mini"),
+            version: "v1.0-mini".into(),
+            split: "mini_train".into(),
+            sweeps: 1,
+            point_labels: true,
+        }
     }
 }
 
@@ -76,7 +82,8 @@ impl NuScenesSource {
             let v = box_velocity(db, ai);
             b.velocity = [v[0], v[1]];
             let b = b.transformed(&global_to_lidar);
-            let attribute = a.attribute_tokens.first().map(|t| db.attribute[db.idx.attribute[t]].name.clone()).unwrap_or_default();
+            let attribute =
+                a.attribute_tokens.first().map(|t| db.attribute[db.idx.attribute[t]].name.clone()).unwrap_or_default();
             // nuScenes visibility tokens are the levels "1".."4" (v0-40 .. v80-100).
             let difficulty = a.visibility_token.parse::<i32>().unwrap_or(0);
             out.push(Annotation {
@@ -139,7 +146,14 @@ fn remove_rows<T: Copy>(v: Vec<T>, dropped: &[usize]) -> Vec<T> {
 
 impl ScanSource for NuScenesSource {
     fn describe(&self) -> String {
-        format!("nuscenes {} {} ({} keyframes, {} sweeps) @ {}", self.view.version, self.view.split, self.samples.len(), self.view.sweeps, self.view.dataroot.display())
+        format!(
+            "nuscenes {} {} ({} keyframes, {} sweeps) @ {}",
+            self.view.version,
+            self.view.split,
+            self.samples.len(),
+            self.view.sweeps,
+            self.view.dataroot.display()
+        )
     }
     fn len(&self) -> usize {
         self.samples.len()
@@ -169,7 +183,10 @@ impl ScanSource for NuScenesSource {
                 let path = db.dataroot.join(&db.lidarseg[li].filename);
                 let labels = crate::util::fsx::read(&path)?;
                 if labels.len() != key_rows {
-                    return Err(Error::data(&path, format!("{} lidarseg labels for a keyframe of {key_rows} points ({})", labels.len(), sd.filename)));
+                    return Err(Error::data(
+                        &path,
+                        format!("{} lidarseg labels for a keyframe of {key_rows} points ({})", labels.len(), sd.filename),
+                    ));
                 }
                 let mut l = remove_rows(labels, &dropped);
                 l.resize(points.len(), 0);
@@ -179,7 +196,10 @@ impl ScanSource for NuScenesSource {
                 let path = db.dataroot.join(&db.panoptic[pi].filename);
                 let labels = crate::util::npz::read_npz_u16(&path)?;
                 if labels.len() != key_rows {
-                    return Err(Error::data(&path, format!("{} panoptic labels for a keyframe of {key_rows} points ({})", labels.len(), sd.filename)));
+                    return Err(Error::data(
+                        &path,
+                        format!("{} panoptic labels for a keyframe of {key_rows} points ({})", labels.len(), sd.filename),
+                    ));
                 }
                 let mut l = remove_rows(labels, &dropped);
                 l.resize(points.len(), 0);

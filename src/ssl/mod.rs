@@ -1,0 +1,9 @@
+//! The self-supervised objectives and their machinery: block masking, Zipf-Sinkhorn Softmaps (DOS),
+//! PIT-normalised centre offsets and spatial clustering (PointINS), instance voxel dilation and
+//! neighbourhood sampling, k-NN token initialisation (GhostPoint), losses and schedules.
+pub mod ground;
+pub mod masking;
+pub mod neighbourhood;
+pub mod pit;
+pub mod schedules;
+pub mod stats;
