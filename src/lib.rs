@@ -9,6 +9,7 @@ pub mod error;
 pub mod geom;
 pub mod ssl;
 pub mod tasks;
+pub mod train;
 pub mod util;
 
 pub use error::{Error, Result};

@@ -2,8 +2,10 @@
 //! PIT-normalised centre offsets and spatial clustering (PointINS), instance voxel dilation and
 //! neighbourhood sampling, k-NN token initialisation (GhostPoint), losses and schedules.
 pub mod ground;
+pub mod losses;
 pub mod masking;
 pub mod neighbourhood;
 pub mod pit;
 pub mod schedules;
+pub mod softmap;
 pub mod stats;
