@@ -5,6 +5,7 @@
 pub mod cli;
 pub mod config;
 pub mod data;
+pub mod det;
 pub mod error;
 pub mod geom;
 pub mod ssl;
