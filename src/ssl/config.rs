@@ -1,0 +1,244 @@
+//! Every hyperparameter of the self-supervised objectives, with the paper's name and default
+//! (GhostPoint appendix "Pretraining settings"; DOS / PointINS values where GhostPoint is silent;
+//! `[assumed]` marks the spec's assumptions, each with its alternative behind a switch).
+use crate::config::{check_positive, check_range};
+use crate::error::{Error, Result};
+use crate::ssl::ground::GroundConfig;
+use crate::ssl::neighbourhood::NeighbourhoodConfig;
+use crate::ssl::schedules::Warmup;
+use serde::{Deserialize, Serialize};
+
+/// Which method's objective is trained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// DOS: Zipf-Sinkhorn Softmaps on visible voxels only.
+    Dos,
+    /// PointINS: DOS + PIT-normalised, clustered centre offsets (λ = 0.25).
+    Pointins,
+    /// GhostPoint: PointINS + neighbourhood sampling + predictor-level distillation (λ = 0.1).
+    Ghostpoint,
+}
+
+/// GhostPoint's ablations of the predictor branch (paper Tabs. 3 and 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// The full method.
+    Full,
+    /// "⋆Neighbourhood sampling": no predictor; the heads run on the k-NN interpolated features.
+    KnnOnly,
+    /// "No hallucination": predictor loss on Q_mask only.
+    NoHallucination,
+    /// "Zero targets": zero offsets and uniform Softmaps on Q_unobs.
+    ZeroTargets,
+    /// "Swap": as many loss voxels as 'no hallucination' (|Q_mask|), drawn from Q_mask ∪ Q_unobs in
+    /// the full method's proportions.
+    Swap,
+}
+
+/// How tokens of Q \ Q_vis are initialised before the predictor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TokenInit {
+    /// Inverse-distance-weighted k-NN interpolation from V^vis (paper Eq. 1, k = 3).
+    Knn { k: usize },
+    /// One learnable mask token shared by all of Q \ Q_vis.
+    MaskToken,
+}
+
+/// Target offsets on Q_unobs from the teacher predictor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UnobsOffsetTarget {
+    /// PIT-normalised per scene like the encoder-level offsets [assumed default].
+    Pit,
+    /// The teacher predictor's raw offsets.
+    Raw,
+}
+
+/// Form of the predictor-level semantic loss (spec §7.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PredictorSemLoss {
+    /// The DOS column (softmap over voxels) form over Q \ Q_vis [assumed default].
+    Column,
+    /// Per-voxel KL over prototypes (the literal reading of Eq. sem).
+    Row,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClusterConfig {
+    /// K-means segments per scene before the graph (PointINS; K = 20). GhostPoint does not mention it.
+    pub kmeans: bool,
+    pub kmeans_k: usize,
+    pub kmeans_iters: usize,
+    /// k_nn of the centroid graph (paper: 20).
+    pub knn: usize,
+    /// τ_d: maximum edge length, metres (paper: 5 m).
+    pub radius: f32,
+    /// τ_min: smallest kept component (paper: 10 voxels).
+    pub min_size: usize,
+}
+
+impl Default for ClusterConfig {
+    fn default() -> Self {
+        ClusterConfig { kmeans: true, kmeans_k: 20, kmeans_iters: 10, knn: 20, radius: 5.0, min_size: 10 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PredictorConfig {
+    /// Number of PTv3 blocks in G (paper: 2).
+    pub depth: usize,
+    /// Width inside the predictor [assumed 512; `tiny` models use less].
+    pub channels: usize,
+    pub heads: usize,
+    pub patch: usize,
+}
+
+impl Default for PredictorConfig {
+    fn default() -> Self {
+        PredictorConfig { depth: 2, channels: 512, heads: 16, patch: 1024 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SslConfig {
+    pub method: Method,
+    pub variant: Variant,
+    /// Mask ratio (paper: 0.6).
+    pub mask_ratio: f64,
+    /// Mask size in metres (paper: 1 m); must be a multiple of the loss voxel (0.2 m).
+    pub mask_size: f64,
+    /// K prototypes [assumed 1024, DOS].
+    pub prototypes: usize,
+    /// Softmap head hidden width and embedding width [assumed 4096 / 256, Sonata].
+    pub head_hidden: usize,
+    pub head_embed: usize,
+    /// Offset head hidden width [assumed 256].
+    pub offset_hidden: usize,
+    /// Teacher / student temperatures (paper: 0.035 / 0.05).
+    pub tau_teacher: f64,
+    pub tau_student: f64,
+    /// α_zipf (paper: 1.3).
+    pub zipf_alpha: f64,
+    /// Sinkhorn iterations [assumed 3].
+    pub sinkhorn_iters: usize,
+    /// λ weighting the geometric terms (paper: 0.1; PointINS: 0.25). None = the method's default.
+    pub lambda: Option<f64>,
+    /// Warm-up policy and stage fractions (paper: two-stage, 0.1 and 0.1).
+    pub warmup: Warmup,
+    pub warmup_geo: f64,
+    pub warmup_predictor: f64,
+    /// PIT magnitude distribution LogNormal(μ, σ) (paper: 1.4, 0.8), metres [assumed unit].
+    pub pit_mu: f64,
+    pub pit_sigma: f64,
+    pub cluster: ClusterConfig,
+    pub ground: GroundConfig,
+    pub neighbourhood: NeighbourhoodConfig,
+    pub token_init: TokenInit,
+    pub predictor: PredictorConfig,
+    pub unobs_offset_target: UnobsOffsetTarget,
+    pub predictor_sem_loss: PredictorSemLoss,
+    /// EMA momentum base, cosine to 1 [assumed 0.994, Sonata].
+    pub ema_base: f64,
+    /// Student / teacher drop-path [assumed 0.3 / 0].
+    pub drop_path_student: f64,
+    pub drop_path_teacher: f64,
+}
+
+impl Default for SslConfig {
+    fn default() -> Self {
+        SslConfig {
+            method: Method::Ghostpoint,
+            variant: Variant::Full,
+            mask_ratio: 0.6,
+            mask_size: 1.0,
+            prototypes: 1024,
+            head_hidden: 4096,
+            head_embed: 256,
+            offset_hidden: 256,
+            tau_teacher: 0.035,
+            tau_student: 0.05,
+            zipf_alpha: 1.3,
+            sinkhorn_iters: 3,
+            lambda: None,
+            warmup: Warmup::TwoStage,
+            warmup_geo: 0.1,
+            warmup_predictor: 0.1,
+            pit_mu: 1.4,
+            pit_sigma: 0.8,
+            cluster: ClusterConfig::default(),
+            ground: GroundConfig::default(),
+            neighbourhood: NeighbourhoodConfig::default(),
+            token_init: TokenInit::Knn { k: 3 },
+            predictor: PredictorConfig::default(),
+            unobs_offset_target: UnobsOffsetTarget::Pit,
+            predictor_sem_loss: PredictorSemLoss::Column,
+            ema_base: 0.994,
+            drop_path_student: 0.3,
+            drop_path_teacher: 0.0,
+        }
+    }
+}
+
+impl SslConfig {
+    /// λ: the configured value, else the method's (PointINS 0.25, GhostPoint 0.1).
+    pub fn lambda(&self) -> f64 {
+        self.lambda.unwrap_or(match self.method {
+            Method::Pointins => 0.25,
+            _ => 0.1,
+        })
+    }
+
+    pub fn validate(&self, key: &str) -> Result<()> {
+        let k = |f: &str| format!("{key}.{f}");
+        check_range(&k("mask_ratio"), self.mask_ratio, 0.0, 1.0, true, false)?;
+        check_positive(&k("mask_size"), self.mask_size)?;
+        let cells = self.mask_size / 0.2;
+        if (cells - cells.round()).abs() > 1e-6 {
+            return Err(Error::config(k("mask_size"), format!("{} m is not a multiple of the 0.2 m loss voxel, so V^vis ⊆ V^o would not hold", self.mask_size)));
+        }
+        if self.prototypes < 2 {
+            return Err(Error::config(k("prototypes"), "needs at least 2 prototypes"));
+        }
+        check_positive(&k("tau_teacher"), self.tau_teacher)?;
+        check_positive(&k("tau_student"), self.tau_student)?;
+        check_range(&k("zipf_alpha"), self.zipf_alpha, 0.0, 5.0, true, true)?;
+        if let Some(l) = self.lambda {
+            check_range(&k("lambda"), l, 0.0, 100.0, true, true)?;
+        }
+        check_range(&k("warmup_geo"), self.warmup_geo, 0.0, 1.0, true, true)?;
+        check_range(&k("warmup_predictor"), self.warmup_predictor, 0.0, 1.0, true, true)?;
+        if self.warmup_geo + self.warmup_predictor > 1.0 {
+            return Err(Error::config(k("warmup_predictor"), "the two warm-up stages exceed the whole run"));
+        }
+        check_positive(&k("pit_sigma"), self.pit_sigma)?;
+        check_positive(&k("cluster.radius"), self.cluster.radius as f64)?;
+        if self.cluster.knn == 0 {
+            return Err(Error::config(k("cluster.knn"), "must be at least 1"));
+        }
+        if self.neighbourhood.ks % 2 == 0 || self.neighbourhood.ks < 3 {
+            return Err(Error::config(k("neighbourhood.ks"), format!("{} must be odd and > 1", self.neighbourhood.ks)));
+        }
+        check_range(&k("neighbourhood.unobs_ratio"), self.neighbourhood.unobs_ratio, 0.0, 1.0, true, true)?;
+        if let TokenInit::Knn { k: kk } = self.token_init {
+            if kk == 0 {
+                return Err(Error::config(k("token_init.k"), "must be at least 1"));
+            }
+        }
+        if self.predictor.depth == 0 && self.method == Method::Ghostpoint && self.variant != Variant::KnnOnly {
+            return Err(Error::config(k("predictor.depth"), "GhostPoint needs at least one predictor block (or variant: knn_only)"));
+        }
+        if self.predictor.channels % self.predictor.heads.max(1) != 0 {
+            return Err(Error::config(k("predictor.channels"), format!("{} is not divisible by predictor.heads = {}", self.predictor.channels, self.predictor.heads)));
+        }
+        check_range(&k("ema_base"), self.ema_base, 0.0, 1.0, true, true)?;
+        check_range(&k("drop_path_student"), self.drop_path_student, 0.0, 1.0, true, false)?;
+        Ok(())
+    }
+}
