@@ -201,7 +201,10 @@ impl SslConfig {
         check_positive(&k("mask_size"), self.mask_size)?;
         let cells = self.mask_size / 0.2;
         if (cells - cells.round()).abs() > 1e-6 {
-            return Err(Error::config(k("mask_size"), format!("{} m is not a multiple of the 0.2 m loss voxel, so V^vis ⊆ V^o would not hold", self.mask_size)));
+            return Err(Error::config(
+                k("mask_size"),
+                format!("{} m is not a multiple of the 0.2 m loss voxel, so V^vis ⊆ V^o would not hold", self.mask_size),
+            ));
         }
         if self.prototypes < 2 {
             return Err(Error::config(k("prototypes"), "needs at least 2 prototypes"));
@@ -232,10 +235,16 @@ impl SslConfig {
             }
         }
         if self.predictor.depth == 0 && self.method == Method::Ghostpoint && self.variant != Variant::KnnOnly {
-            return Err(Error::config(k("predictor.depth"), "GhostPoint needs at least one predictor block (or variant: knn_only)"));
+            return Err(Error::config(
+                k("predictor.depth"),
+                "GhostPoint needs at least one predictor block (or variant: knn_only)",
+            ));
         }
         if self.predictor.channels % self.predictor.heads.max(1) != 0 {
-            return Err(Error::config(k("predictor.channels"), format!("{} is not divisible by predictor.heads = {}", self.predictor.channels, self.predictor.heads)));
+            return Err(Error::config(
+                k("predictor.channels"),
+                format!("{} is not divisible by predictor.heads = {}", self.predictor.channels, self.predictor.heads),
+            ));
         }
         check_range(&k("ema_base"), self.ema_base, 0.0, 1.0, true, true)?;
         check_range(&k("drop_path_student"), self.drop_path_student, 0.0, 1.0, true, false)?;
