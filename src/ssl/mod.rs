@@ -3,6 +3,7 @@
 //! neighbourhood sampling, k-NN token initialisation (GhostPoint), losses and schedules.
 pub mod config;
 pub mod ground;
+pub mod heads;
 pub mod instances;
 pub mod losses;
 pub mod masking;
