@@ -154,3 +154,41 @@ pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
     std::fs::write(v.join("splits.json"), br#"{"train": ["scene-0001"], "val": []}"#).unwrap();
     dir.to_path_buf()
 }
+
+/// The small synthetic world every test shares: generated once per test run (the first test binary
+/// that needs it builds it in a temporary directory and renames it into place; the others wait for
+/// it), keyed by the generator settings so a change regenerates it.
+pub fn small_world() -> PathBuf {
+    use ghostpoint::data::nuscenes::write::{write_tree, TreeSpec};
+    use ghostpoint::data::synth::{Occlusion, SynthConfig};
+    let sim = SynthConfig { seed: 7, scenes: 3, scene_seconds: 2.0, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
+    let key = format!("{:016x}", ghostpoint::util::rng::derive_seed(7, &[3, 2, 2, 32, env!("CARGO_PKG_VERSION").len() as u64]));
+    let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("small-world-{key}"));
+    if base.join("ready").exists() {
+        return base;
+    }
+    let lock = base.with_extension("lock");
+    // Only one process generates; the others poll for the marker.
+    match std::fs::create_dir(&lock) {
+        Ok(()) => {
+            let tmp = base.with_extension(format!("tmp{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&tmp);
+            let spec = TreeSpec { out: tmp.clone(), version: "v1.0-synth".into(), sim };
+            write_tree(&spec, &indicatif::ProgressBar::hidden()).expect("generate the small synthetic world");
+            std::fs::write(tmp.join("ready"), b"ok").unwrap();
+            let _ = std::fs::remove_dir_all(&base);
+            std::fs::rename(&tmp, &base).unwrap();
+            let _ = std::fs::remove_dir(&lock);
+        }
+        Err(_) => {
+            for _ in 0..1200 {
+                if base.join("ready").exists() {
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(250));
+            }
+            assert!(base.join("ready").exists(), "timed out waiting for the shared small world");
+        }
+    }
+    base
+}
