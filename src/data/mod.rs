@@ -4,3 +4,4 @@
 pub mod classes;
 pub mod scan;
 pub mod source;
+pub mod synth;
