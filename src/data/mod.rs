@@ -7,5 +7,6 @@ pub mod nuscenes;
 pub mod pcd;
 pub mod scan;
 pub mod source;
+pub mod synth;
 pub mod transforms;
 pub mod warnings;

@@ -5,3 +5,4 @@ pub mod db;
 pub mod schema;
 pub mod source;
 pub mod sweeps;
+pub mod write;
