@@ -15,11 +15,54 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Simulate the occlusion-heavy synthetic world and write it as a nuScenes tree (+ truth/).
+    Synth(SynthArgs),
     /// Inspect a file or dataset: .pcd.bin, nuScenes dataroot.
     Inspect(InspectArgs),
     /// Benchmarks: `loader` streams a dataset through the loader and reports throughput.
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Output dataroot.
+    #[arg(long, default_value = "data/synth-mini")]
+    pub out: PathBuf,
+    /// Table version; v1.0-mini names the 10 scenes like the official mini split.
+    #[arg(long, default_value = "v1.0-mini")]
+    pub version: String,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = SynthFormat::Nuscenes)]
+    pub format: SynthFormat,
+    /// YAML file with the generator settings (keys of SynthConfig); flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override a config key: --set scene_seconds=20 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long)]
+    pub scenes: Option<usize>,
+    #[arg(long)]
+    pub scene_seconds: Option<f64>,
+    /// Non-key sweeps between keyframes (2 Hz keyframes; 9 = real nuScenes 20 Hz).
+    #[arg(long)]
+    pub sweeps_per_keyframe: Option<usize>,
+    /// 32 (HDL-32E) or 16.
+    #[arg(long)]
+    pub beams: Option<usize>,
+    /// Probability that a whole beam is dead in a scene.
+    #[arg(long)]
+    pub beam_drop: Option<f64>,
+    #[arg(long, value_enum)]
+    pub occlusion: Option<OcclusionArg>,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SynthFormat {
+    Nuscenes,
 }
 
 #[derive(Args, Debug)]

@@ -1,5 +1,7 @@
 use clap::Parser;
-use ghostpoint::cli::{BenchCommand, Cli, Command};
+use ghostpoint::cli::{BenchCommand, Cli, Command, OcclusionArg, SynthArgs};
+use ghostpoint::data::nuscenes::write::TreeSpec;
+use ghostpoint::data::synth::SynthConfig;
 use ghostpoint::data::loader::LoaderConfig;
 use ghostpoint::data::nuscenes::source::NuScenesView;
 use ghostpoint::tasks;
@@ -17,8 +19,46 @@ fn init_logging(verbose: u8) {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }
 
+fn synth_config(a: &SynthArgs) -> Result<SynthConfig> {
+    // Flags are overrides applied after the file and --set, so they win.
+    let mut ov = a.overrides.clone();
+    let mut push = |k: &str, v: Option<String>| {
+        if let Some(v) = v {
+            ov.push(format!("{k}={v}"));
+        }
+    };
+    push("seed", a.seed.map(|v| v.to_string()));
+    push("scenes", a.scenes.map(|v| v.to_string()));
+    push("scene_seconds", a.scene_seconds.map(|v| v.to_string()));
+    push("sweeps_per_keyframe", a.sweeps_per_keyframe.map(|v| v.to_string()));
+    push("beams", a.beams.map(|v| v.to_string()));
+    push("beam_drop", a.beam_drop.map(|v| v.to_string()));
+    push("occlusion", a.occlusion.map(|o| match o {
+        OcclusionArg::Normal => "normal".to_string(),
+        OcclusionArg::Heavy => "heavy".to_string(),
+    }));
+    ghostpoint::config::load::<SynthConfig>(a.config.as_deref(), &ov)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Synth(a) => {
+            let sim = synth_config(&a)?;
+            let spec = TreeSpec { out: a.out.clone(), version: a.version.clone(), sim };
+            let (s, secs) = tasks::synth::run(&spec)?;
+            println!(
+                "wrote {} ({}): {} scenes, {} keyframes, {} sweeps, {} annotations, {} points, {:.1} MB in {:.1} s",
+                a.out.display(),
+                a.version,
+                s.scenes,
+                s.samples,
+                s.sweeps,
+                s.annotations,
+                s.points,
+                s.bytes as f64 / 1e6,
+                secs
+            );
+        }
         Command::Inspect(a) => {
             let report = tasks::inspect::inspect(&a.path, a.version.as_deref())?;
             if a.json {

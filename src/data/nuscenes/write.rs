@@ -7,7 +7,7 @@
 //! for a seed whatever the thread count. Scenes are simulated and written in parallel; the tables are
 //! gathered in scene order and written last, each file atomically.
 use super::schema::*;
-use crate::data::classes::{category_index, NUSCENES_ATTRIBUTES, NUSCENES_CATEGORIES, NUSCENES_VISIBILITY};
+use crate::data::classes::{NUSCENES_ATTRIBUTES, NUSCENES_CATEGORIES, NUSCENES_VISIBILITY};
 use crate::data::pcd;
 use crate::data::synth::{self, SynthConfig, SynthScene};
 use crate::error::{Error, Result};
@@ -22,8 +22,9 @@ use std::path::{Path, PathBuf};
 const LOCATIONS: [&str; 4] = ["singapore-onenorth", "boston-seaport", "singapore-queenstown", "singapore-hollandvillage"];
 /// Map mask resolution (the devkit's MapMask default), metres per pixel.
 const MAP_RES: f64 = 0.1;
-/// Spacing of the truth surface samples, metres.
-const TRUTH_SPACING: f32 = 0.05;
+/// Spacing of the truth surface samples, metres: the 0.2 m loss-voxel size, so every loss voxel an
+/// object surface crosses holds a sample (0.05 m would make `truth/` ten times the point clouds).
+const TRUTH_SPACING: f32 = 0.2;
 
 /// What `ghostpoint synth` asked for.
 #[derive(Debug, Clone)]

@@ -190,3 +190,9 @@ pub struct MapRaster {
     /// Row-major, row 0 = top (largest y); 255 drivable, else 0.
     pub drivable: Vec<u8>,
 }
+
+impl crate::config::Validate for SynthConfig {
+    fn validate(&self) -> Result<()> {
+        SynthConfig::validate(self)
+    }
+}
