@@ -1,9 +1,9 @@
 use clap::Parser;
 use ghostpoint::cli::{BenchCommand, Cli, Command, OcclusionArg, SynthArgs};
-use ghostpoint::data::nuscenes::write::TreeSpec;
-use ghostpoint::data::synth::SynthConfig;
 use ghostpoint::data::loader::LoaderConfig;
 use ghostpoint::data::nuscenes::source::NuScenesView;
+use ghostpoint::data::nuscenes::write::TreeSpec;
+use ghostpoint::data::synth::SynthConfig;
 use ghostpoint::tasks;
 use ghostpoint::Result;
 
@@ -33,10 +33,13 @@ fn synth_config(a: &SynthArgs) -> Result<SynthConfig> {
     push("sweeps_per_keyframe", a.sweeps_per_keyframe.map(|v| v.to_string()));
     push("beams", a.beams.map(|v| v.to_string()));
     push("beam_drop", a.beam_drop.map(|v| v.to_string()));
-    push("occlusion", a.occlusion.map(|o| match o {
-        OcclusionArg::Normal => "normal".to_string(),
-        OcclusionArg::Heavy => "heavy".to_string(),
-    }));
+    push(
+        "occlusion",
+        a.occlusion.map(|o| match o {
+            OcclusionArg::Normal => "normal".to_string(),
+            OcclusionArg::Heavy => "heavy".to_string(),
+        }),
+    );
     ghostpoint::config::load::<SynthConfig>(a.config.as_deref(), &ov)
 }
 

@@ -148,10 +148,13 @@ pub fn augment(scan: &mut Scan, augs: &[Augment], rng: &mut Rng) -> ViewTransfor
                 }
             }
             Augment::Jitter { sigma, clip } => {
+                let (s, c) = (*sigma as f32, *clip as f32);
                 for p in scan.points.iter_mut() {
-                    for v in p.iter_mut().take(3) {
-                        *v += (rng.normal() * sigma).clamp(-clip, *clip) as f32;
-                    }
+                    let (a, b) = rng.normal_pair_f32();
+                    let (d, _) = rng.normal_pair_f32();
+                    p[0] += (a * s).clamp(-c, c);
+                    p[1] += (b * s).clamp(-c, c);
+                    p[2] += (d * s).clamp(-c, c);
                 }
             }
             Augment::RangeFilter { min, max } => range_filter(scan, *min, *max),

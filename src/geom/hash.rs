@@ -1,5 +1,7 @@
-//! A fast, deterministic hasher for integer keys (FxHash's multiply-rotate), for voxel maps. std's
-//! SipHash is DoS-resistant but 3-5x slower on u64 keys, which dominates voxel hashing.
+//! A fast, deterministic hasher for integer keys, for voxel maps: FxHash's multiply-rotate to combine
+//! words, then a murmur3 `fmix64` finaliser. Without the finaliser the low bits of the hash (which
+//! pick the bucket) depend only on the low bits of the key — the z field of a packed voxel key — and
+//! the map degenerates. std's SipHash is DoS-resistant but several times slower on u64 keys.
 use std::hash::{BuildHasherDefault, Hasher};
 
 #[derive(Default, Clone, Copy)]
@@ -32,7 +34,12 @@ impl Hasher for FxHasher {
     }
     #[inline]
     fn finish(&self) -> u64 {
-        self.hash
+        let mut h = self.hash;
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+        h ^ (h >> 33)
     }
 }
 

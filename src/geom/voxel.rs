@@ -1,7 +1,6 @@
 //! Voxel grids: integer coordinates, 64-bit keys with the batch index in the high bits, and Pointcept's
 //! `GridSample` (one point per occupied voxel) in train mode (random representative) and test mode
 //! (first point).
-use crate::geom::hash::{map_with_capacity, FxHashMap};
 use crate::util::rng::Rng;
 
 /// Bits per axis in a packed voxel key; coordinates must lie in [0, 2^21).
@@ -39,9 +38,10 @@ pub struct GridSample {
     pub origin: [i64; 3],
 }
 
-/// Pointcept's GridSample: `g = floor(p / size) − min(g)`; one point per voxel. With `rng`, the kept
-/// point is uniform among the voxel's points (reservoir sampling in point order, deterministic for a
-/// seed); without, the first point of each voxel is kept.
+/// Pointcept's GridSample: `g = floor(p / size) − min(g)`; one point per voxel. Points are sorted by
+/// voxel key (as Pointcept does; a sort beats a hash map here by ~2x), so voxels come out in key order.
+/// With `rng`, the kept point is uniform among the voxel's points (deterministic for a seed); without,
+/// the first point (lowest index) of each voxel is kept.
 pub fn grid_sample(xyz: impl ExactSizeIterator<Item = [f32; 3]>, size: f32, mut rng: Option<&mut Rng>) -> GridSample {
     let n = xyz.len();
     let inv = 1.0 / size;
@@ -56,28 +56,36 @@ pub fn grid_sample(xyz: impl ExactSizeIterator<Item = [f32; 3]>, size: f32, mut 
             origin[a] = origin[a].min(c[a]);
         }
     }
-    let mut map: FxHashMap<u64, u32> = map_with_capacity(n / 2);
+    let mut pairs: Vec<(u64, u32)> = cells
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            (key((c[0] - origin[0]).min(AXIS_MAX), (c[1] - origin[1]).min(AXIS_MAX), (c[2] - origin[2]).min(AXIS_MAX)), i as u32)
+        })
+        .collect();
+    pairs.sort_unstable();
     let mut kept = Vec::new();
-    let mut counts: Vec<u32> = Vec::new();
     let mut grid_coord = Vec::new();
-    let mut inverse = Vec::with_capacity(n);
-    for (i, c) in cells.iter().enumerate() {
-        let g = [(c[0] - origin[0]).min(AXIS_MAX), (c[1] - origin[1]).min(AXIS_MAX), (c[2] - origin[2]).min(AXIS_MAX)];
-        let k = key(g[0], g[1], g[2]);
-        let next = kept.len() as u32;
-        let v = *map.entry(k).or_insert(next);
-        if v == next {
-            kept.push(i);
-            counts.push(1);
-            grid_coord.push([g[0] as i32, g[1] as i32, g[2] as i32]);
-        } else if let Some(r) = rng.as_deref_mut() {
-            let c = &mut counts[v as usize];
-            *c += 1;
-            if r.below(*c as u64) == 0 {
-                kept[v as usize] = i;
-            }
+    let mut inverse = vec![0u32; n];
+    let mut s = 0;
+    while s < n {
+        let k = pairs[s].0;
+        let mut e = s + 1;
+        while e < n && pairs[e].0 == k {
+            e += 1;
         }
-        inverse.push(v);
+        let v = kept.len() as u32;
+        let pick = match rng.as_deref_mut() {
+            Some(r) => s + r.below((e - s) as u64) as usize,
+            None => s,
+        };
+        kept.push(pairs[pick].1 as usize);
+        let m = (1u64 << AXIS_BITS) - 1;
+        grid_coord.push([(k >> (2 * AXIS_BITS)) as i32, ((k >> AXIS_BITS) & m) as i32, (k & m) as i32]);
+        for p in &pairs[s..e] {
+            inverse[p.1 as usize] = v;
+        }
+        s = e;
     }
     GridSample { kept, grid_coord, inverse, origin }
 }
@@ -90,15 +98,16 @@ mod tests {
     fn one_point_per_voxel_and_inverse() {
         let pts = vec![[0.01f32, 0.01, 0.01], [0.02, 0.03, 0.04], [0.06, 0.0, 0.0], [-0.01, 0.0, 0.0]];
         let g = grid_sample(pts.iter().copied(), 0.05, None);
-        assert_eq!(g.kept, vec![0, 2, 3]);
+        // Voxels in key order: [0,0,0] (point 3), [1,0,0] (points 0, 1), [2,0,0] (point 2).
+        assert_eq!(g.kept, vec![3, 0, 2]);
         assert_eq!(g.origin, [-1, 0, 0]);
-        assert_eq!(g.grid_coord, vec![[1, 0, 0], [2, 0, 0], [0, 0, 0]]);
-        assert_eq!(g.inverse, vec![0, 0, 1, 2]);
+        assert_eq!(g.grid_coord, vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]]);
+        assert_eq!(g.inverse, vec![1, 1, 2, 0]);
         let mut rng = Rng::new(1);
         let mut seen = [0usize; 2];
         for _ in 0..2000 {
             let g = grid_sample(pts.iter().copied(), 0.05, Some(&mut rng));
-            seen[g.kept[0]] += 1;
+            seen[g.kept[1]] += 1;
         }
         assert!(seen[0] > 800 && seen[1] > 800, "{seen:?}");
         assert_eq!(unkey_b(key_b(7, 1, 65535, 3)), (7, 1, 65535, 3));

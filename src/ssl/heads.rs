@@ -14,7 +14,11 @@ pub struct SoftmapHead {
 
 impl SoftmapHead {
     pub fn new(p: &nn::Path, c_in: i64, hidden: i64, embed: i64, k: i64) -> SoftmapHead {
-        let init = nn::LinearConfig { ws_init: nn::Init::Randn { mean: 0.0, stdev: 0.02 }, bs_init: Some(nn::Init::Const(0.0)), bias: true };
+        let init = nn::LinearConfig {
+            ws_init: nn::Init::Randn { mean: 0.0, stdev: 0.02 },
+            bs_init: Some(nn::Init::Const(0.0)),
+            bias: true,
+        };
         SoftmapHead {
             fc1: nn::linear(p / "mlp" / "fc1", c_in, hidden, init),
             fc2: nn::linear(p / "mlp" / "fc2", hidden, embed, init),
@@ -38,7 +42,10 @@ pub struct OffsetHead {
 
 impl OffsetHead {
     pub fn new(p: &nn::Path, c_in: i64, hidden: i64) -> OffsetHead {
-        OffsetHead { fc1: nn::linear(p / "fc1", c_in, hidden, Default::default()), fc2: nn::linear(p / "fc2", hidden, 3, Default::default()) }
+        OffsetHead {
+            fc1: nn::linear(p / "fc1", c_in, hidden, Default::default()),
+            fc2: nn::linear(p / "fc2", hidden, 3, Default::default()),
+        }
     }
 
     /// Offsets [N, 3] (metres, view frame) of features [N, C].

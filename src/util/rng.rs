@@ -80,6 +80,15 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
+    /// Two independent standard normals from one Box-Muller draw (f32; twice as fast per value).
+    pub fn normal_pair_f32(&mut self) -> (f32, f32) {
+        let u1 = 1.0 - (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32); // (0, 1]
+        let u2 = (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (std::f32::consts::TAU * u2).sin_cos();
+        (r * c, r * s)
+    }
+
     pub fn bernoulli(&mut self, p: f64) -> bool {
         self.uniform() < p
     }

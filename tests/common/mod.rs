@@ -161,7 +161,15 @@ pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
 pub fn small_world() -> PathBuf {
     use ghostpoint::data::nuscenes::write::{write_tree, TreeSpec};
     use ghostpoint::data::synth::{Occlusion, SynthConfig};
-    let sim = SynthConfig { seed: 7, scenes: 3, scene_seconds: 2.0, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
+    let sim = SynthConfig {
+        seed: 7,
+        scenes: 3,
+        scene_seconds: 2.0,
+        sweeps_per_keyframe: 2,
+        beams: 32,
+        beam_drop: 0.0,
+        occlusion: Occlusion::Normal,
+    };
     let key = format!("{:016x}", ghostpoint::util::rng::derive_seed(7, &[3, 2, 2, 32, env!("CARGO_PKG_VERSION").len() as u64]));
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("small-world-{key}"));
     if base.join("ready").exists() {

@@ -49,7 +49,12 @@ pub struct TreeSummary {
 pub fn scene_names(version: &str, n: usize) -> Result<Vec<String>> {
     if version == "v1.0-mini" {
         if n != 10 {
-            return Err(Error::config("--scenes", format!("v1.0-mini has exactly 10 scenes (the official mini split), got {n}; use another --version for other counts")));
+            return Err(Error::config(
+                "--scenes",
+                format!(
+                    "v1.0-mini has exactly 10 scenes (the official mini split), got {n}; use another --version for other counts"
+                ),
+            ));
         }
         Ok(MINI_TRAIN.iter().chain(MINI_VAL.iter()).map(|s| s.to_string()).collect())
     } else {
@@ -65,7 +70,12 @@ pub fn splits_for(version: &str, names: &[String]) -> Splits {
         s.insert("mini_val".into(), MINI_VAL.iter().map(|x| x.to_string()).collect());
     } else {
         // Every 5th scene to val (at least one when there are two or more scenes).
-        let val: Vec<String> = names.iter().enumerate().filter(|(i, _)| names.len() > 1 && i % 5 == 4 || (names.len() > 1 && names.len() < 5 && *i == names.len() - 1)).map(|(_, n)| n.clone()).collect();
+        let val: Vec<String> = names
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| names.len() > 1 && i % 5 == 4 || (names.len() > 1 && names.len() < 5 && *i == names.len() - 1))
+            .map(|(_, n)| n.clone())
+            .collect();
         let train: Vec<String> = names.iter().filter(|n| !val.contains(n)).cloned().collect();
         s.insert("train".into(), train);
         s.insert("val".into(), val);
@@ -152,7 +162,12 @@ fn write_scene(spec: &TreeSpec, tok: &Tok, k: usize, name: &str, static_tokens: 
     let shifted = |p: [f64; 3]| [p[0] + shift[0], p[1] + shift[1], p[2]];
     let map_rel = format!("maps/{map_token}.png");
     rows.summary.bytes += write_file(&root.join(&map_rel), &encode_png_gray(raster.width, raster.height, &raster.drivable)?)?;
-    rows.map.push(Map { token: map_token, log_tokens: vec![log_token.clone()], category: "semantic_prior".into(), filename: map_rel });
+    rows.map.push(Map {
+        token: map_token,
+        log_tokens: vec![log_token.clone()],
+        category: "semantic_prior".into(),
+        filename: map_rel,
+    });
 
     let calib = synth::lidar_to_ego();
     let calib_token = tok.make(T_CALIB, kk, 0);
@@ -198,7 +213,10 @@ fn write_scene(spec: &TreeSpec, tok: &Tok, k: usize, name: &str, static_tokens: 
         first_sample_token: sample_tokens[0].clone(),
         last_sample_token: sample_tokens[key_idx.len() - 1].clone(),
         name: name.to_string(),
-        description: format!("ghostpoint synthetic scene {k} (seed {}, {:?} occlusion, {} beams)", spec.sim.seed, spec.sim.occlusion, spec.sim.beams),
+        description: format!(
+            "ghostpoint synthetic scene {k} (seed {}, {:?} occlusion, {} beams)",
+            spec.sim.seed, spec.sim.occlusion, spec.sim.beams
+        ),
     });
 
     let seg_dir = format!("lidarseg/{}", spec.version);
@@ -209,7 +227,12 @@ fn write_scene(spec: &TreeSpec, tok: &Tok, k: usize, name: &str, static_tokens: 
     for (i, f) in scene.frames.iter().enumerate() {
         let pose = Pose::new(f.ego_pose.rotation, shifted(f.ego_pose.translation));
         let ego_token = tok.make(T_EGO, kk, i as u64);
-        rows.ego_pose.push(EgoPose { token: ego_token.clone(), timestamp: f.timestamp_us, rotation: pose.rotation.to_wxyz(), translation: pose.translation });
+        rows.ego_pose.push(EgoPose {
+            token: ego_token.clone(),
+            timestamp: f.timestamp_us,
+            rotation: pose.rotation.to_wxyz(),
+            translation: pose.translation,
+        });
         let folder = if f.is_keyframe { "samples" } else { "sweeps" };
         let filename = format!("{folder}/LIDAR_TOP/{logname}__LIDAR_TOP__{}.pcd.bin", f.timestamp_us);
         let rows5: Vec<[f32; 5]> = f.points.iter().map(|p| [p.xyz[0], p.xyz[1], p.xyz[2], p.intensity, p.ring as f32]).collect();
@@ -242,7 +265,10 @@ fn write_scene(spec: &TreeSpec, tok: &Tok, k: usize, name: &str, static_tokens: 
         let mut pan = Vec::with_capacity(f.points.len());
         for p in &f.points {
             if p.instance > 999 {
-                return Err(Error::runtime(format!("scene {name}: instance id {} does not fit nuScenes' panoptic encoding (≤ 999)", p.instance)));
+                return Err(Error::runtime(format!(
+                    "scene {name}: instance id {} does not fit nuScenes' panoptic encoding (≤ 999)",
+                    p.instance
+                )));
             }
             pan.push(p.category as u16 * 1000 + if p.instance > 0 { p.instance as u16 } else { 0 });
         }
@@ -257,7 +283,11 @@ fn write_scene(spec: &TreeSpec, tok: &Tok, k: usize, name: &str, static_tokens: 
             let attr = if st.attribute.is_empty() {
                 vec![]
             } else {
-                vec![static_tokens.attribute.get(st.attribute).cloned().ok_or_else(|| Error::runtime(format!("unknown attribute {}", st.attribute)))?]
+                vec![static_tokens
+                    .attribute
+                    .get(st.attribute)
+                    .cloned()
+                    .ok_or_else(|| Error::runtime(format!("unknown attribute {}", st.attribute)))?]
             };
             rows.sample_annotation.push(SampleAnnotation {
                 token: tok.make(T_ANN, kk, ann_count),
@@ -298,7 +328,8 @@ fn write_scene(spec: &TreeSpec, tok: &Tok, k: usize, name: &str, static_tokens: 
             a.next = next;
         }
         let cat = scene.objects[*obj as usize].category;
-        let category_token = static_tokens.category.get(cat).cloned().ok_or_else(|| Error::runtime(format!("unknown category {cat}")))?;
+        let category_token =
+            static_tokens.category.get(cat).cloned().ok_or_else(|| Error::runtime(format!("unknown category {cat}")))?;
         rows.instance.push(Instance {
             token: inst_token.clone(),
             category_token,
@@ -387,12 +418,21 @@ pub fn write_tree(spec: &TreeSpec, progress: &indicatif::ProgressBar) -> Result<
     let dir = spec.out.join(&spec.version);
     let category: Vec<Category> = NUSCENES_CATEGORIES
         .iter()
-        .map(|(n, i, d)| Category { token: statics.category[n].clone(), name: n.to_string(), description: d.to_string(), index: Some(*i as u32) })
+        .map(|(n, i, d)| Category {
+            token: statics.category[n].clone(),
+            name: n.to_string(),
+            description: d.to_string(),
+            index: Some(*i as u32),
+        })
         .collect();
-    let attribute: Vec<Attribute> =
-        NUSCENES_ATTRIBUTES.iter().map(|(n, d)| Attribute { token: statics.attribute[n].clone(), name: n.to_string(), description: d.to_string() }).collect();
-    let visibility: Vec<Visibility> =
-        NUSCENES_VISIBILITY.iter().map(|(t, l, d)| Visibility { token: t.to_string(), level: l.to_string(), description: d.to_string() }).collect();
+    let attribute: Vec<Attribute> = NUSCENES_ATTRIBUTES
+        .iter()
+        .map(|(n, d)| Attribute { token: statics.attribute[n].clone(), name: n.to_string(), description: d.to_string() })
+        .collect();
+    let visibility: Vec<Visibility> = NUSCENES_VISIBILITY
+        .iter()
+        .map(|(t, l, d)| Visibility { token: t.to_string(), level: l.to_string(), description: d.to_string() })
+        .collect();
     let sensor = vec![Sensor { token: statics.lidar_sensor.clone(), channel: "LIDAR_TOP".into(), modality: "lidar".into() }];
     let mut b = 0;
     b += write_table(&dir, "category", &category)?;
