@@ -250,8 +250,8 @@ pub fn range_image_to_points(
         for (col, &(sa, ca)) in azimuths.iter().enumerate() {
             let px = ri.at(row, col);
             let range = px[0];
-            // `!(range > 0)` also drops NaN ranges.
-            if !(range > 0.0) {
+            // No return (range <= 0) or NaN.
+            if range.is_nan() || range <= 0.0 {
                 continue;
             }
             let r = range as f64;
@@ -289,7 +289,7 @@ pub fn pixel_of(geom: &LaserGeometry, sensor: [f64; 3], width: usize) -> Option<
 /// Nearest pixel of a direction and its inclination offset from that row (radians).
 fn nearest_pixel(geom: &LaserGeometry, sensor: [f64; 3], width: usize) -> Option<(usize, usize, f64)> {
     let r = (sensor[0] * sensor[0] + sensor[1] * sensor[1] + sensor[2] * sensor[2]).sqrt();
-    if !(r > 0.0) || width == 0 || geom.inclinations.is_empty() {
+    if r.is_nan() || r <= 0.0 || width == 0 || geom.inclinations.is_empty() {
         return None;
     }
     let inc = (sensor[2] / r).clamp(-1.0, 1.0).asin();
@@ -447,10 +447,10 @@ mod tests {
             let pp = with_pose.then_some(&pp);
             let mut expected = Vec::new();
             let mut input = Vec::new();
-            for r in 0..h {
+            for (r, &inc_r) in inc.iter().enumerate() {
                 for c in 0..w {
                     let range = 2.0 + ((r * 7 + c * 13) % 70) as f64;
-                    let (si, ci) = inc[r].sin_cos();
+                    let (si, ci) = inc_r.sin_cos();
                     let (sa, ca) = geom.azimuth(c, w).sin_cos();
                     let mut v = apply(&geom.extrinsic, [range * ca * ci, range * sa * ci, range * si]);
                     if let Some(pp) = pp {

@@ -22,10 +22,10 @@ pub const HEADER_LEN: u64 = 12;
 /// Bytes after the payload (payload CRC).
 pub const FOOTER_LEN: u64 = 4;
 
-/// TensorFlow's masked CRC32C.
+/// TensorFlow's masked CRC32C: `((crc >> 15) | (crc << 17)) + 0xa282ead8`, i.e. a right rotation by 15.
 pub fn masked_crc32c(data: &[u8]) -> u32 {
     let crc = crc32c::crc32c(data);
-    ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
+    crc.rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
 /// Frame one payload as a TFRecord record.
@@ -233,8 +233,8 @@ mod tests {
     fn masked_crc_matches_tensorflow_for_known_input() {
         // crc32c("") = 0, masked: 0xa282ead8; crc32c("123456789") = 0xe3069283 (the standard check value).
         assert_eq!(masked_crc32c(b""), 0xa282_ead8);
-        let c: u32 = 0xe306_9283;
-        assert_eq!(masked_crc32c(b"123456789"), ((c >> 15) | (c << 17)).wrapping_add(0xa282_ead8));
+        // ((0xe3069283 >> 15) | (0xe3069283 << 17)) + 0xa282ead8 mod 2^32, computed by hand (Python).
+        assert_eq!(masked_crc32c(b"123456789"), 0xc78a_b0e5);
     }
 
     #[test]

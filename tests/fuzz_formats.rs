@@ -1,0 +1,302 @@
+//! Seeded mutation fuzzing of the Waymo TFRecord / Frame / range image / Objects parsers and the MCAP
+//! reader and point-cloud decoders, on stable Rust (no cargo-fuzz).
+//!
+//! Inputs: the real files under `$GHOSTPOINT_SHARED` (skipped with a message when unset) plus a synthetic
+//! Waymo segment with range images (always). Mutations: bit flips, random bytes, truncation at a random
+//! offset, and hostile length fields written at the offsets where the formats keep lengths (TFRecord
+//! length with a *valid* length CRC, MCAP record lengths, chunk record-lengths and uncompressed sizes,
+//! string lengths), set to `u64::MAX`, `u32::MAX`, or just past the end of the file.
+//!
+//! Checked for every case: no panic (`catch_unwind`, reporting target, seed and mutation), no hang
+//! (each case under 2 s), and no single allocation larger than `64 × input size + 2 MiB` (a tracking
+//! global allocator; 64× is the decompression bound the readers enforce). The whole run stays within
+//! a ~15 s budget split between the targets.
+use ghostpoint::data::mcap::{self, decode::CloudKind, McapFile};
+use ghostpoint::data::waymo::{self, range_image::Matrix, tfrecord, WaymoFrame};
+use ghostpoint::util::rng::Rng;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+struct Tracking;
+static MAX_ALLOC: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Tracking {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        MAX_ALLOC.fetch_max(l.size(), Ordering::Relaxed);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        MAX_ALLOC.fetch_max(new, Ordering::Relaxed);
+        unsafe { System.realloc(p, l, new) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Tracking = Tracking;
+
+#[derive(Default)]
+struct Report {
+    cases: usize,
+    errors: usize,
+    failures: Vec<String>,
+    max_ratio: f64,
+    max_case: String,
+}
+
+/// Mutate `clean`; `lengths` are offsets of length fields (with their width in bytes).
+fn mutate(rng: &mut Rng, clean: &[u8], lengths: &[(usize, usize)]) -> (Vec<u8>, String) {
+    let mut b = clean.to_vec();
+    if b.is_empty() {
+        return (b, "empty".into());
+    }
+    let n = b.len() as u64;
+    match rng.below(6) {
+        0 => {
+            let k = 1 + rng.below(8);
+            let mut what = Vec::new();
+            for _ in 0..k {
+                let (p, bit) = (rng.below(n) as usize, rng.below(8));
+                b[p] ^= 1 << bit;
+                what.push(format!("{p}:{bit}"));
+            }
+            (b, format!("bit flips {}", what.join(",")))
+        }
+        1 => {
+            let p = rng.below(n) as usize;
+            let v = rng.next_u64() as u8;
+            b[p] = v;
+            (b, format!("byte {p} = {v:#04x}"))
+        }
+        2 => {
+            let len = rng.below(n) as usize;
+            b.truncate(len);
+            (b, format!("truncate to {len}"))
+        }
+        _ if !lengths.is_empty() => {
+            let (p, w) = lengths[rng.below(lengths.len() as u64) as usize];
+            let v: u64 = match rng.below(4) {
+                0 => u64::MAX,
+                1 => u32::MAX as u64,
+                2 => n + 1 + rng.below(16),
+                _ => n.saturating_sub(p as u64).saturating_sub(rng.below(64)),
+            };
+            let bytes = v.to_le_bytes();
+            if p + w <= b.len() {
+                b[p..p + w].copy_from_slice(&bytes[..w]);
+            }
+            (b, format!("length field at {p} ({w} bytes) = {v}"))
+        }
+        _ => {
+            let p = rng.below(n.saturating_sub(8).max(1)) as usize;
+            let end = (p + 8).min(b.len());
+            b[p..end].copy_from_slice(&u64::MAX.to_le_bytes()[..end - p]);
+            (b, format!("u64::MAX at {p}"))
+        }
+    }
+}
+
+/// Run `cases` mutations of one input through `parse` within `budget`.
+fn fuzz(
+    report: &mut Report,
+    target: &str,
+    clean: &[u8],
+    lengths: &[(usize, usize)],
+    budget: Duration,
+    parse: &dyn Fn(&[u8]) -> bool,
+) {
+    let start = Instant::now();
+    let mut seed = 0u64;
+    while start.elapsed() < budget {
+        seed += 1;
+        let mut rng = Rng::derived(0x5eed, &[seed, target.len() as u64]);
+        let (bytes, what) = mutate(&mut rng, clean, lengths);
+        MAX_ALLOC.store(0, Ordering::Relaxed);
+        let t = Instant::now();
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| parse(&bytes)));
+        let took = t.elapsed();
+        let max = MAX_ALLOC.load(Ordering::Relaxed);
+        let bound = 64 * bytes.len().max(clean.len()) + (2 << 20);
+        report.cases += 1;
+        // Relative to the input, floored at 4 KiB (below that, fixed decoder state dominates).
+        let ratio = max as f64 / bytes.len().max(4096) as f64;
+        if ratio > report.max_ratio {
+            report.max_ratio = ratio;
+            report.max_case = format!("{target} seed {seed} ({what}): {max} bytes for a {}-byte input", bytes.len());
+        }
+        match r {
+            Err(_) => report.failures.push(format!("{target} seed {seed} ({what}): PANIC")),
+            Ok(ok) => report.errors += (!ok) as usize,
+        }
+        if took > Duration::from_secs(2) {
+            report.failures.push(format!("{target} seed {seed} ({what}): took {took:?}"));
+        }
+        if max > bound {
+            report.failures.push(format!("{target} seed {seed} ({what}): allocated {max} bytes in one block (bound {bound})"));
+        }
+    }
+}
+
+fn shared() -> Option<PathBuf> {
+    std::env::var_os("GHOSTPOINT_SHARED").map(|s| PathBuf::from(s).join("data/real"))
+}
+
+/// Offsets of the TFRecord length fields (8 bytes) of a clean file.
+fn tfrecord_lengths(bytes: &[u8]) -> Vec<(usize, usize)> {
+    tfrecord::read_all_from_bytes(Path::new("x"), bytes)
+        .map(|v| v.iter().map(|r| (r.pos.offset as usize, 8)).collect())
+        .unwrap_or_default()
+}
+
+/// TFRecord bytes with a hostile length whose length CRC is valid (so the bounds check is what stops it).
+fn hostile_tfrecord(clean: &[u8], len: u64) -> Vec<u8> {
+    let mut b = clean.to_vec();
+    b[..8].copy_from_slice(&len.to_le_bytes());
+    let crc = tfrecord::masked_crc32c(&b[..8]);
+    b[8..12].copy_from_slice(&crc.to_le_bytes());
+    b
+}
+
+fn parse_tfrecord(bytes: &[u8]) -> bool {
+    let p = Path::new("fuzz.tfrecord");
+    match tfrecord::read_all_from_bytes(p, bytes) {
+        Ok(recs) => recs.iter().all(|r| WaymoFrame::decode(&r.payload, p, r.pos.offset, true).is_ok()),
+        Err(_) => false,
+    }
+}
+
+fn parse_frame(bytes: &[u8]) -> bool {
+    WaymoFrame::decode(bytes, Path::new("fuzz.tfrecord"), 0, true).map(|f| f.to_scan(Default::default())).is_ok()
+}
+
+/// Offsets of the MCAP record length fields (top level, and inside chunks: records length, size).
+fn mcap_lengths(bytes: &[u8]) -> Vec<(usize, usize)> {
+    let mut v = Vec::new();
+    if bytes.len() < 16 {
+        return v;
+    }
+    for (off, op, body) in mcap::records::Records::new(&bytes[8..]).flatten() {
+        let at = 8 + off;
+        v.push((at + 1, 8));
+        if op == mcap::records::op::CHUNK && body.len() > 32 {
+            v.push((at + 9 + 16, 8)); // uncompressed size
+            let clen = u32::from_le_bytes([body[28], body[29], body[30], body[31]]) as usize;
+            v.push((at + 9 + 32 + clen, 8)); // records length
+            v.push((at + 9 + 28, 4)); // compression string length
+        }
+        if (op == mcap::records::op::SCHEMA || op == mcap::records::op::CHANNEL) && body.len() > 6 {
+            v.push((at + 9 + 2 + if op == mcap::records::op::CHANNEL { 2 } else { 0 }, 4));
+            // first string
+        }
+    }
+    v
+}
+
+fn parse_mcap(dir: &Path, bytes: &[u8]) -> bool {
+    let p = dir.join("fuzz.mcap");
+    if std::fs::write(&p, bytes).is_err() {
+        return false;
+    }
+    let Ok(f) = McapFile::open(&p) else { return false };
+    let mut ok = true;
+    let _ = f.topics();
+    for (ch, msgs) in &f.messages {
+        let kind = f.channels.get(ch).and_then(CloudKind::of);
+        for m in msgs {
+            match (f.read_message(m), kind) {
+                (Ok(data), Some(k)) => ok &= k.decode(&data).is_ok(),
+                (Ok(_), None) => {}
+                (Err(_), _) => ok = false,
+            }
+        }
+    }
+    ok && mcap::decode::point_cloud_channel(&f, None).is_ok()
+}
+
+#[test]
+fn fuzz_all_parsers() {
+    let mut report = Report::default();
+    let dir = std::env::temp_dir().join(format!("gp-fuzz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let per = Duration::from_millis(1200);
+
+    // Waymo: a synthetic segment with range images (always available).
+    let frame = prost::Message::encode_to_vec(&waymo::synthetic::synthetic_frame("fuzz", 1, 0.0, 120));
+    let seg = tfrecord::encode_record(&frame);
+    assert!(parse_tfrecord(&seg), "clean synthetic segment must parse");
+    assert!(parse_tfrecord(&hostile_tfrecord(&seg, u64::MAX - 3)) == false);
+    fuzz(&mut report, "synthetic tfrecord", &seg, &tfrecord_lengths(&seg), per, &parse_tfrecord);
+    fuzz(&mut report, "synthetic frame payload", &frame, &[], per, &parse_frame);
+    // MatrixFloat behind zlib: mutate the decompressed matrix, recompress, decode and convert.
+    let mut ri = Matrix::zeros(16, 64, 4);
+    for (i, v) in ri.data.iter_mut().enumerate() {
+        *v = (i % 97) as f32 * 0.5;
+    }
+    let raw = prost::Message::encode_to_vec(&waymo::proto::MatrixFloat {
+        data: ri.data.clone(),
+        shape: Some(waymo::proto::MatrixShape { dims: vec![16, 64, 4] }),
+    });
+    let geom = waymo::range_image::LaserGeometry {
+        extrinsic: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+        inclinations: (0..16).map(|i| 0.1 - 0.02 * i as f64).collect(),
+    };
+    fuzz(&mut report, "range image matrix", &raw, &[], per, &|b| {
+        let mut enc = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
+        let _ = std::io::Write::write_all(&mut enc, b);
+        let z = enc.finish().unwrap_or_default();
+        match Matrix::from_compressed(&z, 4, Path::new("fuzz"), "ri") {
+            Ok(m) => waymo::range_image::range_image_to_points(&m, &geom, None, 1, 0, &mut Vec::new(), Path::new("fuzz")).is_ok(),
+            Err(_) => false,
+        }
+    });
+
+    match shared() {
+        None => eprintln!("skipping real-file fuzzing: GHOSTPOINT_SHARED unset"),
+        Some(root) => {
+            let val = std::fs::read(root.join("waymo/mmdet3d_tests/waymo_format/validation/val.tfrecord")).unwrap();
+            assert!(parse_tfrecord(&val));
+            for len in [u64::MAX, u32::MAX as u64, val.len() as u64 - 15, val.len() as u64] {
+                assert!(!parse_tfrecord(&hostile_tfrecord(&val, len)), "hostile length {len}");
+            }
+            fuzz(&mut report, "val.tfrecord", &val, &tfrecord_lengths(&val), per, &parse_tfrecord);
+            fuzz(&mut report, "val.tfrecord payload", &val[12..val.len() - 4], &[], per, &parse_frame);
+            let gt = std::fs::read(root.join("waymo/mmdet3d_tests/waymo_format/gt.bin")).unwrap();
+            fuzz(&mut report, "gt.bin", &gt, &[], Duration::from_millis(500), &|b| {
+                prost::Message::decode(b).map(|o: waymo::proto::Objects| waymo::objects::summarize(&o)).is_ok()
+            });
+            for name in [
+                "mcap/generated/nuscenes_demo_LIDAR_TOP_ros2_PointCloud2_zstd.mcap",
+                "mcap/generated/nuscenes_demo_LIDAR_TOP_foxglove_PointCloud_protobuf_lz4.mcap",
+                "mcap/rosbag2_tests/rosbag2_cpp/test/rosbag2_cpp/bags/topics_and_services.mcap",
+                "mcap/rosbag2_tests/rosbag2_py/test/resources/mcap/talker/talker.mcap",
+            ] {
+                let clean = std::fs::read(root.join(name)).unwrap();
+                let lengths = mcap_lengths(&clean);
+                assert!(lengths.len() > 5, "{name}: records found");
+                let short = name.rsplit('/').next().unwrap_or(name);
+                fuzz(&mut report, short, &clean, &lengths, per, &|b| parse_mcap(&dir, b));
+                // The point-cloud decoders directly on mutated message bytes (bypassing chunk CRCs).
+                let f = McapFile::open(root.join(name)).unwrap();
+                if let Ok((c, kind)) = mcap::decode::point_cloud_channel(&f, None) {
+                    let msg = f.read_message(&f.messages[&c.id][0]).unwrap();
+                    fuzz(&mut report, &format!("{short} message"), &msg, &[], per, &|b| kind.decode(b).is_ok());
+                }
+            }
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    eprintln!(
+        "fuzz: {} cases, {} rejected with an error, {} failures; largest single allocation {:.1}x max(input, 4 KiB) ({})",
+        report.cases,
+        report.errors,
+        report.failures.len(),
+        report.max_ratio,
+        report.max_case
+    );
+    assert!(report.failures.is_empty(), "{} failures:\n{}", report.failures.len(), report.failures.join("\n"));
+    assert!(report.cases > 100 && report.errors > 0);
+}
