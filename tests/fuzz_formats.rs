@@ -300,3 +300,67 @@ fn fuzz_all_parsers() {
     assert!(report.failures.is_empty(), "{} failures:\n{}", report.failures.len(), report.failures.join("\n"));
     assert!(report.cases > 100 && report.errors > 0);
 }
+
+/// Decode throughput (points/s) of each format; `cargo test --release --test fuzz_formats -- --ignored
+/// --nocapture`. Range images: a synthetic frame at Waymo's TOP size (64 × 2650, two returns, pixel
+/// poses) plus a FRONT laser, full decode (protobuf, zlib, geometry) and the geometry alone.
+/// PointCloud2 and foxglove.PointCloud: the real nuScenes sweep messages (34,688 points) when
+/// `GHOSTPOINT_SHARED` is set, decoded from the message bytes (CDR / protobuf parse + point unpacking).
+#[test]
+#[ignore]
+fn decode_throughput() {
+    let time = |name: &str, points: usize, f: &mut dyn FnMut()| {
+        f();
+        let (mut n, t) = (0usize, Instant::now());
+        while t.elapsed() < Duration::from_secs(2) {
+            f();
+            n += 1;
+        }
+        let s = t.elapsed().as_secs_f64();
+        eprintln!("{name}: {points} points x {n} in {s:.2} s = {:.1} M points/s", (points * n) as f64 / s / 1e6);
+    };
+    let frame = prost::Message::encode_to_vec(&waymo::synthetic::synthetic_frame("bench", 1, 0.0, 2650));
+    let p = Path::new("bench");
+    let n = WaymoFrame::decode(&frame, p, 0, true).unwrap().points.len();
+    time("waymo frame (protobuf + zlib + range images)", n, &mut || {
+        std::hint::black_box(WaymoFrame::decode(&frame, p, 0, true).unwrap());
+    });
+    let f = waymo::synthetic::synthetic_frame("bench", 1, 0.0, 2650);
+    let ri = f.lasers[0].ri_return1.as_ref().and_then(|r| r.range_image_compressed.as_ref()).unwrap();
+    let m = Matrix::from_compressed(ri, 4, p, "ri").unwrap();
+    let poses = f.lasers[0].ri_return1.as_ref().and_then(|r| r.range_image_pose_compressed.as_ref()).unwrap();
+    let poses = Matrix::from_compressed(poses, 6, p, "pose").unwrap();
+    let wf = WaymoFrame::decode(&frame, p, 0, false).unwrap();
+    let incl: Vec<f64> = wf.lasers[0].beam_inclinations.iter().rev().copied().collect();
+    let geom = waymo::range_image::LaserGeometry { extrinsic: wf.lasers[0].extrinsic, inclinations: incl };
+    let pp = waymo::range_image::PixelPoses { poses: &poses, frame_pose: &wf.pose };
+    let mut out = Vec::new();
+    let n = waymo::range_image::range_image_to_points(&m, &geom, Some(&pp), 1, 0, &mut out, p).unwrap();
+    time("waymo TOP range image -> points (pixel poses)", n, &mut || {
+        out.clear();
+        waymo::range_image::range_image_to_points(&m, &geom, Some(&pp), 1, 0, &mut out, p).unwrap();
+    });
+    let n = waymo::range_image::range_image_to_points(&m, &geom, None, 1, 0, &mut out, p).unwrap();
+    time("waymo TOP range image -> points (no pixel poses)", n, &mut || {
+        out.clear();
+        waymo::range_image::range_image_to_points(&m, &geom, None, 1, 0, &mut out, p).unwrap();
+    });
+    let Some(root) = shared() else {
+        eprintln!("skipping MCAP throughput: GHOSTPOINT_SHARED unset");
+        return;
+    };
+    for name in ["nuscenes_demo_LIDAR_TOP_ros2_PointCloud2_zstd.mcap", "nuscenes_demo_LIDAR_TOP_foxglove_PointCloud_protobuf_lz4.mcap"] {
+        let f = McapFile::open(root.join("mcap/generated").join(name)).unwrap();
+        let (c, kind) = mcap::decode::point_cloud_channel(&f, None).unwrap();
+        let msg = f.read_message(&f.messages[&c.id][0]).unwrap();
+        let n = kind.decode(&msg).unwrap().points.len();
+        time(&format!("{name} message decode"), n, &mut || {
+            std::hint::black_box(kind.decode(&msg).unwrap());
+        });
+        let m = f.messages[&c.id][0];
+        time(&format!("{name} read (chunk decompress) + decode"), n, &mut || {
+            let f2 = McapFile::open(f.path()).unwrap();
+            std::hint::black_box(kind.decode(&f2.read_message(&m).unwrap()).unwrap());
+        });
+    }
+}
