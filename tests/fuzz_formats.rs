@@ -349,7 +349,9 @@ fn decode_throughput() {
         eprintln!("skipping MCAP throughput: GHOSTPOINT_SHARED unset");
         return;
     };
-    for name in ["nuscenes_demo_LIDAR_TOP_ros2_PointCloud2_zstd.mcap", "nuscenes_demo_LIDAR_TOP_foxglove_PointCloud_protobuf_lz4.mcap"] {
+    for name in
+        ["nuscenes_demo_LIDAR_TOP_ros2_PointCloud2_zstd.mcap", "nuscenes_demo_LIDAR_TOP_foxglove_PointCloud_protobuf_lz4.mcap"]
+    {
         let f = McapFile::open(root.join("mcap/generated").join(name)).unwrap();
         let (c, kind) = mcap::decode::point_cloud_channel(&f, None).unwrap();
         let msg = f.read_message(&f.messages[&c.id][0]).unwrap();

@@ -169,6 +169,15 @@ pub struct SceneUpdate {
     pub entities: Vec<SceneEntity>,
 }
 
+/// A foxglove `Pose` as a rigid transform (missing parts are identity; the quaternion is normalised).
+pub fn to_pose(p: &Pose) -> crate::geom::transform::Pose {
+    use crate::geom::transform::{Pose as P, Quat};
+    let t = p.position.clone().unwrap_or_default();
+    let q = p.orientation.as_ref().map_or(Quat::IDENTITY, |q| Quat { w: q.w, x: q.x, y: q.y, z: q.z });
+    let q = if q.norm() > 1e-12 && q.norm().is_finite() { q.normalized() } else { Quat::IDENTITY };
+    P::new(q, [t.x, t.y, t.z])
+}
+
 pub fn timestamp_ns(t: &Option<Timestamp>) -> i64 {
     t.as_ref().map_or(0, |t| t.seconds.saturating_mul(1_000_000_000).saturating_add(t.nanos as i64))
 }
@@ -200,10 +209,21 @@ impl PointCloud {
         })
     }
 
+    /// Points in `frame_id`: the packed points are relative to `pose` (the cloud's origin in that frame),
+    /// which is applied when it is not the identity.
     pub fn to_cloud(&self) -> Result<Cloud, String> {
         let mut c = cloud::decode(&self.layout()?, &self.data)?;
         c.frame_id = self.frame_id.clone();
         c.stamp_ns = timestamp_ns(&self.timestamp);
+        if let Some(pose) = self.pose.as_ref().map(to_pose).filter(|p| *p != crate::geom::transform::Pose::IDENTITY) {
+            let m = pose.to_affine_f32();
+            for p in &mut c.points {
+                let q = [p[0], p[1], p[2]];
+                for (r, row) in m.iter().enumerate() {
+                    p[r] = row[0] * q[0] + row[1] * q[1] + row[2] * q[2] + row[3];
+                }
+            }
+        }
         Ok(c)
     }
 }
@@ -361,5 +381,15 @@ mod tests {
         assert_eq!(from_pb, from_json);
         assert_eq!(from_pb.points, vec![[1.0, 2.0, 3.0, 0.2, 0.0], [-1.0, -2.0, -3.0, 0.0, 0.0]]);
         assert_eq!(from_pb.stamp_ns, 5_000_000_007);
+        // A cloud origin 1 m up and turned 90° about z moves the points into frame_id.
+        let mut posed = pc.clone();
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        posed.pose = Some(Pose {
+            position: Some(Vector3 { x: 0.0, y: 0.0, z: 1.0 }),
+            orientation: Some(Quaternion { x: 0.0, y: 0.0, z: h, w: h }),
+        });
+        let c = posed.to_cloud().unwrap();
+        let e = [-2.0, 1.0, 4.0];
+        assert!((0..3).all(|k| (c.points[0][k] - e[k]).abs() < 1e-6), "{:?}", c.points[0]);
     }
 }

@@ -72,3 +72,13 @@ pub fn render_text(v: &Value) -> String {
     }
     s
 }
+
+/// Same as [`inspect_mcap_json`] (the name every format module exports).
+pub fn inspect_json(path: impl AsRef<Path>) -> Result<Value> {
+    inspect_mcap_json(path)
+}
+
+/// [`inspect_json`] rendered as text.
+pub fn inspect_text(path: impl AsRef<Path>) -> Result<String> {
+    Ok(render_text(&inspect_json(path)?))
+}

@@ -15,7 +15,7 @@ pub mod tf;
 pub mod write;
 
 pub use dataset::{McapDataset, McapOptions};
-pub use inspect::inspect_mcap_json;
+pub use inspect::{inspect_json, inspect_mcap_json, inspect_text};
 pub use read::McapFile;
 pub use write::McapSceneWriter;
 
@@ -117,7 +117,7 @@ mod tests {
             let j = inspect_mcap_json(&p).unwrap();
             assert_eq!((j["frames"].as_u64(), j["points"].as_u64()), (Some(1), Some(34_688)));
             assert_eq!(j["topics"][0]["points_per_message"][0], 34_688);
-            assert!(inspect::render_text(&j).contains("/LIDAR_TOP"));
+            assert!(inspect_text(&p).unwrap().contains("/LIDAR_TOP [") && inspect_json(&p).unwrap() == j);
 
             let ds = McapDataset::open(&p, McapOptions { topic: Some("/LIDAR_TOP".into()), sweeps: 3 }).unwrap();
             assert_eq!(ds.len(), 1);

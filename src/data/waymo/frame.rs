@@ -181,6 +181,9 @@ impl WaymoFrame {
                 .iter()
                 .find(|l| l.name == name)
                 .ok_or_else(|| Error::data(path, what("has range images but no calibration")))?;
+            if !calib.has_extrinsic {
+                return Err(Error::data(path, what("has range images but its calibration has no extrinsic")));
+            }
             let inclinations = range_image::row_inclinations(
                 &calib.beam_inclinations,
                 calib.beam_inclination_min,
@@ -192,6 +195,9 @@ impl WaymoFrame {
             let geom = LaserGeometry { extrinsic: calib.extrinsic, inclinations };
             let pose_img = match (name, laser.ri_return1.as_ref().and_then(|r| r.range_image_pose_compressed.as_deref())) {
                 (proto::LASER_TOP, Some(b)) if !b.is_empty() => {
+                    if f.pose.is_none() {
+                        return Err(Error::data(path, what("has per-pixel poses but the frame has no pose")));
+                    }
                     Some(Matrix::from_compressed(b, 6, path, &what("range image pose"))?)
                 }
                 _ => None,

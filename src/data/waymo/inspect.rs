@@ -115,3 +115,24 @@ pub fn render_text(v: &Value) -> String {
     }
     s
 }
+
+/// Summarise a Waymo file of either kind: a TFRecord when its first 12 bytes are a record header with a
+/// valid length CRC, otherwise an `Objects` file.
+pub fn inspect_json(path: impl AsRef<Path>) -> Result<Value> {
+    let path = path.as_ref();
+    let mut head = [0u8; 12];
+    let is_tfrecord = std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
+        .map(|_| tfrecord::masked_crc32c(&head[..8]).to_le_bytes() == head[8..12])
+        .unwrap_or(false);
+    if is_tfrecord {
+        inspect_tfrecord_json(path)
+    } else {
+        inspect_objects_json(path)
+    }
+}
+
+/// [`inspect_json`] rendered as text.
+pub fn inspect_text(path: impl AsRef<Path>) -> Result<String> {
+    Ok(render_text(&inspect_json(path)?))
+}

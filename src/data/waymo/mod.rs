@@ -12,7 +12,7 @@ pub mod tfrecord;
 
 pub use dataset::{WaymoDataset, WaymoOptions};
 pub use frame::{WaymoClasses, WaymoFrame};
-pub use inspect::{inspect_objects_json, inspect_tfrecord_json};
+pub use inspect::{inspect_json, inspect_objects_json, inspect_text, inspect_tfrecord_json};
 
 #[cfg(test)]
 mod tests {
@@ -76,6 +76,9 @@ mod tests {
         assert_eq!(j["labels_by_type"]["TYPE_VEHICLE"], 1);
         assert_eq!(j["lasers"][0]["beam_inclinations"], 64);
         assert!(inspect::render_text(&j).contains("TYPE_SIGN: 17"));
+        let p = shared("mmdet3d_tests/waymo_format/validation/val.tfrecord").unwrap();
+        assert_eq!(inspect_json(&p).unwrap()["kind"], "waymo_tfrecord");
+        assert!(inspect_text(&p).unwrap().contains("laser TOP: 64 beam inclinations"));
     }
 
     #[test]
@@ -127,6 +130,7 @@ mod tests {
         let out = dir.join("gt_copy.bin");
         objects::write_objects(&out, &objs).unwrap();
         assert_eq!(std::fs::read(&out).unwrap(), bytes);
+        assert_eq!(inspect_json(&p).unwrap()["kind"], "waymo_objects");
         let j = inspect_objects_json(&out).unwrap();
         assert_eq!((j["objects"].as_u64(), j["frames"].as_u64()), (Some(1), Some(1)));
         assert_eq!(j["labels_by_type"]["TYPE_VEHICLE"], 1);
