@@ -46,6 +46,7 @@ struct Report {
     failures: Vec<String>,
     max_ratio: f64,
     max_case: String,
+    per_target: Vec<String>,
 }
 
 /// Mutate `clean`; `lengths` are offsets of length fields (with their width in bytes).
@@ -100,16 +101,22 @@ fn mutate(rng: &mut Rng, clean: &[u8], lengths: &[(usize, usize)]) -> (Vec<u8>, 
     }
 }
 
-/// Run `cases` mutations of one input through `parse` within `budget`.
+/// What a target does with one input: `Err` carries the rejection message.
+type Parse<'a> = &'a dyn Fn(&[u8]) -> Result<(), String>;
+
+/// Run mutations of one input through `parse` within `budget`. When `names` is set, every rejection
+/// must mention it (the file name) and where in the file (`byte`, `bytes` or `topic`).
 fn fuzz(
     report: &mut Report,
     target: &str,
     clean: &[u8],
     lengths: &[(usize, usize)],
     budget: Duration,
-    parse: &dyn Fn(&[u8]) -> bool,
+    names: Option<&str>,
+    parse: Parse,
 ) {
     let start = Instant::now();
+    let (cases0, errors0) = (report.cases, report.errors);
     let mut seed = 0u64;
     while start.elapsed() < budget {
         seed += 1;
@@ -130,7 +137,15 @@ fn fuzz(
         }
         match r {
             Err(_) => report.failures.push(format!("{target} seed {seed} ({what}): PANIC")),
-            Ok(ok) => report.errors += (!ok) as usize,
+            Ok(Ok(())) => {}
+            Ok(Err(msg)) => {
+                report.errors += 1;
+                if let Some(n) = names {
+                    if !msg.contains(n) || !(msg.contains("byte") || msg.contains("topic") || msg.contains("bytes")) {
+                        report.failures.push(format!("{target} seed {seed} ({what}): error does not say where: {msg}"));
+                    }
+                }
+            }
         }
         if took > Duration::from_secs(2) {
             report.failures.push(format!("{target} seed {seed} ({what}): took {took:?}"));
@@ -139,6 +154,7 @@ fn fuzz(
             report.failures.push(format!("{target} seed {seed} ({what}): allocated {max} bytes in one block (bound {bound})"));
         }
     }
+    report.per_target.push(format!("{target}: {} cases, {} rejected", report.cases - cases0, report.errors - errors0));
 }
 
 fn shared() -> Option<PathBuf> {
@@ -161,16 +177,18 @@ fn hostile_tfrecord(clean: &[u8], len: u64) -> Vec<u8> {
     b
 }
 
-fn parse_tfrecord(bytes: &[u8]) -> bool {
+fn parse_tfrecord(bytes: &[u8]) -> Result<(), String> {
     let p = Path::new("fuzz.tfrecord");
-    match tfrecord::read_all_from_bytes(p, bytes) {
-        Ok(recs) => recs.iter().all(|r| WaymoFrame::decode(&r.payload, p, r.pos.offset, true).is_ok()),
-        Err(_) => false,
+    for r in tfrecord::read_all_from_bytes(p, bytes).map_err(|e| e.to_string())? {
+        WaymoFrame::decode(&r.payload, p, r.pos.offset, true).map_err(|e| e.to_string())?;
     }
+    Ok(())
 }
 
-fn parse_frame(bytes: &[u8]) -> bool {
-    WaymoFrame::decode(bytes, Path::new("fuzz.tfrecord"), 0, true).map(|f| f.to_scan(Default::default())).is_ok()
+fn parse_frame(bytes: &[u8]) -> Result<(), String> {
+    WaymoFrame::decode(bytes, Path::new("fuzz.tfrecord"), 0, true)
+        .map(|f| drop(f.to_scan(Default::default())))
+        .map_err(|e| e.to_string())
 }
 
 /// Offsets of the MCAP record length fields (top level, and inside chunks: records length, size).
@@ -196,25 +214,25 @@ fn mcap_lengths(bytes: &[u8]) -> Vec<(usize, usize)> {
     v
 }
 
-fn parse_mcap(dir: &Path, bytes: &[u8]) -> bool {
+/// Open, list, read every message and decode every cloud; `clouds`: the clean file has a point-cloud topic.
+fn parse_mcap(dir: &Path, bytes: &[u8], clouds: bool) -> Result<(), String> {
     let p = dir.join("fuzz.mcap");
-    if std::fs::write(&p, bytes).is_err() {
-        return false;
-    }
-    let Ok(f) = McapFile::open(&p) else { return false };
-    let mut ok = true;
+    std::fs::write(&p, bytes).map_err(|e| format!("fuzz.mcap: byte 0: cannot write: {e}"))?;
+    let f = McapFile::open(&p).map_err(|e| e.to_string())?;
     let _ = f.topics();
     for (ch, msgs) in &f.messages {
-        let kind = f.channels.get(ch).and_then(CloudKind::of);
-        for m in msgs {
-            match (f.read_message(m), kind) {
-                (Ok(data), Some(k)) => ok &= k.decode(&data).is_ok(),
-                (Ok(_), None) => {}
-                (Err(_), _) => ok = false,
+        let c = f.channels.get(ch).ok_or("fuzz.mcap: byte 0: message of unknown channel")?;
+        for (i, m) in msgs.iter().enumerate() {
+            let data = f.read_message(m).map_err(|e| e.to_string())?;
+            if let Some(k) = CloudKind::of(c) {
+                mcap::decode::decode_cloud(&f, c, k, i, &data).map_err(|e| e.to_string())?;
             }
         }
     }
-    ok && mcap::decode::point_cloud_channel(&f, None).is_ok()
+    match mcap::decode::point_cloud_channel(&f, None) {
+        Err(e) if clouds => Err(e.to_string()),
+        _ => Ok(()),
+    }
 }
 
 #[test]
@@ -227,10 +245,12 @@ fn fuzz_all_parsers() {
     // Waymo: a synthetic segment with range images (always available).
     let frame = prost::Message::encode_to_vec(&waymo::synthetic::synthetic_frame("fuzz", 1, 0.0, 120));
     let seg = tfrecord::encode_record(&frame);
-    assert!(parse_tfrecord(&seg), "clean synthetic segment must parse");
-    assert!(parse_tfrecord(&hostile_tfrecord(&seg, u64::MAX - 3)) == false);
-    fuzz(&mut report, "synthetic tfrecord", &seg, &tfrecord_lengths(&seg), per, &parse_tfrecord);
-    fuzz(&mut report, "synthetic frame payload", &frame, &[], per, &parse_frame);
+    assert_eq!(parse_tfrecord(&seg), Ok(()), "clean synthetic segment must parse");
+    assert!(parse_tfrecord(&hostile_tfrecord(&seg, u64::MAX - 3))
+        .unwrap_err()
+        .contains("fuzz.tfrecord: tfrecord record at byte 0"));
+    fuzz(&mut report, "synthetic tfrecord", &seg, &tfrecord_lengths(&seg), per, Some("fuzz.tfrecord"), &parse_tfrecord);
+    fuzz(&mut report, "synthetic frame payload", &frame, &[], per, Some("fuzz.tfrecord"), &parse_frame);
     // MatrixFloat behind zlib: mutate the decompressed matrix, recompress, decode and convert.
     let mut ri = Matrix::zeros(16, 64, 4);
     for (i, v) in ri.data.iter_mut().enumerate() {
@@ -244,29 +264,32 @@ fn fuzz_all_parsers() {
         extrinsic: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
         inclinations: (0..16).map(|i| 0.1 - 0.02 * i as f64).collect(),
     };
-    fuzz(&mut report, "range image matrix", &raw, &[], per, &|b| {
+    fuzz(&mut report, "range image matrix", &raw, &[], per, None, &|b| {
         let mut enc = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
         let _ = std::io::Write::write_all(&mut enc, b);
         let z = enc.finish().unwrap_or_default();
-        match Matrix::from_compressed(&z, 4, Path::new("fuzz"), "ri") {
-            Ok(m) => waymo::range_image::range_image_to_points(&m, &geom, None, 1, 0, &mut Vec::new(), Path::new("fuzz")).is_ok(),
-            Err(_) => false,
-        }
+        let m = Matrix::from_compressed(&z, 4, Path::new("fuzz"), "ri").map_err(|e| e.to_string())?;
+        waymo::range_image::range_image_to_points(&m, &geom, None, 1, 0, &mut Vec::new(), Path::new("fuzz"))
+            .map(drop)
+            .map_err(|e| e.to_string())
     });
 
     match shared() {
         None => eprintln!("skipping real-file fuzzing: GHOSTPOINT_SHARED unset"),
         Some(root) => {
             let val = std::fs::read(root.join("waymo/mmdet3d_tests/waymo_format/validation/val.tfrecord")).unwrap();
-            assert!(parse_tfrecord(&val));
+            assert_eq!(parse_tfrecord(&val), Ok(()));
             for len in [u64::MAX, u32::MAX as u64, val.len() as u64 - 15, val.len() as u64] {
-                assert!(!parse_tfrecord(&hostile_tfrecord(&val, len)), "hostile length {len}");
+                let e = parse_tfrecord(&hostile_tfrecord(&val, len)).unwrap_err();
+                assert!(e.contains("byte 0") && e.contains("truncated"), "hostile length {len}: {e}");
             }
-            fuzz(&mut report, "val.tfrecord", &val, &tfrecord_lengths(&val), per, &parse_tfrecord);
-            fuzz(&mut report, "val.tfrecord payload", &val[12..val.len() - 4], &[], per, &parse_frame);
+            fuzz(&mut report, "val.tfrecord", &val, &tfrecord_lengths(&val), per, Some("fuzz.tfrecord"), &parse_tfrecord);
+            fuzz(&mut report, "val.tfrecord payload", &val[12..val.len() - 4], &[], per, Some("fuzz.tfrecord"), &parse_frame);
             let gt = std::fs::read(root.join("waymo/mmdet3d_tests/waymo_format/gt.bin")).unwrap();
-            fuzz(&mut report, "gt.bin", &gt, &[], Duration::from_millis(500), &|b| {
-                prost::Message::decode(b).map(|o: waymo::proto::Objects| waymo::objects::summarize(&o)).is_ok()
+            fuzz(&mut report, "gt.bin", &gt, &[], Duration::from_millis(500), None, &|b| {
+                prost::Message::decode(b)
+                    .map(|o: waymo::proto::Objects| drop(waymo::objects::summarize(&o)))
+                    .map_err(|e| e.to_string())
             });
             for name in [
                 "mcap/generated/nuscenes_demo_LIDAR_TOP_ros2_PointCloud2_zstd.mcap",
@@ -278,12 +301,14 @@ fn fuzz_all_parsers() {
                 let lengths = mcap_lengths(&clean);
                 assert!(lengths.len() > 5, "{name}: records found");
                 let short = name.rsplit('/').next().unwrap_or(name);
-                fuzz(&mut report, short, &clean, &lengths, per, &|b| parse_mcap(&dir, b));
+                let clouds = name.contains("generated");
+                assert_eq!(parse_mcap(&dir, &clean, clouds), Ok(()), "{name}");
+                fuzz(&mut report, short, &clean, &lengths, per, Some("fuzz.mcap"), &|b| parse_mcap(&dir, b, clouds));
                 // The point-cloud decoders directly on mutated message bytes (bypassing chunk CRCs).
                 let f = McapFile::open(root.join(name)).unwrap();
                 if let Ok((c, kind)) = mcap::decode::point_cloud_channel(&f, None) {
                     let msg = f.read_message(&f.messages[&c.id][0]).unwrap();
-                    fuzz(&mut report, &format!("{short} message"), &msg, &[], per, &|b| kind.decode(b).is_ok());
+                    fuzz(&mut report, &format!("{short} message"), &msg, &[], per, None, &|b| kind.decode(b).map(drop));
                 }
             }
         }
@@ -297,6 +322,9 @@ fn fuzz_all_parsers() {
         report.max_ratio,
         report.max_case
     );
+    for t in &report.per_target {
+        eprintln!("  {t}");
+    }
     assert!(report.failures.is_empty(), "{} failures:\n{}", report.failures.len(), report.failures.join("\n"));
     assert!(report.cases > 100 && report.errors > 0);
 }

@@ -178,7 +178,11 @@ impl McapFile {
         }
         match Self::from_summary(&path, &mut r) {
             Ok(Some(f)) => Ok(f),
-            Ok(None) | Err(_) => Self::from_scan(&path, &mut r),
+            Ok(None) => Self::from_scan(&path, &mut r),
+            Err(e) => {
+                tracing::warn!("{e}; indexing {} by scanning its data section instead", path.display());
+                Self::from_scan(&path, &mut r)
+            }
         }
     }
 
@@ -285,8 +289,13 @@ impl McapFile {
             }
             at += 9 + body.len() as u64;
         }
-        if let Some((&ch, _)) = b.messages.iter().find(|(ch, _)| !b.channels.contains_key(ch)) {
-            return Err(Error::data(path, format!("messages reference channel {ch}, which has no channel record")));
+        if let Some((&ch, msgs)) = b.messages.iter().find(|(ch, _)| !b.channels.contains_key(ch)) {
+            let at = match msgs.first().map(|m| m.pos) {
+                Some(MsgPos::Direct { offset }) => format!("message at byte {offset}"),
+                Some(MsgPos::Chunk { chunk_offset, .. }) => format!("message in the chunk at byte {chunk_offset}"),
+                None => "a message".into(),
+            };
+            return Err(Error::data(path, format!("{at} references channel {ch}, which has no channel record")));
         }
         Ok(b.finish(path.to_path_buf(), size, IndexedBy::Scan))
     }

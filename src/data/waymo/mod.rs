@@ -81,6 +81,80 @@ mod tests {
         assert!(inspect_text(&p).unwrap().contains("laser TOP: 64 beam inclinations"));
     }
 
+    /// Range images built with the real calibration of val.tfrecord (TOP: 64 explicit inclinations,
+    /// 64×2650; the other four: uniform min/max, 200×600; real extrinsics with their small pitch/roll) and
+    /// the frame's real pose, TOP with per-pixel poses equal to that pose. For every pixel a sensor-frame
+    /// point is placed at the pixel's centre direction at a known range, taken to the vehicle frame,
+    /// written with the forward encoder, embedded in the real Frame and decoded through
+    /// `WaymoFrame::decode`. Checked: every pixel lands in its own pixel (no collisions, none outside),
+    /// and every decoded point equals its source point (|Δ| < 5 mm: the pixel pose is f32 in global
+    /// coordinates, as in Waymo's files) and lies at the stored range from the sensor origin.
+    #[test]
+    fn real_calibration_range_image_round_trip() {
+        use crate::data::waymo::range_image::{self as ri, LaserGeometry, Matrix};
+        let Some(p) = shared("mmdet3d_tests/waymo_format/validation/val.tfrecord") else { return };
+        let rec = tfrecord::read_record_at(&p, 0).unwrap();
+        let mut proto = frame::parse_frame_proto(&rec.payload, &p, 0).unwrap();
+        let base = WaymoFrame::decode(&rec.payload, &p, 0, false).unwrap();
+        let pose = base.pose;
+        let (yaw, pitch, roll) = (pose[1][0].atan2(pose[0][0]), -pose[2][0].asin(), pose[2][1].atan2(pose[2][2]));
+        let mut expected = std::collections::BTreeMap::new();
+        for l in &base.lasers {
+            let (h, w) = if l.name == 1 { (64, 2650) } else { (200, 600) };
+            let inc =
+                ri::row_inclinations(&l.beam_inclinations, l.beam_inclination_min, l.beam_inclination_max, h, &p, "t").unwrap();
+            let geom = LaserGeometry { extrinsic: l.extrinsic, inclinations: inc.clone() };
+            let mut poses = Matrix::zeros(h, w, 6);
+            for v in poses.data.chunks_exact_mut(6) {
+                v.copy_from_slice(&[
+                    roll as f32,
+                    pitch as f32,
+                    yaw as f32,
+                    pose[0][3] as f32,
+                    pose[1][3] as f32,
+                    pose[2][3] as f32,
+                ]);
+            }
+            let pp = ri::PixelPoses { poses: &poses, frame_pose: &pose };
+            let pp = (l.name == 1).then_some(&pp);
+            let mut input = Vec::new();
+            for (r, &incl) in inc.iter().enumerate() {
+                for c in 0..w {
+                    let range = 3.0 + ((r * 31 + c * 7) % 60) as f64;
+                    let (si, ci) = incl.sin_cos();
+                    let (sa, ca) = geom.azimuth(c, w).sin_cos();
+                    let mut v = ri::apply(&l.extrinsic, [range * ca * ci, range * sa * ci, range * si]);
+                    if let Some(pp) = pp {
+                        v = ri::apply(&ri::rigid_inverse(pp.frame_pose), ri::apply(&ri::pose_from_rpy_xyz(pp.poses.at(r, c)), v));
+                    }
+                    expected.insert((l.name, r, c), (v, range));
+                    input.push((v, 1.0, 0.5));
+                }
+            }
+            let (img, stats) = ri::points_to_range_image(&input, &geom, h, w, pp);
+            assert_eq!((stats.written, stats.outside, stats.collisions), (h * w, 0, 0), "laser {}", l.name);
+            proto.lasers.push(proto::Laser {
+                name: Some(l.name),
+                ri_return1: Some(proto::RangeImage {
+                    range_image_compressed: Some(img.to_compressed()),
+                    range_image_pose_compressed: pp.map(|pp| pp.poses.to_compressed()),
+                    ..Default::default()
+                }),
+                ri_return2: None,
+            });
+        }
+        let bytes = prost::Message::encode_to_vec(&proto);
+        let f = WaymoFrame::decode(&bytes, &p, 0, true).unwrap();
+        assert_eq!(f.points.len(), 64 * 2650 + 4 * 200 * 600);
+        assert_eq!(f.range_images, 5);
+        for q in &f.points {
+            let (v, range) = expected[&(q.laser as i32, q.row as usize, q.col as usize)];
+            let d = (0..3).map(|k| (q.xyz[k] as f64 - v[k]).abs()).fold(0.0, f64::max);
+            assert!(d < 5e-3, "laser {} ({}, {}): {:?} vs {v:?}", q.laser, q.row, q.col, q.xyz);
+            assert!((q.range as f64 - range).abs() < 1e-4 && q.intensity == 1.0 && q.elongation == 0.5);
+        }
+    }
+
     #[test]
     fn real_pvps_frame_labels_and_calibration() {
         let Some(p) = shared("waymo_repo/utils_testdata/pvps_data_one_frame.tfrecord") else { return };
