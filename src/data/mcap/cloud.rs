@@ -5,7 +5,8 @@
 //! type. Fields are matched by name: `x`, `y`, `z`; intensity from `intensity`, `i` or `reflectivity`;
 //! `ring`; per-point time from `t`, `time` or `timestamp` (case-insensitive). A missing intensity reads
 //! as 0. Points whose x, y or z is not finite are skipped and counted (the `is_dense = false` case).
-//! Intensity is divided by 255 (the `[x, y, z, intensity/255, Δt]` convention); Δt is 0.
+//! Intensity is divided by 255 (the `[x, y, z, intensity/255, Δt]` convention). Δt is 0, except for
+//! clouds ghostpoint wrote itself, whose `dt` field (seconds before the keyframe) is read back into it.
 use crate::data::scan::Point;
 
 /// Numeric field types (named after their meaning, numbered per format by the callers).
@@ -161,6 +162,7 @@ pub fn decode(layout: &Layout, data: &[u8]) -> Result<Cloud, String> {
     let inten = find(&layout.fields, &["intensity", "i", "reflectivity"]);
     let ring = find(&layout.fields, &["ring"]);
     let time = find(&layout.fields, &["t", "time", "timestamp"]);
+    let dt = layout.fields.iter().find(|f| f.name == "dt");
     let big = layout.big_endian;
     let mut out = Cloud {
         points: Vec::with_capacity(w * h),
@@ -188,7 +190,8 @@ pub fn decode(layout: &Layout, data: &[u8]) -> Result<Cloud, String> {
                 out.skipped_non_finite += 1;
                 continue;
             }
-            out.points.push([px, py, pz, pi / 255.0, 0.0]);
+            let pdt = dt.map_or(0.0, |f| f.kind.read(&p[f.offset as usize..], big) as f32);
+            out.points.push([px, py, pz, pi / 255.0, pdt]);
             if let (Some(f), Some(v)) = (ring, out.ring.as_mut()) {
                 v.push(f.kind.read(&p[f.offset as usize..], big).clamp(0.0, 255.0) as u8);
             }

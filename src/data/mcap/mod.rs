@@ -196,7 +196,9 @@ mod tests {
     }
 
     fn scan_points(n: usize, seed: f32) -> Vec<[f32; 5]> {
-        (0..n).map(|i| [i as f32 * 0.1 + seed, -(i as f32) * 0.05, 1.0 + seed, (i % 255) as f32 / 255.0, 0.0]).collect()
+        (0..n)
+            .map(|i| [i as f32 * 0.1 + seed, -(i as f32) * 0.05, 1.0 + seed, (i % 255) as f32 / 255.0, (i % 3) as f32 * 0.05])
+            .collect()
     }
 
     /// Write clouds and boxes with our writer, read them back with our reader (and the mcap crate).
@@ -238,7 +240,7 @@ mod tests {
             let s = ds.load(k).unwrap();
             assert_eq!(s.points.len(), c.len());
             for (a, b) in s.points.iter().zip(c) {
-                assert!(a[..3] == b[..3] && (a[3] - b[3]).abs() < 1e-6, "{a:?} {b:?}");
+                assert!(a[..3] == b[..3] && a[4] == b[4] && (a[3] - b[3]).abs() < 1e-6, "{a:?} {b:?}");
             }
         }
         let bc = f.channel_by_topic("/boxes").unwrap();
