@@ -257,6 +257,75 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// Many small lz4 chunks, two channels interleaved (foxglove.PointCloud in JSON and raw bytes): the
+    /// summary-built index and the scan-built index (footer's summary offset zeroed) agree, and every
+    /// message reads back as written, in order.
+    #[test]
+    fn multi_chunk_summary_and_scan_indexes_agree() {
+        let dir = std::env::temp_dir().join(format!("gp-mcap-chunks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("chunks.mcap");
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let opts = mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4)).chunk_size(Some(2048));
+        let mut w = opts.create(file).unwrap();
+        let js = w.add_schema("foxglove.PointCloud", "jsonschema", b"{}").unwrap();
+        let raw = w.add_schema("blob", "", b"").unwrap();
+        let jc = w.add_channel(js, "/cloud_json", "json", &Default::default()).unwrap();
+        let rc = w.add_channel(raw, "/blob", "raw", &Default::default()).unwrap();
+        let mut written: std::collections::BTreeMap<u16, Vec<Vec<u8>>> = Default::default();
+        for k in 0..40u64 {
+            let pts = scan_points(20 + k as usize, k as f32);
+            let pc = write::point_cloud_message("lidar", k as i64, &pts);
+            let fields: Vec<String> =
+                pc.fields.iter().map(|f| format!(r#"{{"name":"{}","offset":{},"type":7}}"#, f.name, f.offset)).collect();
+            let json = format!(
+                r#"{{"timestamp":{{"sec":0,"nsec":{k}}},"frame_id":"lidar","point_stride":20,"fields":[{}],"data":"{}"}}"#,
+                fields.join(","),
+                foxglove::base64_encode(&pc.data)
+            );
+            for (ch, data) in [(jc, json.into_bytes()), (rc, vec![k as u8; 100 + k as usize])] {
+                let h =
+                    mcap::records::MessageHeader { channel_id: ch, sequence: k as u32, log_time: k * 10, publish_time: k * 10 };
+                w.write_to_known_channel(&h, &data).unwrap();
+                written.entry(ch).or_default().push(data);
+            }
+        }
+        w.finish().unwrap();
+        drop(w);
+        let f = McapFile::open(&path).unwrap();
+        assert_eq!(f.indexed_by, read::IndexedBy::Summary);
+        let chunks: std::collections::BTreeSet<u64> = f.messages[&jc]
+            .iter()
+            .filter_map(|m| match m.pos {
+                read::MsgPos::Chunk { chunk_offset, .. } => Some(chunk_offset),
+                _ => None,
+            })
+            .collect();
+        assert!(chunks.len() > 5, "{} chunks", chunks.len());
+        for (ch, msgs) in &written {
+            let got: Vec<Vec<u8>> = f.messages[ch].iter().map(|m| f.read_message(m).unwrap()).collect();
+            assert!(&got == msgs, "channel {ch}");
+        }
+        // Same file with the footer's summary_start zeroed: indexed by scanning, same result.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let at = bytes.len() - records::FOOTER_AND_MAGIC as usize + 9;
+        bytes[at..at + 8].copy_from_slice(&0u64.to_le_bytes());
+        let scan_path = dir.join("scan.mcap");
+        std::fs::write(&scan_path, &bytes).unwrap();
+        let g = McapFile::open(&scan_path).unwrap();
+        assert_eq!(g.indexed_by, read::IndexedBy::Scan);
+        assert_eq!(g.messages, f.messages);
+        assert_eq!(g.channels, f.channels);
+        let ds = McapDataset::open(&scan_path, McapOptions::default()).unwrap();
+        assert_eq!(ds.len(), 40);
+        let s = ds.load(39).unwrap();
+        assert_eq!(
+            s.points,
+            scan_points(59, 39.0).iter().map(|p| [p[0], p[1], p[2], (p[3] * 255.0) / 255.0, p[4]]).collect::<Vec<_>>()
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     /// An unchunked file without a summary (written with the mcap crate) is indexed by scanning, and
     /// PointCloud2 sweeps with TF are merged into the keyframe's frame.
     #[test]
