@@ -3,6 +3,7 @@
 //! features `[x, y, z, intensity/255, Δt]`.
 pub mod classes;
 pub mod loader;
+pub mod mcap;
 pub mod nuscenes;
 pub mod pcd;
 pub mod scan;
@@ -10,3 +11,4 @@ pub mod source;
 pub mod synth;
 pub mod transforms;
 pub mod warnings;
+pub mod waymo;
