@@ -17,7 +17,7 @@ pub struct Cli {
 pub enum Command {
     /// Simulate the occlusion-heavy synthetic world and write it as a nuScenes tree (+ truth/).
     Synth(SynthArgs),
-    /// Inspect a file or dataset: .pcd.bin, nuScenes dataroot.
+    /// Inspect a file or dataset: .pcd.bin, nuScenes dataroot, Waymo .tfrecord / Objects, .mcap.
     Inspect(InspectArgs),
     /// Benchmarks: `loader` streams a dataset through the loader and reports throughput.
     #[command(subcommand)]

@@ -11,14 +11,36 @@ use std::path::Path;
 /// Keyframe label files read for the lidarseg histogram at most (the rest are counted, not read).
 const MAX_LIDARSEG_FILES: usize = 2000;
 
-/// Detect and inspect `path`. Returns the JSON report.
+const KNOWN: &str = "known: .pcd.bin, nuScenes dataroot, Waymo .tfrecord, Waymo Objects (.bin), .mcap";
+
+/// Detect and inspect `path`. Returns the JSON report, which always has `kind` and the fixed count
+/// keys `points`, `frames`, `labels_by_type`, `topics`.
 pub fn inspect(path: &Path, version: Option<&str>) -> Result<Value> {
+    let mut v = inspect_any(path, version)?;
+    if let Some(m) = v.as_object_mut() {
+        m.entry("points").or_insert(json!(0));
+        m.entry("frames").or_insert(json!(0));
+        m.entry("labels_by_type").or_insert(json!({}));
+        m.entry("topics").or_insert(json!([]));
+    }
+    Ok(v)
+}
+
+fn inspect_any(path: &Path, version: Option<&str>) -> Result<Value> {
     if path.is_file() {
         let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-        if name.ends_with(".pcd.bin") || name.ends_with(".bin") && !name.ends_with("_lidarseg.bin") {
+        if name.ends_with(".pcd.bin") {
             return inspect_pcd(path);
         }
-        return Err(Error::data(path, "unknown file kind (known: .pcd.bin)"));
+        if name.ends_with(".mcap") {
+            return crate::data::mcap::inspect_json(path);
+        }
+        if name.contains(".tfrecord") {
+            return crate::data::waymo::inspect_json(path);
+        }
+        // Other files: a Waymo TFRecord (recognised by its header CRC) or Objects file.
+        return crate::data::waymo::inspect_json(path)
+            .map_err(|e| Error::data(path, format!("unknown file kind ({KNOWN}); as a Waymo file: {e}")));
     }
     if path.is_dir() {
         let version = match version {
@@ -198,6 +220,8 @@ pub fn render(v: &Value) -> String {
                 }
             }
         }
+        "waymo_tfrecord" | "waymo_objects" => s += &crate::data::waymo::inspect::render_text(v),
+        "mcap" => s += &crate::data::mcap::inspect::render_text(v),
         _ => s += &serde_json::to_string_pretty(v).unwrap_or_default(),
     }
     s
