@@ -80,7 +80,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
             } else {
                 println!(
-                    "{}\n  {} scans in {:.2} s: {:.1} scans/s, {:.2} M points/s ({:.0} raw → {:.0} grid-sampled points a scan)\n  consumer waited {:.3} s; merge of one keyframe + sweeps: {:.2} ms (single thread)",
+                    "{}\n  {} scans in {:.2} s: {:.1} scans/s, {:.2} M points/s ({:.0} raw → {:.0} grid-sampled points a scan)\n  consumer waited {:.3} s; merge of one keyframe + sweeps ({} points): {:.2} ms (single thread)",
                     r["source"].as_str().unwrap_or(""),
                     r["scans"],
                     r["seconds"].as_f64().unwrap_or(0.0),
@@ -89,6 +89,7 @@ fn run(cli: Cli) -> Result<()> {
                     r["raw_points_per_scan"].as_f64().unwrap_or(0.0),
                     r["grid_sampled_points_per_scan"].as_f64().unwrap_or(0.0),
                     r["consumer_wait_s"].as_f64().unwrap_or(0.0),
+                    r["merge_points"],
                     r["merge_ms_per_keyframe_single_thread"].as_f64().unwrap_or(0.0),
                 );
                 if let Some(w) = r["warnings"].as_str() {

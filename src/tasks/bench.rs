@@ -50,8 +50,8 @@ pub fn bench_loader(view: NuScenesView, cfg: LoaderConfig, epochs: u64, seed: u6
     }
     bar.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
-    // Merge micro-benchmark on the first keyframe.
-    let merge_ms = merge_benchmark(&src, 0, 20)?;
+    // Merge micro-benchmark on the keyframe with the longest sweep chain (the last one).
+    let merge = merge_benchmark(&src, src.len().saturating_sub(1), 20)?;
     Ok(json!({
         "source": source.describe(),
         "scans": scans,
@@ -63,16 +63,17 @@ pub fn bench_loader(view: NuScenesView, cfg: LoaderConfig, epochs: u64, seed: u6
         "points_per_s": raw as f64 / secs,
         "consumer_wait_s": wait_ns as f64 * 1e-9,
         "workers": cfg.workers,
-        "merge_ms_per_keyframe_single_thread": merge_ms,
+        "merge_ms_per_keyframe_single_thread": merge.0,
+        "merge_points": merge.1,
         "warnings": warnings.summary(),
     }))
 }
 
 /// Median milliseconds to merge scan `i`'s keyframe and sweeps into its LiDAR frame (file reading
-/// included, page cache warm), on the calling thread.
-pub fn merge_benchmark(src: &NuScenesSource, i: usize, reps: usize) -> Result<f64> {
+/// included, page cache warm), on the calling thread, and the merged point count.
+pub fn merge_benchmark(src: &NuScenesSource, i: usize, reps: usize) -> Result<(f64, usize)> {
     if src.is_empty() {
-        return Ok(f64::NAN);
+        return Ok((f64::NAN, 0));
     }
     let db = &src.db;
     let sd = db.lidar_of(src.samples[i])?;
@@ -86,5 +87,5 @@ pub fn merge_benchmark(src: &NuScenesSource, i: usize, reps: usize) -> Result<f6
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     times.sort_by(f64::total_cmp);
-    Ok(times[times.len() / 2])
+    Ok((times[times.len() / 2], out.len()))
 }
