@@ -5,3 +5,4 @@
 pub mod numpy;
 pub mod nuscenes;
 pub mod pyjson;
+pub mod waymo;
