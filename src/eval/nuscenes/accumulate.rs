@@ -68,11 +68,12 @@ impl MetricData {
     }
 }
 
-/// xy centre distance (the devkit's `center_distance`).
+/// xy centre distance (the devkit's `center_distance`). NumPy's `norm` goes through BLAS `ddot`,
+/// which on x86-64 accumulates with a fused multiply-add; doing the same gives the devkit's bits.
 pub fn center_distance(gt: &EvalBox, pred: &EvalBox) -> f64 {
     let dx = pred.translation[0] - gt.translation[0];
     let dy = pred.translation[1] - gt.translation[1];
-    (dx * dx + dy * dy).sqrt()
+    dy.mul_add(dy, dx * dx).sqrt()
 }
 
 /// ‖v_pred − v_gt‖ (NaN propagates).

@@ -79,7 +79,9 @@ impl EvalBox {
     pub fn ego_dist(&self) -> f64 {
         (self.ego_translation[0] * self.ego_translation[0] + self.ego_translation[1] * self.ego_translation[1]).sqrt()
     }
-    /// Yaw of the rotation (the devkit's `quaternion_yaw`: angle of the rotated x axis in the xy plane).
+    /// Yaw of the rotation (the devkit's `quaternion_yaw`: angle of the rotated x axis in the xy
+    /// plane). The devkit gets it through pyquaternion's rotation matrix on NumPy/BLAS, so its last
+    /// bit depends on the BLAS build; ours agrees to ~1e-16.
     pub fn yaw(&self) -> f64 {
         Quat::from_wxyz(self.rotation).yaw()
     }
@@ -153,5 +155,7 @@ impl Submission {
     }
 }
 
+#[cfg(test)]
+mod devkit_tests;
 #[cfg(test)]
 mod tests;
