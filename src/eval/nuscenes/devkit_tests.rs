@@ -73,7 +73,9 @@ fn matches_the_official_devkit() {
     let sub = load_results(testdata("results.json"), gt.samples.keys(), 500).unwrap();
     let mut ev = evaluate(&gt, &sub, &DetectionConfig::default()).unwrap();
     ev.metrics.eval_time = 0.0;
-    let exp_text = String::from_utf8(sanitize_python_json(&std::fs::read(testdata("expected_summary.json")).unwrap()).unwrap().into_owned()).unwrap();
+    let exp_text =
+        String::from_utf8(sanitize_python_json(&std::fs::read(testdata("expected_summary.json")).unwrap()).unwrap().into_owned())
+            .unwrap();
     let exp: serde_json::Value = serde_json::from_str(&exp_text).unwrap();
     let m = &ev.metrics;
     for (c, aps) in &m.label_aps {
@@ -116,7 +118,8 @@ fn matches_the_official_devkit() {
     // The curves of a few (class, threshold) pairs.
     let det: serde_json::Value = serde_json::from_slice(&details_json(&ev.details).unwrap()).unwrap();
     let exp_det: serde_json::Value =
-        serde_json::from_slice(&sanitize_python_json(&std::fs::read(testdata("expected_details.json")).unwrap()).unwrap()).unwrap();
+        serde_json::from_slice(&sanitize_python_json(&std::fs::read(testdata("expected_details.json")).unwrap()).unwrap())
+            .unwrap();
     for (key, curves) in exp_det.as_object().unwrap() {
         for (name, arr) in curves.as_object().unwrap() {
             let ours = det[key][name].as_array().unwrap();
@@ -125,4 +128,18 @@ fn matches_the_official_devkit() {
             }
         }
     }
+}
+
+/// The fixture's two-decimal scores tie often; the devkit breaks ties by position in the results file.
+/// Evaluating with the samples in token order instead changes the TP errors, so the agreement above
+/// depends on keeping the file order.
+#[test]
+fn file_order_breaks_score_ties() {
+    let gt = load_scenario();
+    let sub = load_results(testdata("results.json"), gt.samples.keys(), 500).unwrap();
+    let in_file_order = evaluate(&gt, &sub, &DetectionConfig::default()).unwrap();
+    let sorted = Submission::new(sub.meta, sub.boxes.clone());
+    assert_ne!(sorted.sample_order, sub.sample_order);
+    let in_token_order = evaluate(&gt, &sorted, &DetectionConfig::default()).unwrap();
+    assert_ne!(in_file_order.metrics.label_tp_errors, in_token_order.metrics.label_tp_errors);
 }

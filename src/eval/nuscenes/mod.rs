@@ -7,6 +7,8 @@
 //! * [`accumulate`]: greedy centre-distance matching over all samples, PR curve on 101 recall points,
 //!   TP errors interpolated onto the confidence axis.
 //! * [`metrics`]: AP, TP errors, NDS, the two output JSON files and the printed summary.
+//! * [`submission`]: LiDAR-frame detections → global-frame submission boxes (OpenPCDet's transform
+//!   and attribute heuristic), and a GT box constructor.
 //!
 //! How the caller builds the ground truth ([`GroundTruth`]), following the devkit's `load_gt` and
 //! `add_center_dist`:
@@ -27,10 +29,12 @@ pub mod config;
 pub mod filter;
 pub mod metrics;
 pub mod results;
+pub mod submission;
 
 pub use config::{DetectionConfig, TpMetric};
 pub use metrics::{evaluate, render_summary, write_outputs, DetectionMetrics, Evaluation};
 pub use results::{load_results, write_submission};
+pub use submission::{default_attribute, ground_truth_box, prediction_from_lidar};
 
 use crate::data::classes::DetClass;
 use crate::geom::transform::Quat;

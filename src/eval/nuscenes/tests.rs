@@ -282,3 +282,42 @@ fn zero_point_gt_and_out_of_range_boxes_are_ignored() {
     let e = evaluate(&gt2, &sub, &DetectionConfig::default()).unwrap_err().to_string();
     assert!(e.contains("\"other\"") && e.contains("missing"), "{e}");
 }
+
+/// `cargo test --lib eval::nuscenes::tests::timing -- --ignored --nocapture`: a val-sized run
+/// (6019 samples, 40 GT and 200 predictions each).
+#[test]
+#[ignore]
+fn timing_val_sized() {
+    use crate::util::rng::Rng;
+    let mut rng = Rng::new(3);
+    let mut gt = GroundTruth::default();
+    let mut preds = EvalBoxes::new();
+    for s in 0..6019 {
+        let token = format!("{s:032x}");
+        gt.samples.insert(token.clone(), SampleInfo::default());
+        let mut g = Vec::new();
+        let mut p = Vec::new();
+        for _ in 0..40 {
+            let c = DetClass::ALL[rng.below(10) as usize];
+            let b = gt_box(&token, c, [rng.range(-45.0, 45.0), rng.range(-45.0, 45.0)], "");
+            for _ in 0..5 {
+                let mut q = pred_of(&b, rng.uniform());
+                q.translation[0] += rng.normal();
+                q.translation[1] += rng.normal();
+                p.push(q);
+            }
+            g.push(b);
+        }
+        gt.boxes.insert(token.clone(), g);
+        preds.insert(token, p);
+    }
+    let sub = Submission::new(ResultsMeta::lidar_only(), preds);
+    let t = std::time::Instant::now();
+    let ev = evaluate(&gt, &sub, &DetectionConfig::default()).unwrap();
+    eprintln!(
+        "nuScenes eval, 6019 samples, 240760 GT, 1203800 predictions: {:.2} s (accumulate {:.2} s)",
+        t.elapsed().as_secs_f64(),
+        ev.metrics.eval_time
+    );
+    eprint!("{}", render_summary(&ev.metrics));
+}
