@@ -154,3 +154,5 @@ pub fn evaluate(gt: &[WaymoEvalBox], preds: &[WaymoEvalBox], cfg: &WaymoConfig) 
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod waymo_tests;
