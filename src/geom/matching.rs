@@ -85,11 +85,11 @@ pub fn max_weight_assignment(weights: &[i64], rows: usize, cols: usize) -> Vec<O
         }
     }
     let mut out = vec![None; rows];
-    for j in 1..=m {
-        if owner[j] == 0 {
+    for (j, &o) in owner.iter().enumerate().skip(1) {
+        if o == 0 {
             continue;
         }
-        let (r, c) = if transpose { (j - 1, owner[j] - 1) } else { (owner[j] - 1, j - 1) };
+        let (r, c) = if transpose { (j - 1, o - 1) } else { (o - 1, j - 1) };
         if weights[r * cols + c] > 0 {
             out[r] = Some(c);
         }
@@ -123,8 +123,8 @@ pub fn components(rows: usize, cols: usize, edges: &[Edge]) -> Vec<(Vec<usize>, 
         touched[r] = true;
         touched[rows + c] = true;
     }
-    for x in 0..rows + cols {
-        if !touched[x] {
+    for (x, &t) in touched.iter().enumerate() {
+        if !t {
             continue;
         }
         let root = find(&mut parent, x);

@@ -117,7 +117,7 @@ impl WaymoConfig {
         if self.score_cutoffs.is_empty() {
             return Err(Error::config("waymo.score_cutoffs", "needs at least one cutoff"));
         }
-        if self.score_cutoffs.windows(2).any(|w| !(w[0] < w[1])) || self.score_cutoffs.iter().any(|c| !c.is_finite()) {
+        if self.score_cutoffs.iter().any(|c| !c.is_finite()) || self.score_cutoffs.windows(2).any(|w| w[0] >= w[1]) {
             return Err(Error::config("waymo.score_cutoffs", "must be finite and strictly increasing"));
         }
         if self.iou_thresholds.iter().any(|t| !(0.0..=1.0).contains(t)) {

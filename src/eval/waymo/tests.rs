@@ -32,7 +32,7 @@ const V2: &str = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2";
 #[test]
 fn one_perfect_prediction() {
     let g = veh([10.0, 0.0, 0.0], 1.0);
-    let m = evaluate(&[g.clone()], &[WaymoEvalBox { score: 0.9, ..g }], &WaymoConfig::default()).unwrap();
+    let m = evaluate(std::slice::from_ref(&g), &[WaymoEvalBox { score: 0.9, ..g.clone() }], &WaymoConfig::default()).unwrap();
     assert_eq!(m.breakdowns.len(), 2 * (4 + 12));
     assert_eq!(m.num_frames, 1);
     for n in [V1, V2, "RANGE_TYPE_VEHICLE_[0, 30)_LEVEL_1", "RANGE_TYPE_VEHICLE_[0, 30)_LEVEL_2"] {
@@ -79,7 +79,7 @@ fn iou_threshold_decides_tp_or_fp_plus_fn() {
     let below = shifted(0.74); // 0.688 < 0.7
     let above = shifted(0.66); // 0.717 ≥ 0.7
     assert!(waymo_iou_3d(&below.bbox, &g0.bbox) < 0.7 && waymo_iou_3d(&above.bbox, &g0.bbox) >= 0.7);
-    let m = evaluate(&[g0.clone()], &[below], &WaymoConfig::default()).unwrap();
+    let m = evaluate(std::slice::from_ref(&g0), &[below], &WaymoConfig::default()).unwrap();
     let b = m.get(V2).unwrap();
     assert_eq!((b.tps[0], b.fps[0], b.fns[0]), (0, 1, 1));
     assert_eq!(b.map, 0.0);
@@ -113,7 +113,7 @@ fn difficulty_rules() {
     // A prediction matched to a LEVEL_2 GT is a TP at LEVEL_1 too, and the unmatched LEVEL_2 GT
     // is no FN there.
     let pb = WaymoEvalBox { score: 0.9, ..b.clone() };
-    let m = evaluate(&[b.clone()], &[pb], &WaymoConfig::default()).unwrap();
+    let m = evaluate(std::slice::from_ref(&b), &[pb], &WaymoConfig::default()).unwrap();
     assert!((m.get(V1).unwrap().map - 1.0).abs() < 1e-6);
     let m = evaluate(&[b], &[], &WaymoConfig::default()).unwrap();
     let l1 = m.get(V1).unwrap();
@@ -128,7 +128,7 @@ fn difficulty_rules() {
 fn range_breakdown_uses_3d_distance_and_shards_predictions() {
     // xy distance 29 but 3-D distance 30.08 → [30, 50).
     let g = veh([29.0, 0.0, 8.0], 1.0);
-    let m = evaluate(&[g.clone()], &[WaymoEvalBox { score: 0.6, ..g }], &WaymoConfig::default()).unwrap();
+    let m = evaluate(std::slice::from_ref(&g), &[WaymoEvalBox { score: 0.6, ..g.clone() }], &WaymoConfig::default()).unwrap();
     assert!((ap(&m, "RANGE_TYPE_VEHICLE_[30, 50)_LEVEL_2").0 - 1.0).abs() < 1e-6);
     assert_eq!(ap(&m, "RANGE_TYPE_VEHICLE_[0, 30)_LEVEL_2").0, 0.0);
     // GT just inside 30 m, prediction just outside: a TP for OBJECT_TYPE, but FN + FP for RANGE.
@@ -150,7 +150,7 @@ fn empty_inputs_and_bad_boxes() {
     assert_eq!(m.num_frames, 0);
     assert!(m.breakdowns.iter().all(|b| b.map == 0.0 && b.maph == 0.0));
     let g = veh([10.0, 0.0, 0.0], 1.0);
-    let m = evaluate(&[g.clone()], &[], &WaymoConfig::default()).unwrap();
+    let m = evaluate(std::slice::from_ref(&g), &[], &WaymoConfig::default()).unwrap();
     assert_eq!(ap(&m, V2), (0.0, 0.0));
     let mut bad = g.clone();
     bad.bbox.center[1] = f64::NAN;
@@ -179,7 +179,7 @@ fn random_frame(rng: &mut Rng, n: usize, ctx: &str, ts: i64) -> (Vec<WaymoEvalBo
             _ => [rng.range(0.5, 1.8), rng.range(0.5, 0.9), rng.range(1.5, 1.9)],
         };
         let c = [rng.range(-70.0, 70.0), rng.range(-70.0, 70.0), rng.range(-0.5, 0.5)];
-        let yaw = rng.range(-3.14, 3.14);
+        let yaw = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
         let g = WaymoEvalBox {
             context_name: ctx.into(),
             timestamp_micros: ts,
