@@ -16,6 +16,9 @@ pub type Edge = (usize, usize, i64);
 /// Exact maximum-weight assignment on a dense `rows × cols` matrix (row-major, weights ≥ 0).
 /// Returns for every row the column it is assigned to, or `None` (rows beyond `cols`, or rows whose
 /// only options have weight 0). Pairs of weight 0 are never reported.
+///
+/// # Panics
+/// If `weights.len() != rows * cols` (a caller bug, not a data error).
 pub fn max_weight_assignment(weights: &[i64], rows: usize, cols: usize) -> Vec<Option<usize>> {
     assert_eq!(weights.len(), rows * cols, "weight matrix has the wrong size");
     if rows == 0 || cols == 0 {

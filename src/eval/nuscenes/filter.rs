@@ -58,9 +58,9 @@ pub fn add_center_dist(boxes: &mut EvalBoxes, info: &BTreeMap<String, SampleInfo
     }
 }
 
-/// Apply the three filters (after [`add_center_dist`]).
+/// Apply the three filters (after [`add_center_dist`]); consumes the boxes.
 pub fn filter_eval_boxes(
-    boxes: &EvalBoxes,
+    boxes: EvalBoxes,
     info: &BTreeMap<String, SampleInfo>,
     cfg: &DetectionConfig,
 ) -> (EvalBoxes, FilterStats) {
@@ -69,21 +69,20 @@ pub fn filter_eval_boxes(
     let no_racks: Vec<RackBox> = Vec::new();
     for (token, list) in boxes {
         stats.total += list.len();
-        let in_range: Vec<&EvalBox> = list.iter().filter(|b| b.ego_dist() < cfg.range(b.detection_name)).collect();
+        let in_range: Vec<EvalBox> = list.into_iter().filter(|b| b.ego_dist() < cfg.range(b.detection_name)).collect();
         stats.after_distance += in_range.len();
-        let with_points: Vec<&EvalBox> = in_range.into_iter().filter(|b| b.num_pts != 0).collect();
+        let with_points: Vec<EvalBox> = in_range.into_iter().filter(|b| b.num_pts != 0).collect();
         stats.after_points += with_points.len();
-        let racks = info.get(token).map(|s| &s.bike_racks).unwrap_or(&no_racks);
+        let racks = info.get(&token).map(|s| &s.bike_racks).unwrap_or(&no_racks);
         let kept: Vec<EvalBox> = with_points
             .into_iter()
             .filter(|b| {
                 !matches!(b.detection_name, DetClass::Bicycle | DetClass::Motorcycle)
                     || !racks.iter().any(|r| point_in_rack(r, b.translation))
             })
-            .cloned()
             .collect();
         stats.after_bike_racks += kept.len();
-        out.insert(token.clone(), kept);
+        out.insert(token, kept);
     }
     (out, stats)
 }
@@ -149,7 +148,7 @@ mod tests {
         add_center_dist(&mut boxes, &info);
         assert_eq!(boxes["s"][0].ego_translation[2], -5.0);
         assert!((boxes["s"][0].ego_dist() - 49.9).abs() < 1e-9);
-        let (out, stats) = filter_eval_boxes(&boxes, &info, &DetectionConfig::default());
+        let (out, stats) = filter_eval_boxes(boxes, &info, &DetectionConfig::default());
         let kept: Vec<Vec3> = out["s"].iter().map(|b| b.translation).collect();
         assert_eq!(
             kept,

@@ -150,8 +150,8 @@ pub fn evaluate(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Re
     let mut pred_boxes = sub.boxes.clone();
     add_center_dist(&mut gt_boxes, &gt.samples);
     add_center_dist(&mut pred_boxes, &gt.samples);
-    let (gt_f, gt_filter) = filter_eval_boxes(&gt_boxes, &gt.samples, cfg);
-    let (pred_f, pred_filter) = filter_eval_boxes(&pred_boxes, &gt.samples, cfg);
+    let (gt_f, gt_filter) = filter_eval_boxes(gt_boxes, &gt.samples, cfg);
+    let (pred_f, pred_filter) = filter_eval_boxes(pred_boxes, &gt.samples, cfg);
 
     let start = std::time::Instant::now();
     let classes: Vec<DetClass> = cfg.classes().collect();

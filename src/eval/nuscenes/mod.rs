@@ -20,7 +20,9 @@
 //!   `velocity` = the first two components of `nusc.box_velocity` (NaN when the devkit gives NaN),
 //!   `num_pts = num_lidar_pts + num_radar_pts`, `attribute_name` = the annotation's single attribute
 //!   name or `""` when it has none (more than one is an error in the devkit), `detection_score = -1`.
-//!   `ego_translation` may be left at zero: [`metrics::evaluate`] recomputes it.
+//!   `ego_translation` may be left at zero: [`metrics::evaluate`] recomputes it. Keep each sample's
+//!   boxes in `sample['anns']` order: a prediction equidistant from two GT boxes takes the first.
+//!   [`submission::ground_truth_box`] builds one.
 //!
 //! Entry points: [`results::load_results`] → [`metrics::evaluate`] → [`metrics::write_outputs`] /
 //! [`metrics::render_summary`].

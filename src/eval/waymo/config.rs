@@ -113,6 +113,17 @@ impl Default for WaymoConfig {
 }
 
 impl WaymoConfig {
+    /// Read a config JSON (fields as in this struct, all optional; missing ones keep the defaults).
+    pub fn from_json_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let bytes = crate::util::fsx::read(path)?;
+        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        let cfg: WaymoConfig = serde_path_to_error::deserialize(&mut de)
+            .map_err(|e| Error::config(format!("{}: {}", path.display(), e.path()), e.inner().to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     pub fn validate(&self) -> Result<()> {
         if self.score_cutoffs.is_empty() {
             return Err(Error::config("waymo.score_cutoffs", "needs at least one cutoff"));
@@ -149,5 +160,41 @@ impl WaymoConfig {
             }
         }
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_and_json_overrides() {
+        let c = WaymoConfig::default();
+        assert_eq!(c.score_cutoffs.len(), 101);
+        assert_eq!(c.score_cutoffs[1], 0.01f32);
+        assert_eq!(c.score_cutoffs[100], 1.0);
+        assert_eq!(c.breakdown_names().len(), 32);
+        assert_eq!(c.breakdown_names()[1], "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2");
+        assert_eq!(c.breakdown_names()[10], "RANGE_TYPE_VEHICLE_[30, 50)_LEVEL_1");
+        let dir = std::env::temp_dir().join(format!("gp-waymo-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("c.json");
+        std::fs::write(&p, r#"{"levels": ["LEVEL_2"], "breakdowns": ["OBJECT_TYPE"]}"#).unwrap();
+        let c = WaymoConfig::from_json_file(&p).unwrap();
+        assert_eq!(
+            c.breakdown_names(),
+            vec![
+                "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2",
+                "OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2",
+                "OBJECT_TYPE_TYPE_SIGN_LEVEL_2",
+                "OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2"
+            ]
+        );
+        std::fs::write(&p, r#"{"iou_threshold": [0.5]}"#).unwrap();
+        let e = WaymoConfig::from_json_file(&p).unwrap_err().to_string();
+        assert!(e.contains("iou_threshold"), "{e}");
+        std::fs::write(&p, r#"{"score_cutoffs": [0.5, 0.2]}"#).unwrap();
+        assert!(WaymoConfig::from_json_file(&p).unwrap_err().to_string().contains("score_cutoffs"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
