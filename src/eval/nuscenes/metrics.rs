@@ -274,6 +274,22 @@ pub fn write_outputs(dir: impl AsRef<Path>, ev: &Evaluation) -> Result<()> {
     crate::util::fsx::write_atomic(dir.join("metrics_details.json"), &details_json(&ev.details).map_err(j)?)
 }
 
+/// The whole `ghostpoint eval nuscenes` flow: read and validate `results` against the ground
+/// truth's samples, evaluate, and write `metrics_summary.json` and `metrics_details.json` into
+/// `out_dir`. Print [`render_summary`] of the returned metrics for the devkit's console output.
+pub fn evaluate_file(
+    gt: &GroundTruth,
+    results: impl AsRef<Path>,
+    cfg: &DetectionConfig,
+    out_dir: impl AsRef<Path>,
+) -> Result<Evaluation> {
+    cfg.check().map_err(|(k, m)| Error::config(k, m))?;
+    let sub = super::results::load_results(results, gt.samples.keys(), cfg.max_boxes_per_sample)?;
+    let ev = evaluate(gt, &sub, cfg)?;
+    write_outputs(out_dir, &ev)?;
+    Ok(ev)
+}
+
 /// Python's `'%.{p}f' % v` (NaN → `nan`).
 fn pyf(v: f64, p: usize) -> String {
     if v.is_nan() {

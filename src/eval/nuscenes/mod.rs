@@ -24,8 +24,9 @@
 //!   boxes in `sample['anns']` order: a prediction equidistant from two GT boxes takes the first.
 //!   [`submission::ground_truth_box`] builds one.
 //!
-//! Entry points: [`results::load_results`] → [`metrics::evaluate`] → [`metrics::write_outputs`] /
-//! [`metrics::render_summary`].
+//! Entry points: [`metrics::evaluate_file`] (all of the following in one call), or
+//! [`results::load_results`] → [`metrics::evaluate`] → [`metrics::write_outputs`] /
+//! [`metrics::render_summary`]; [`results::write_submission`] writes a results file.
 pub mod accumulate;
 pub mod config;
 pub mod filter;
@@ -34,7 +35,7 @@ pub mod results;
 pub mod submission;
 
 pub use config::{DetectionConfig, TpMetric};
-pub use metrics::{evaluate, render_summary, write_outputs, DetectionMetrics, Evaluation};
+pub use metrics::{evaluate, evaluate_file, render_summary, write_outputs, DetectionMetrics, Evaluation};
 pub use results::{load_results, write_submission};
 pub use submission::{default_attribute, ground_truth_box, prediction_from_lidar};
 

@@ -219,6 +219,22 @@ fn perfect_predictions_score_one() {
 }
 
 #[test]
+fn file_flow_writes_both_outputs() {
+    let (gt, sub) = three_gt_four_preds();
+    let dir = std::env::temp_dir().join(format!("gp-nus-flow-{}", std::process::id()));
+    write_submission(dir.join("results.json"), &sub).unwrap();
+    let ev = evaluate_file(&gt, dir.join("results.json"), &DetectionConfig::default(), dir.join("out")).unwrap();
+    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("out/metrics_summary.json")).unwrap()).unwrap();
+    assert_eq!(s["nd_score"].as_f64().unwrap(), ev.metrics.nd_score());
+    assert_eq!(s["meta"]["use_lidar"], serde_json::json!(true));
+    let d: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("out/metrics_details.json")).unwrap()).unwrap();
+    assert_eq!(d["car:2.0"]["confidence"][100].as_f64(), Some(0.6));
+    let e = evaluate_file(&gt, dir.join("missing.json"), &DetectionConfig::default(), dir.join("out")).unwrap_err().to_string();
+    assert!(e.contains("missing.json"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn nds_formula_and_clipping() {
     let mut m = DetectionMetrics {
         cfg: DetectionConfig::default(),
