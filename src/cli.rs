@@ -19,6 +19,9 @@ pub enum Command {
     Synth(SynthArgs),
     /// Inspect a file or dataset: .pcd.bin, nuScenes dataroot, Waymo .tfrecord / Objects, .mcap.
     Inspect(InspectArgs),
+    /// Official detection metrics: `eval nuscenes` (mAP, NDS, TP errors) or `eval waymo` (AP/APH L1/L2).
+    #[command(subcommand)]
+    Eval(EvalCommand),
     /// Benchmarks: `loader` streams a dataset through the loader and reports throughput.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -75,6 +78,49 @@ pub struct InspectArgs {
     /// Print JSON (kind, points, frames, labels_by_type, topics, ...).
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// nuScenes detection (detection_cvpr_2019): writes metrics_summary.json + metrics_details.json.
+    Nuscenes(EvalNuscenesArgs),
+    /// Waymo 3D detection AP/APH at LEVEL_1/LEVEL_2 by type and range, from Objects files.
+    Waymo(EvalWaymoArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct EvalNuscenesArgs {
+    #[arg(long)]
+    pub dataroot: PathBuf,
+    #[arg(long, default_value = "v1.0-mini")]
+    pub version: String,
+    #[arg(long, default_value = "mini_val")]
+    pub split: String,
+    /// Submission JSON ({"meta": ..., "results": {sample_token: [boxes]}}).
+    #[arg(long)]
+    pub results: PathBuf,
+    /// metrics_summary.json path (metrics_details.json is written beside it); default: beside the results.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// A devkit-style detection config JSON (default: detection_cvpr_2019).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalWaymoArgs {
+    /// Ground-truth Objects file.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Prediction Objects file.
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// Metrics JSON output.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Waymo metrics config as JSON (default: compute_detection_metrics_main's).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 #[derive(Subcommand, Debug)]

@@ -1,5 +1,5 @@
 use clap::Parser;
-use ghostpoint::cli::{BenchCommand, Cli, Command, OcclusionArg, SynthArgs};
+use ghostpoint::cli::{BenchCommand, Cli, Command, EvalCommand, OcclusionArg, SynthArgs};
 use ghostpoint::data::loader::LoaderConfig;
 use ghostpoint::data::nuscenes::source::NuScenesView;
 use ghostpoint::data::nuscenes::write::TreeSpec;
@@ -69,6 +69,28 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print!("{}", tasks::inspect::render(&report));
             }
+        }
+        Command::Eval(EvalCommand::Nuscenes(a)) => {
+            let (out_dir, summary) = match &a.out {
+                Some(p) if p.extension().map(|e| e == "json").unwrap_or(false) => (p.parent().map(|d| d.to_path_buf()).unwrap_or_default(), Some(p.clone())),
+                Some(p) => (p.clone(), None),
+                None => (a.results.parent().map(|d| d.to_path_buf()).unwrap_or_default(), None),
+            };
+            let ev = tasks::eval::eval_nuscenes(&a.dataroot, &a.version, &a.split, &a.results, a.config.as_deref(), &out_dir)?;
+            if let Some(s) = summary {
+                let written = out_dir.join("metrics_summary.json");
+                if s != written {
+                    std::fs::rename(&written, &s).map_err(|e| ghostpoint::Error::io(&s, e))?;
+                }
+            }
+            print!("{}", ghostpoint::eval::nuscenes::render_summary(&ev.metrics));
+        }
+        Command::Eval(EvalCommand::Waymo(a)) => {
+            let m = tasks::eval::eval_waymo(&a.gt, &a.pred, a.config.as_deref())?;
+            if let Some(out) = &a.out {
+                m.write_json(out)?;
+            }
+            print!("{}", m.render());
         }
         Command::Bench(BenchCommand::Loader(a)) => {
             let view =

@@ -96,3 +96,82 @@ fn synth_then_inspect_a_tiny_world() {
     assert_eq!(info["config"]["beams"], 16);
     assert_eq!(info["config"]["seed"], 3);
 }
+
+#[test]
+fn eval_nuscenes_on_perfect_and_degraded_results() {
+    let root = common::small_world();
+    let db = ghostpoint::data::nuscenes::db::NuScenesDb::load(&root, "v1.0-synth").unwrap();
+    let gt = ghostpoint::tasks::eval::nuscenes_ground_truth(&db, "val").unwrap();
+    // Results = the ground truth itself (score 0.9), then the same shifted by 1.5 m in x.
+    let mk = |shift: f64| {
+        let mut results = serde_json::Map::new();
+        for token in gt.samples.keys() {
+            let boxes: Vec<serde_json::Value> = gt
+                .boxes
+                .get(token)
+                .map(|v| v.as_slice())
+                .unwrap_or(&[])
+                .iter()
+                // Boxes without points are not in the evaluated GT: predicting them would be false positives.
+                .filter(|b| b.num_pts > 0)
+                .map(|b| {
+                    let vel = if b.velocity[0].is_finite() { b.velocity } else { [0.0, 0.0] };
+                    serde_json::json!({"sample_token": token, "translation": [b.translation[0] + shift, b.translation[1], b.translation[2]],
+                        "size": b.size, "rotation": b.rotation, "velocity": vel, "detection_name": b.detection_name.name(),
+                        "detection_score": 0.9, "attribute_name": b.attribute_name})
+                })
+                .collect();
+            results.insert(token.clone(), serde_json::Value::Array(boxes));
+        }
+        serde_json::json!({"meta": {"use_camera": false, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false}, "results": results})
+    };
+    let dir = common::scratch("cli-eval-nus");
+    for (name, shift) in [("perfect", 0.0), ("shifted", 1.5)] {
+        let res = dir.join(format!("{name}.json"));
+        std::fs::write(&res, serde_json::to_vec(&mk(shift)).unwrap()).unwrap();
+        let out = dir.join(format!("{name}_summary.json"));
+        let o = gp()
+            .args(["eval", "nuscenes", "--dataroot", root.to_str().unwrap(), "--version", "v1.0-synth", "--split", "val", "--results", res.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        let car = &m["label_aps"]["car"];
+        if shift == 0.0 {
+            assert!(m["mean_ap"].as_f64().unwrap() > 0.5, "{}", m["mean_ap"]);
+            assert!((car["0.5"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+            assert!(m["label_tp_errors"]["car"]["trans_err"].as_f64().unwrap() < 1e-9);
+        } else {
+            // 1.5 m off: no match at 0.5 and 1 m; at 2 m nearly all match (boxes shifted across the 50 m
+            // range limit or onto a neighbour cost a little).
+            assert_eq!(car["0.5"].as_f64().unwrap(), 0.0);
+            assert_eq!(car["1.0"].as_f64().unwrap(), 0.0);
+            assert!(car["2.0"].as_f64().unwrap() > 0.8, "{}", car["2.0"]);
+            assert!((m["label_tp_errors"]["car"]["trans_err"].as_f64().unwrap() - 1.5).abs() < 0.05);
+        }
+        assert!(dir.join("metrics_details.json").exists());
+    }
+    // Unknown sample token in the results: a clear data error.
+    let mut bad = mk(0.0);
+    bad["results"].as_object_mut().unwrap().insert("nope".into(), serde_json::json!([]));
+    let res = dir.join("bad.json");
+    std::fs::write(&res, serde_json::to_vec(&bad).unwrap()).unwrap();
+    let o = gp().args(["eval", "nuscenes", "--dataroot", root.to_str().unwrap(), "--version", "v1.0-synth", "--split", "val", "--results", res.to_str().unwrap()]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn eval_waymo_on_the_real_ground_truth() {
+    let Some(shared) = common::shared("eval_waymo_on_the_real_ground_truth") else { return };
+    let gt = shared.join("data/real/waymo/mmdet3d_tests/waymo_format/gt.bin");
+    let dir = common::scratch("cli-eval-waymo");
+    let out = dir.join("m.json");
+    let o = gp().args(["eval", "waymo", "--gt", gt.to_str().unwrap(), "--pred", gt.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2: [mAP 1"), "{text}");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    // Waymo accumulates AP in float32, as its C++ does: 1 up to rounding.
+    assert!((m["breakdowns"]["OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"]["mAP"].as_f64().unwrap() - 1.0).abs() < 1e-6);
+}

@@ -1,4 +1,5 @@
 //! The jobs behind the subcommands. Each reads top to bottom: resolve config, build, loop, write.
 pub mod bench;
+pub mod eval;
 pub mod inspect;
 pub mod synth;

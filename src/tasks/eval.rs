@@ -1,0 +1,94 @@
+//! `ghostpoint eval nuscenes|waymo`: the official detection metrics on any results file.
+//! nuScenes ground truth comes from a dataroot's tables (our loader); Waymo ground truth and
+//! predictions are `Objects` files.
+use crate::data::classes::{DetClass, WaymoType};
+use crate::data::nuscenes::db::NuScenesDb;
+use crate::data::nuscenes::source::box_velocity;
+use crate::data::waymo::objects::read_objects;
+use crate::error::{Error, Result};
+use crate::eval::nuscenes::{self as nus, DetectionConfig, GroundTruth, RackBox, SampleInfo};
+use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox, WaymoMetrics};
+use crate::geom::boxes::Box3d;
+use std::path::Path;
+
+/// The devkit's `load_gt` for the samples of `split`: detection-class boxes with `box_velocity`,
+/// num_pts = lidar + radar, the first attribute; bicycle racks and ego positions per sample.
+pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth> {
+    let mut gt = GroundTruth::default();
+    for si in db.split_samples(split)? {
+        let sample = &db.sample[si];
+        let sd = db.lidar_of(si)?;
+        let ego = db.ego_pose_of(sd);
+        let mut info = SampleInfo { ego_translation: ego.translation, bike_racks: Vec::new() };
+        let mut boxes = Vec::new();
+        for &ai in &db.sample_anns[si] {
+            let a = &db.sample_annotation[ai];
+            let cat = &db.category_of_instance(&a.instance_token).name;
+            if cat == "static_object.bicycle_rack" {
+                info.bike_racks.push(RackBox { translation: a.translation, size: a.size, rotation: a.rotation });
+            }
+            let Some(class) = DetClass::from_category(cat) else { continue };
+            let v = box_velocity(db, ai);
+            let attr = a.attribute_tokens.first().map(|t| db.attribute[db.idx.attribute[t]].name.clone()).unwrap_or_default();
+            boxes.push(nus::ground_truth_box(&sample.token, a.translation, a.size, a.rotation, [v[0], v[1]], a.num_lidar_pts, a.num_radar_pts, class, &attr));
+        }
+        gt.samples.insert(sample.token.clone(), info);
+        if !boxes.is_empty() {
+            gt.boxes.insert(sample.token.clone(), boxes);
+        }
+    }
+    Ok(gt)
+}
+
+/// `ghostpoint eval nuscenes`: writes metrics_summary.json and metrics_details.json into `out_dir`.
+pub fn eval_nuscenes(dataroot: &Path, version: &str, split: &str, results: &Path, config: Option<&Path>, out_dir: &Path) -> Result<nus::Evaluation> {
+    let db = NuScenesDb::load(dataroot, version)?;
+    let gt = nuscenes_ground_truth(&db, split)?;
+    let cfg = match config {
+        Some(p) => DetectionConfig::from_json_file(p)?,
+        None => DetectionConfig::default(),
+    };
+    nus::evaluate_file(&gt, results, &cfg, out_dir)
+}
+
+/// Waymo `Objects` → evaluation boxes (Waymo's box: length along the heading, width across).
+pub fn waymo_boxes(path: &Path, prediction: bool) -> Result<Vec<WaymoEvalBox>> {
+    let objs = read_objects(path)?;
+    let mut out = Vec::with_capacity(objs.objects.len());
+    for (i, o) in objs.objects.iter().enumerate() {
+        let bad = |m: &str| Error::data(path, format!("object {i}: {m}"));
+        let label = o.object.as_ref().ok_or_else(|| bad("no label"))?;
+        let b = label.r#box.as_ref().ok_or_else(|| bad("no box"))?;
+        let t = label.r#type.unwrap_or(0);
+        let object_type = WaymoType::from_i32(t).ok_or_else(|| bad(&format!("unknown type {t}")))?;
+        let get = |v: Option<f64>, name: &str| v.filter(|x| x.is_finite()).ok_or_else(|| bad(&format!("missing or non-finite box.{name}")));
+        let bbox = Box3d::new(
+            [get(b.center_x, "center_x")?, get(b.center_y, "center_y")?, get(b.center_z, "center_z")?],
+            [get(b.length, "length")?, get(b.width, "width")?, get(b.height, "height")?],
+            get(b.heading, "heading")?,
+        );
+        let score = o.score.unwrap_or(1.0);
+        if !score.is_finite() {
+            return Err(bad("non-finite score"));
+        }
+        out.push(WaymoEvalBox {
+            context_name: o.context_name.clone().ok_or_else(|| bad("no context_name"))?,
+            timestamp_micros: o.frame_timestamp_micros.ok_or_else(|| bad("no frame_timestamp_micros"))?,
+            object_type,
+            bbox,
+            score: if prediction { score } else { 1.0 },
+            num_lidar_points_in_box: label.num_lidar_points_in_box.unwrap_or(0),
+            detection_difficulty_level: label.detection_difficulty_level.unwrap_or(0),
+        });
+    }
+    Ok(out)
+}
+
+/// `ghostpoint eval waymo`.
+pub fn eval_waymo(gt: &Path, pred: &Path, config: Option<&Path>) -> Result<WaymoMetrics> {
+    let cfg = match config {
+        Some(p) => WaymoConfig::from_json_file(p)?,
+        None => WaymoConfig::default(),
+    };
+    waymo::evaluate(&waymo_boxes(gt, false)?, &waymo_boxes(pred, true)?, &cfg)
+}
