@@ -7,8 +7,9 @@ use crate::util::rng::Rng;
 
 /// Smallest march step, m (features of the ground are metres wide, the curb is a step).
 const MIN_STEP: f64 = 0.2;
-/// Bisection iterations (the bracket shrinks to MIN_STEP / 2^24).
-const BISECT: usize = 24;
+/// Root refinement: at most this many iterations, stopping once the bracket is this narrow (m).
+const REFINE_ITERS: usize = 60;
+const REFINE_TOL_M: f64 = 2e-4;
 
 /// One plane wave `amp · sin(kx x + ky y + phase)` (global metres).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -110,46 +111,97 @@ impl Ground {
             return None;
         }
         let at = |t: f64| [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-        let f = |t: f64| {
+        let horiz = d[0].hypot(d[1]);
+        let rate = d[2].abs() + self.slope_bound * horiz;
+        let road = &self.road;
+        let (hw, curb) = (road.half_width(), road.curb_h);
+        // Height of the ray above the ground at `t`, whether the ground there is raised, and a step
+        // that cannot pass through the ground: the ray closes its clearance above the highest surface
+        // that can be near at `rate` metres per metre at most. Off the raised areas the curb does not
+        // count while the step stays on the road (raised areas start at |d| = half width, and a cross
+        // street beyond that is at road level).
+        let eval = |t: f64| -> (f64, bool, f64) {
             let p = at(t);
-            p[2] - self.height(p[0], p[1])
+            let base = self.base_height(p[0], p[1]);
+            let (s, dd) = road.to_road(p[0], p[1]);
+            let raised = road.raised_sd(s, dd);
+            let f = p[2] - base - if raised { curb } else { 0.0 };
+            let with_curb = (p[2] - base - curb) / rate;
+            let step = if raised {
+                with_curb
+            } else {
+                let to_raised = match road.cross {
+                    Some((cs, chw)) if dd.abs() >= hw => chw - (s - cs).abs(),
+                    _ => hw - dd.abs(),
+                };
+                with_curb.max((f / rate).min(0.9 * to_raised / horiz.max(1e-9)))
+            };
+            (f, raised, if step.is_finite() { step.max(MIN_STEP) } else { MIN_STEP })
         };
         let mut t = t_lo;
-        if f(t) <= 0.0 {
+        let (mut f, mut raised, mut step) = eval(t);
+        if f <= 0.0 {
             // The ray starts below the ground (not a LiDAR situation): report the entry point.
             return Some(self.hit_at(t, at(t), d, false));
         }
-        let rate = d[2].abs() + self.slope_bound * d[0].hypot(d[1]);
         for _ in 0..100_000 {
-            let p = at(t);
-            // Clearance above the highest surface that can be here (smooth part + curb): the ray cannot
-            // meet the ground before it has closed that gap at `rate` metres per metre.
-            let clearance = p[2] - (self.base_height(p[0], p[1]) + self.road.curb_h);
-            let step = if clearance > 0.0 && rate > 0.0 { (clearance / rate).max(MIN_STEP) } else { MIN_STEP };
             let t_next = (t + step).min(t_hi);
-            if f(t_next) <= 0.0 {
-                let (mut a, mut b) = (t, t_next);
-                for _ in 0..BISECT {
-                    let m = 0.5 * (a + b);
-                    if f(m) > 0.0 {
-                        a = m;
-                    } else {
-                        b = m;
-                    }
-                }
-                // A bracket that straddles the curb line ends on the curb's vertical face.
-                let (pa, pb) = (at(a), at(b));
-                let (sa, da) = self.road.to_road(pa[0], pa[1]);
-                let (sb, db) = self.road.to_road(pb[0], pb[1]);
-                let curb_face = self.road.raised_sd(sa, da) != self.road.raised_sd(sb, db);
-                return Some(self.hit_at(b, pb, d, curb_face));
+            let (f_next, raised_next, step_next) = eval(t_next);
+            if f_next <= 0.0 {
+                return Some(self.refine(t, f, raised, t_next, f_next, raised_next, d, &at, &eval));
             }
             if t_next >= t_hi {
                 return None;
             }
-            t = t_next;
+            (t, f, raised, step) = (t_next, f_next, raised_next, step_next);
         }
         None
+    }
+
+    /// Root of the height above ground inside a bracket `[a, b]` (`fa > 0 >= fb`): Illinois regula
+    /// falsi with a bisection step every fourth iteration (the curb makes the function jump; there
+    /// the bracket closes on the vertical curb face).
+    #[allow(clippy::too_many_arguments)]
+    fn refine(
+        &self,
+        mut a: f64,
+        mut fa: f64,
+        mut ra: bool,
+        mut b: f64,
+        mut fb: f64,
+        mut rb: bool,
+        d: Vec3,
+        at: &dyn Fn(f64) -> Vec3,
+        eval: &dyn Fn(f64) -> (f64, bool, f64),
+    ) -> GroundHit {
+        let mut side = 0i8;
+        for it in 0..REFINE_ITERS {
+            if b - a < REFINE_TOL_M {
+                break;
+            }
+            let m = if it % 4 == 3 || fa - fb <= 0.0 { 0.5 * (a + b) } else { (a * fb - b * fa) / (fb - fa) };
+            let m = m.clamp(a + 0.01 * (b - a), b - 0.01 * (b - a));
+            let (fm, rm, _) = eval(m);
+            if fm.abs() < 1e-7 && rm == rb {
+                b = m;
+                break;
+            }
+            if fm > 0.0 {
+                (a, fa, ra) = (m, fm, rm);
+                if side == 1 {
+                    fb *= 0.5;
+                }
+                side = 1;
+            } else {
+                (b, fb, rb) = (m, fm, rm);
+                if side == -1 {
+                    fa *= 0.5;
+                }
+                side = -1;
+            }
+        }
+        // A bracket that straddles the curb line ends on the curb's vertical face.
+        self.hit_at(b, at(b), d, ra != rb)
     }
 
     fn hit_at(&self, t: f64, p: Vec3, d: Vec3, curb_face: bool) -> GroundHit {

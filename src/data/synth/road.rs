@@ -79,10 +79,21 @@ impl Road {
         (self.curve_amp * k * (k * s + self.curve_phase).cos()).atan()
     }
 
+    /// Centre-line point and (sin, cos) of the heading at `s`, from one `sin_cos` (hot path of the
+    /// ground march).
+    #[inline]
+    fn frame_at(&self, s: f64) -> ([f64; 2], f64, f64) {
+        let k = self.curve_k();
+        let (sa, ca) = (k * s + self.curve_phase).sin_cos();
+        let y = self.curve_amp * (sa - self.curve_phase.sin());
+        let slope = self.curve_amp * k * ca;
+        let cs = 1.0 / (1.0 + slope * slope).sqrt();
+        ([self.origin[0] + s, self.origin[1] + y], slope * cs, cs)
+    }
+
     /// Global xy of road coordinates `(s, d)`.
     pub fn point(&self, s: f64, d: f64) -> [f64; 2] {
-        let c = self.center(s);
-        let (sn, cs) = self.heading(s).sin_cos();
+        let (c, sn, cs) = self.frame_at(s);
         [c[0] - d * sn, c[1] + d * cs]
     }
 
@@ -90,10 +101,12 @@ impl Road {
     /// millimetre for the gentle curves used here).
     pub fn to_road(&self, x: f64, y: f64) -> (f64, f64) {
         let mut s = x - self.origin[0];
+        if self.curve_amp == 0.0 {
+            return (s, y - self.origin[1]);
+        }
         let mut d = 0.0;
         for _ in 0..3 {
-            let c = self.center(s);
-            let (sn, cs) = self.heading(s).sin_cos();
+            let (c, sn, cs) = self.frame_at(s);
             let (dx, dy) = (x - c[0], y - c[1]);
             d = -dx * sn + dy * cs;
             s += (dx * cs + dy * sn) * cs;

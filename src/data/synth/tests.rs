@@ -324,3 +324,77 @@ fn time_default_world() {
         rayon::current_num_threads()
     );
 }
+
+/// Where the time of a frame goes (one default scene). Run with
+/// `cargo test --lib data::synth::tests::time_frame_parts -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn time_frame_parts() {
+    use crate::data::synth::scene::{ego_pose, frame_objects};
+    let cfg = SynthConfig::default();
+    let t0 = std::time::Instant::now();
+    let layout = world::generate(&cfg, 0);
+    let t_layout = t0.elapsed().as_secs_f64();
+    let sensor = Sensor::new(32, 0.0, AZIMUTH_STEPS, &mut Rng::new(0));
+    let (mut t_obj, mut t_sweep, mut t_vis, mut n_pts, mut n_vis) = (0.0, 0.0, 0.0, 0, 0);
+    let frames = 12;
+    for fi in 0..frames {
+        let t = 0.5 * fi as f64;
+        let ego = ego_pose(&layout, t);
+        let pose = ego.compose(&lidar_to_ego());
+        let a = std::time::Instant::now();
+        let (dynamic, placed) = frame_objects(&layout, t, [ego.translation[0], ego.translation[1]], 90.0);
+        t_obj += a.elapsed().as_secs_f64();
+        let fw = FrameWorld { ground: &layout.ground, statics: &layout.statics, dynamic: &dynamic };
+        let a = std::time::Instant::now();
+        n_pts += sweep(&sensor, &fw, &pose, fi as u64).len();
+        t_sweep += a.elapsed().as_secs_f64();
+        let a = std::time::Instant::now();
+        for (_, _, _, r) in &placed {
+            let _ = truth::visibility(&fw, pose.translation, &dynamic.primitives()[r.clone()]);
+            n_vis += 1;
+        }
+        t_vis += a.elapsed().as_secs_f64();
+    }
+    let f = frames as f64;
+    eprintln!(
+        "layout {:.1} ms; per frame: objects+BVH {:.1} ms, sweep {:.1} ms ({} pts), visibility {:.1} ms ({} objects, serial)",
+        1e3 * t_layout,
+        1e3 * t_obj / f,
+        1e3 * t_sweep / f,
+        n_pts / frames,
+        1e3 * t_vis / f,
+        n_vis / frames
+    );
+}
+
+#[test]
+#[ignore]
+fn time_ray_parts() {
+    use crate::data::synth::scene::{ego_pose, frame_objects};
+    let cfg = SynthConfig::default();
+    let layout = world::generate(&cfg, 0);
+    let ego = ego_pose(&layout, 1.0);
+    let pose = ego.compose(&lidar_to_ego());
+    let (dynamic, _) = frame_objects(&layout, 1.0, [ego.translation[0], ego.translation[1]], 90.0);
+    let rot = pose.rotation.to_mat();
+    let o = pose.translation;
+    let mut dirs = Vec::new();
+    for a in 0..AZIMUTH_STEPS {
+        let az = std::f64::consts::TAU * a as f64 / AZIMUTH_STEPS as f64;
+        for i in 0..32 {
+            let e = full_elevation_deg(i).to_radians();
+            dirs.push(crate::geom::transform::mat_vec(&rot, [e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]));
+        }
+    }
+    let time = |name: &str, f: &dyn Fn(Vec3) -> bool| {
+        let a = std::time::Instant::now();
+        let n = dirs.iter().filter(|d| f(**d)).count();
+        eprintln!("{name}: {:.1} ms serial, {n} hits", 1e3 * a.elapsed().as_secs_f64());
+    };
+    use crate::geom::transform::Vec3;
+    time("statics", &|d| layout.statics.cast(o, d, 1.0, 70.0).is_some());
+    time("dynamic", &|d| dynamic.cast(o, d, 1.0, 70.0).is_some());
+    time("ground", &|d| layout.ground.intersect(o, d, 1.0, 70.0).is_some());
+    eprintln!("{} static prims, {} dynamic prims", layout.statics.primitives().len(), dynamic.primitives().len());
+}

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 /// Samples strictly deeper than this inside another primitive of the same object are interior, m.
 const INTERIOR_MARGIN_M: f64 = 0.005;
 /// Surface samples per object used for its visibility.
-const VISIBILITY_SAMPLES: f64 = 120.0;
+const VISIBILITY_SAMPLES: f64 = 80.0;
 /// A line of sight counts as blocked only by something this much before the sample, m.
 const SIGHT_EPS_M: f64 = 0.01;
 
