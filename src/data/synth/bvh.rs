@@ -225,7 +225,7 @@ mod tests {
         let mut prims = Vec::new();
         for i in 0..300 {
             let pos = [rng.range(-50.0, 50.0), rng.range(-50.0, 50.0), rng.range(0.0, 5.0)];
-            let surface = Surface { category: 28, instance: i, reflectivity: 0.2 };
+            let surface = Surface { category: 28, instance: i, reflectivity: 0.2, free_path: 0.0 };
             let shape = match i % 4 {
                 0 => Shape::Cuboid { half: [rng.range(0.2, 3.0), rng.range(0.2, 3.0), rng.range(0.2, 3.0)] },
                 1 => Shape::Cylinder { radius: rng.range(0.1, 1.0), half_len: rng.range(0.2, 3.0) },

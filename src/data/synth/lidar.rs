@@ -28,7 +28,7 @@ pub const MIN_RANGE_M: f64 = 1.0;
 /// Range noise standard deviation, m.
 pub const RANGE_SIGMA_M: f64 = 0.02;
 /// Base probability that a return is lost.
-const BASE_DROPOUT: f64 = 0.02;
+const BASE_DROPOUT: f64 = 0.01;
 
 /// One laser of the sensor.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,7 +90,7 @@ fn ground_surface(region: Region, marking: bool) -> Surface {
         Region::Sidewalk => 0.13,
         Region::Terrain => 0.1,
     };
-    Surface { category: region.category(), instance: 0, reflectivity }
+    Surface { category: region.category(), instance: 0, reflectivity, free_path: 0.0 }
 }
 
 impl FrameWorld<'_> {
@@ -131,8 +131,8 @@ pub fn sweep(sensor: &Sensor, world: &FrameWorld, sensor_pose: &Pose, seed: u64)
             for (bi, (beam, &(se, ce))) in sensor.beams.iter().zip(&trig).enumerate() {
                 let local = [ce * ca, ce * sa, se];
                 let d = crate::geom::transform::mat_vec(&rot, local);
-                let Some(hit) = world.cast(origin, d, MIN_RANGE_M, MAX_RANGE_M) else { continue };
                 let mut rng = Rng::derived(seed, &[a as u64, bi as u64]);
+                let Some(hit) = trace(world, origin, d, &mut rng) else { continue };
                 if let Some(p) = make_return(&hit, d, local, beam.ring, &mut rng) {
                     col.push(p);
                 }
@@ -143,12 +143,33 @@ pub fn sweep(sensor: &Sensor, world: &FrameWorld, sensor_pose: &Pose, seed: u64)
     columns.into_iter().flatten().collect()
 }
 
+/// The surface a laser returns from. Foliage is porous: the laser goes an exponentially distributed
+/// depth (mean `free_path`) into it and returns from there, unless that depth takes it out of the
+/// volume, in which case it goes on to whatever is behind.
+fn trace(world: &FrameWorld, o: Vec3, d: Vec3, rng: &mut Rng) -> Option<WorldHit> {
+    let mut hit = world.cast(o, d, MIN_RANGE_M, MAX_RANGE_M)?;
+    for _ in 0..4 {
+        if hit.surface.free_path <= 0.0 {
+            return Some(hit);
+        }
+        let depth = -(hit.surface.free_path as f64) * (1.0 - rng.uniform()).ln();
+        let probe = hit.t + depth;
+        match world.cast(o, d, probe, MAX_RANGE_M) {
+            // The next surface is the volume's own exit face: the laser stopped inside the foliage.
+            Some(next) if next.surface == hit.surface && dot(next.normal, d) > 0.0 => return Some(WorldHit { t: probe, ..hit }),
+            Some(next) => hit = next,
+            None => return None,
+        }
+    }
+    Some(hit)
+}
+
 /// Apply drop-out, range noise and the intensity model to a hit.
 fn make_return(hit: &WorldHit, d: Vec3, local_dir: Vec3, ring: u8, rng: &mut Rng) -> Option<SimPoint> {
     let cos_inc = dot(hit.normal, d).abs().min(1.0);
     let rho = hit.surface.reflectivity as f64;
     let far = hit.t / MAX_RANGE_M;
-    let p_drop = BASE_DROPOUT + 0.35 * (1.0 - cos_inc).powi(3) + 0.3 * far * far * (1.0 - (4.0 * rho).min(1.0));
+    let p_drop = BASE_DROPOUT + 0.15 * (1.0 - cos_inc).powi(4) + 0.3 * far * far * (1.0 - (4.0 * rho).min(1.0));
     if rng.bernoulli(p_drop.min(0.95)) {
         return None;
     }

@@ -114,7 +114,7 @@ struct Builder<'a> {
 
 impl Builder<'_> {
     fn push(&mut self, shape: Shape, local_rot: Mat3, local_pos: Vec3, reflectivity: f32) {
-        let surface = Surface { category: self.category, instance: self.instance, reflectivity };
+        let surface = Surface { category: self.category, instance: self.instance, reflectivity, free_path: 0.0 };
         let rot = mat_mul(&self.rot, &local_rot);
         let pos = add(self.center, mat_vec(&self.rot, local_pos));
         self.out.push(Primitive::new(shape, rot, pos, surface));

@@ -77,13 +77,15 @@ pub enum Shape {
     Frustum { r_bottom: f64, r_top: f64, height: f64 },
 }
 
-/// What a ray hit: the lidarseg category, the object instance (0 = static "stuff", else object id + 1)
-/// and the diffuse reflectivity in [0, 1] that drives the intensity.
+/// What a ray hit: the lidarseg category, the object instance (0 = static "stuff", else object id + 1),
+/// the diffuse reflectivity in [0, 1] that drives the intensity, and for porous volumes (foliage) the
+/// mean free path of a laser inside them (m; 0 = solid surface).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Surface {
     pub category: u8,
     pub instance: u32,
     pub reflectivity: f32,
+    pub free_path: f32,
 }
 
 /// A placed shape: `p_global = rot · p_local + pos`.
@@ -489,7 +491,7 @@ impl Primitive {
 mod tests {
     use super::*;
 
-    const SURF: Surface = Surface { category: 28, instance: 0, reflectivity: 0.5 };
+    const SURF: Surface = Surface { category: 28, instance: 0, reflectivity: 0.5, free_path: 0.0 };
 
     fn hit(p: &Primitive, o: Vec3, d: Vec3) -> Option<ShapeHit> {
         p.intersect(o, normalize(d), 1e-9, 1e9)

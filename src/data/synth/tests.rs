@@ -64,7 +64,7 @@ fn wall_world_hits(wall_y: f64) -> (usize, usize) {
         Shape::Cuboid { half: [0.15, 3.0, 1.5] },
         rot_z(0.0),
         [road.origin[0] + 10.0, wall_y, 1.5],
-        Surface { category: category_index("static.manmade").unwrap_or(0), instance: 0, reflectivity: 0.2 },
+        Surface { category: category_index("static.manmade").unwrap_or(0), instance: 0, reflectivity: 0.2, free_path: 0.0 },
     );
     let statics = Bvh::build(vec![wall]);
     let car = sample_model(&mut Rng::new(1), Kind::Car, "vehicle.car", false, Posture::Standing);
@@ -397,4 +397,79 @@ fn time_ray_parts() {
     time("dynamic", &|d| dynamic.cast(o, d, 1.0, 70.0).is_some());
     time("ground", &|d| layout.ground.intersect(o, d, 1.0, 70.0).is_some());
     eprintln!("{} static prims, {} dynamic prims", layout.statics.primitives().len(), dynamic.primitives().len());
+}
+
+#[test]
+#[ignore]
+fn category_histogram() {
+    let cfg = SynthConfig { scenes: 10, scene_seconds: 0.5, sweeps_per_keyframe: 0, ..SynthConfig::default() };
+    for occ in [Occlusion::Normal, Occlusion::Heavy] {
+        let cfg = SynthConfig { occlusion: occ, ..cfg.clone() };
+        let mut h: BTreeMap<u8, usize> = BTreeMap::new();
+        let mut n = 0;
+        let mut vis = Vec::new();
+        for i in 0..cfg.scenes {
+            let s = simulate_scene(&cfg, i).expect("sim");
+            for p in &s.frames[0].points {
+                *h.entry(p.category).or_default() += 1;
+                n += 1;
+            }
+            vis.extend(s.frames[0].objects.iter().map(|o| o.visibility));
+            let int: Vec<f32> = s.frames[0].points.iter().map(|p| p.intensity).collect();
+            eprintln!(
+                "scene {i}: {} pts, {} objects, mean intensity {:.1}",
+                int.len(),
+                s.frames[0].objects.len(),
+                int.iter().sum::<f32>() / int.len() as f32
+            );
+        }
+        for (c, k) in &h {
+            eprintln!(
+                "{occ:?} {:>40}: {:5.1}%",
+                crate::data::classes::NUSCENES_CATEGORIES[*c as usize].0,
+                100.0 * *k as f64 / n as f64
+            );
+        }
+        let bins = [0.4, 0.6, 0.8, 1.01];
+        let mut counts = [0; 4];
+        for v in &vis {
+            counts[bins.iter().position(|b| v < b).unwrap_or(3)] += 1;
+        }
+        eprintln!("{occ:?} visibility bins v0-40/40-60/60-80/80-100: {counts:?}");
+    }
+}
+
+#[test]
+#[ignore]
+fn misses_per_beam() {
+    use crate::data::synth::scene::{ego_pose, frame_objects};
+    let cfg = SynthConfig::default();
+    let mut miss = [0usize; 32];
+    let mut dropped = 0usize;
+    for i in 0..4 {
+        let layout = world::generate(&cfg, i);
+        let ego = ego_pose(&layout, 0.0);
+        let pose = ego.compose(&lidar_to_ego());
+        let (dynamic, _) = frame_objects(&layout, 0.0, [ego.translation[0], ego.translation[1]], 90.0);
+        let fw = FrameWorld { ground: &layout.ground, statics: &layout.statics, dynamic: &dynamic };
+        let rot = pose.rotation.to_mat();
+        for a in 0..AZIMUTH_STEPS {
+            let az = std::f64::consts::TAU * a as f64 / AZIMUTH_STEPS as f64;
+            for (b, m) in miss.iter_mut().enumerate() {
+                let e = full_elevation_deg(b).to_radians();
+                let d = crate::geom::transform::mat_vec(&rot, [e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]);
+                if fw.cast(pose.translation, d, 1.0, 70.0).is_none() {
+                    *m += 1;
+                }
+            }
+        }
+        let pts = sweep(&Sensor::new(32, 0.0, AZIMUTH_STEPS, &mut Rng::new(0)), &fw, &pose, 1).len();
+        let hits = 32 * AZIMUTH_STEPS - miss.iter().sum::<usize>() / (i + 1);
+        dropped += hits.saturating_sub(pts);
+    }
+    eprintln!(
+        "miss fraction per beam: {:?}",
+        miss.iter().map(|m| (100.0 * *m as f64 / (4 * AZIMUTH_STEPS) as f64).round()).collect::<Vec<_>>()
+    );
+    eprintln!("approx dropped per sweep {}", dropped / 4);
 }

@@ -31,7 +31,8 @@ pub fn object_samples(prims: &[Primitive], spacing: f64, out: &mut Vec<Vec3>) {
 
 /// Fraction of the object's outward surface samples that are seen from `origin`: a sample counts
 /// when no part of the object itself hides it, and is seen when nothing else (stuff, other
-/// objects, ground) is in the way either. 0 when no sample faces the sensor.
+/// objects, ground; foliage counts as opaque here) is in the way either. 0 when no sample faces
+/// the sensor.
 pub fn visibility(world: &FrameWorld, origin: Vec3, prims: &[Primitive]) -> f32 {
     let area: f64 = prims.iter().map(|p| surface_area(&p.shape)).sum();
     if area <= 0.0 {

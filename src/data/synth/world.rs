@@ -84,7 +84,12 @@ impl Layout {
 }
 
 fn stuff(name: &str, reflectivity: f64) -> Surface {
-    Surface { category: category_index(name).unwrap_or(0), instance: 0, reflectivity: reflectivity as f32 }
+    Surface { category: category_index(name).unwrap_or(0), instance: 0, reflectivity: reflectivity as f32, free_path: 0.0 }
+}
+
+/// Foliage: lasers enter it and return from a random depth (mean `free_path` m) or pass through.
+fn foliage(reflectivity: f64, free_path: f32) -> Surface {
+    Surface { free_path, ..stuff("static.vegetation", reflectivity) }
 }
 
 /// Scene length in seconds (rounded to whole keyframe periods, at least one).
@@ -180,7 +185,7 @@ fn build_side(
         let (s0, s1) = (s, s + len);
         if !on_cross(s0, s1) {
             let depth = rng.range(8.0, 20.0);
-            let height = if rng.bernoulli(0.2) { rng.range(12.0, 28.0) } else { rng.range(4.0, 12.0) };
+            let height = if rng.bernoulli(0.3) { rng.range(14.0, 30.0) } else { rng.range(5.0, 15.0) };
             let dc = sg * (outer + setback + 0.5 * depth);
             let sc = 0.5 * (s0 + s1);
             let z0 = z_at(sc, dc) - 1.5;
@@ -194,7 +199,7 @@ fn build_side(
             d_max = d_max.max(outer + setback + depth);
         }
         // The gap after the building.
-        let gap = if rng.bernoulli(0.3) { rng.range(12.0, 25.0) } else { rng.range(0.0, 8.0) };
+        let gap = if rng.bernoulli(0.25) { rng.range(12.0, 25.0) } else { rng.range(0.0, 6.0) };
         let (g0, g1) = (s1, s1 + gap);
         if gap > 11.0 && !on_cross(g0, g1) && rng.bernoulli(if heavy { 0.8 } else { 0.5 }) {
             // A parking lot behind the sidewalk; a wall in front hides it (always in heavy mode).
@@ -228,16 +233,16 @@ fn build_side(
     let d_strip = sg * (curb + 0.6);
     let mut s = s_range.0 + rng.range(0.0, 5.0);
     while s < s_range.1 {
-        let gap = if heavy { rng.range(3.0, 9.0) } else { rng.range(6.0, 16.0) };
+        let gap = if heavy { rng.range(3.0, 9.0) } else { rng.range(5.0, 13.0) };
         if on_cross(s - 2.0, s + 2.0) {
             s += gap;
             continue;
         }
         let pick = rng.uniform();
-        let used = if pick < 0.3 {
+        let used = if pick < 0.25 {
             lamp_post(rng, road, &z_at, s, d_strip, out);
             0.5
-        } else if pick < 0.45 {
+        } else if pick < 0.37 {
             sign_post(rng, road, &z_at, s, d_strip, out);
             0.5
         } else if pick < 0.75 {
@@ -285,7 +290,7 @@ fn hedge(rng: &mut Rng, road: &Road, z_at: &ZAt, s: (f64, f64), d: f64, out: &mu
         Shape::Cuboid { half },
         rot_z(road.heading(sc)),
         [p[0], p[1], z0 + half[2]],
-        stuff("static.vegetation", rng.range(0.1, 0.2)),
+        foliage(rng.range(0.1, 0.2), 0.5),
     ));
 }
 
@@ -308,7 +313,7 @@ fn tree(rng: &mut Rng, road: &Road, z_at: &ZAt, s: f64, d: f64, max_r: f64, out:
         Shape::Ellipsoid { radii: [rh, rh * rng.range(0.85, 1.0), rz] },
         rot_z(rng.range(0.0, 3.14)),
         [p[0], p[1], z0 + trunk_h + 0.5 * rz],
-        stuff("static.vegetation", rng.range(0.12, 0.25)),
+        foliage(rng.range(0.12, 0.25), 1.2),
     ));
 }
 
