@@ -107,7 +107,7 @@ impl Ground {
         } else if o[2] > h_hi {
             return None;
         }
-        if !(t_lo <= t_hi) {
+        if t_lo.is_nan() || t_hi.is_nan() || t_lo > t_hi {
             return None;
         }
         let at = |t: f64| [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];

@@ -82,14 +82,22 @@ pub fn attribute(obj: &WorldObject, speed: f64) -> &'static str {
     }
 }
 
-/// The objects' primitives at time `t` near `center` (global xy): the BVH and, per included object,
-/// (object index, box, speed, primitive range in the BVH's primitive list).
-pub fn frame_objects(
-    layout: &Layout,
-    t: f64,
-    center: [f64; 2],
-    range: f64,
-) -> (Bvh, Vec<(usize, Box3d, f64, std::ops::Range<usize>)>) {
+/// An object placed into a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Placed {
+    /// Index into the layout's objects.
+    pub object: usize,
+    /// Global box at the frame time.
+    pub bbox: Box3d,
+    /// Speed, m/s.
+    pub speed: f64,
+    /// Its primitives in the frame BVH's primitive list.
+    pub prims: std::ops::Range<usize>,
+}
+
+/// The objects' primitives at time `t` within `range` m of `center` (global xy): the BVH and the
+/// placed objects.
+pub fn frame_objects(layout: &Layout, t: f64, center: [f64; 2], range: f64) -> (Bvh, Vec<Placed>) {
     let mut prims = Vec::new();
     let mut placed = Vec::new();
     for (i, obj) in layout.objects.iter().enumerate() {
@@ -100,7 +108,7 @@ pub fn frame_objects(
         let start = prims.len();
         let category = category_index(obj.model.category).unwrap_or(0);
         obj.model.primitives(b.center, b.yaw, t, category, i as u32 + 1, &mut prims);
-        placed.push((i, b, speed, start..prims.len()));
+        placed.push(Placed { object: i, bbox: b, speed, prims: start..prims.len() });
     }
     (Bvh::build(prims), placed)
 }
@@ -140,18 +148,18 @@ pub(crate) fn simulate_scene_with(cfg: &SynthConfig, index: usize, azimuth_steps
         }
         let annotated: Vec<_> = placed
             .iter()
-            .filter(|(_, b, _, _)| (b.center[0] - ego_xy[0]).hypot(b.center[1] - ego_xy[1]) <= ANNOTATION_RANGE_M)
+            .filter(|p| (p.bbox.center[0] - ego_xy[0]).hypot(p.bbox.center[1] - ego_xy[1]) <= ANNOTATION_RANGE_M)
             .collect();
         let objects: Vec<ObjectState> = annotated
             .par_iter()
-            .map(|(i, b, speed, range)| {
-                let prims = &dynamic.primitives()[range.clone()];
-                let obj = &layout.objects[*i];
+            .map(|p| {
+                let prims = &dynamic.primitives()[p.prims.clone()];
+                let obj = &layout.objects[p.object];
                 ObjectState {
-                    object: *i as u32,
-                    bbox: *b,
-                    attribute: attribute(obj, *speed),
-                    num_lidar_pts: hits[*i],
+                    object: p.object as u32,
+                    bbox: p.bbox,
+                    attribute: attribute(obj, p.speed),
+                    num_lidar_pts: hits[p.object],
                     visibility: truth::visibility(&fw, sensor_pose.translation, prims),
                 }
             })

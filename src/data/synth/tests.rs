@@ -56,8 +56,9 @@ fn sensor_geometry_range_and_return_count() {
     assert!((full_elevation_deg(0) + 30.67).abs() < 1e-9 && (full_elevation_deg(31) - 10.67).abs() < 1e-9);
 }
 
-/// A flat street with a car 20 m ahead of a sensor at the origin and a wall at `wall_x`.
-fn wall_world_hits(wall_y: f64) -> (usize, usize) {
+/// A flat street with a car 20 m ahead of a sensor and a wall 10 m ahead at lateral offset `wall_y`:
+/// hits on the car, hits on the wall, visibility of the car.
+fn wall_world_hits(wall_y: f64) -> (usize, usize, f32) {
     let road = test_road();
     let ground = Ground::flat(road.clone());
     let wall = Primitive::new(
@@ -77,18 +78,23 @@ fn wall_world_hits(wall_y: f64) -> (usize, usize) {
     let pts = sweep(&sensor, &world, &pose, 5);
     let on_car = pts.iter().filter(|p| p.instance == 1).count();
     let on_wall = pts.iter().filter(|p| p.category == 28).count();
-    (on_car, on_wall)
+    (on_car, on_wall, truth::visibility(&world, pose.translation, dynamic.primitives()))
 }
 
 #[test]
 fn occlusion_comes_from_the_rays() {
     // Wall (6 m wide, 3 m tall) between the sensor and the car: no hits on the car.
-    let (car, wall) = wall_world_hits(0.0);
+    let (car, wall, vis) = wall_world_hits(0.0);
     assert_eq!(car, 0, "the wall must hide the car");
     assert!(wall > 100);
+    assert_eq!(vis, 0.0);
     // Moved aside, the same car is seen.
-    let (car, _) = wall_world_hits(8.0);
+    let (car, _, vis) = wall_world_hits(8.0);
     assert!(car > 40, "only {car} hits on the unoccluded car");
+    assert!(vis > 0.9, "visibility {vis} of the unoccluded car");
+    // Half in the way: part of the car is hidden.
+    let (_, _, vis) = wall_world_hits(3.0);
+    assert!(vis > 0.1 && vis < 0.9, "visibility {vis} of the half-hidden car");
 }
 
 #[test]
@@ -350,8 +356,8 @@ fn time_frame_parts() {
         n_pts += sweep(&sensor, &fw, &pose, fi as u64).len();
         t_sweep += a.elapsed().as_secs_f64();
         let a = std::time::Instant::now();
-        for (_, _, _, r) in &placed {
-            let _ = truth::visibility(&fw, pose.translation, &dynamic.primitives()[r.clone()]);
+        for p in &placed {
+            let _ = truth::visibility(&fw, pose.translation, &dynamic.primitives()[p.prims.clone()]);
             n_vis += 1;
         }
         t_vis += a.elapsed().as_secs_f64();

@@ -118,7 +118,9 @@ pub fn populate(
                 let centre = s + 0.5 * l;
                 let clear_of_ego = !is_ego_lane || (centre.abs() > EGO_CLEAR_M + 0.5 * l);
                 if clear_of_ego {
-                    let d = d_lane + c.rng.range(-0.15, 0.15);
+                    // Wander within the lane only as far as the vehicle's width leaves room.
+                    let room = (0.5 * (road.lane_w - m.size[1])).clamp(0.0, 0.15);
+                    let d = d_lane + c.rng.range(-room, room);
                     let attr = cycle_attr(kind, false);
                     c.moving(m, centre, d, dir, profile, attr);
                 }
@@ -197,7 +199,7 @@ pub fn populate(
             }
         }
         // Parked cycles in the furniture strip.
-        let d_strip = side_sign(side) * (road.half_width() + 0.6);
+        let d_strip = side_sign(side) * (road.half_width() + 0.55);
         for &(a, b) in &spot.free_furniture {
             if !c.rng.bernoulli(if heavy { 0.45 } else { 0.25 }) {
                 continue;

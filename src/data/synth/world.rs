@@ -311,7 +311,7 @@ fn tree(rng: &mut Rng, road: &Road, z_at: &ZAt, s: f64, d: f64, max_r: f64, out:
     let rz = rng.range(1.2, (2.0 * (trunk_h - 2.2)).clamp(1.3, 3.0));
     out.push(Primitive::new(
         Shape::Ellipsoid { radii: [rh, rh * rng.range(0.85, 1.0), rz] },
-        rot_z(rng.range(0.0, 3.14)),
+        rot_z(rng.range(0.0, std::f64::consts::PI)),
         [p[0], p[1], z0 + trunk_h + 0.5 * rz],
         foliage(rng.range(0.12, 0.25), 1.2),
     ));
