@@ -57,7 +57,7 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Number of scenes.
     pub scenes: usize,
-    /// Scene length in seconds (rounded to whole 0.5 s keyframe periods).
+    /// Scene length in seconds, 0.5..=120 (rounded to whole 0.5 s keyframe periods).
     pub scene_seconds: f64,
     /// Non-key sweeps between consecutive keyframes (2 Hz): 9 gives nuScenes' 20 Hz sweep cadence.
     pub sweeps_per_keyframe: usize,
@@ -89,8 +89,10 @@ impl SynthConfig {
         if self.scenes == 0 || self.scenes > 100_000 {
             return Err(Error::config("scenes", format!("{} is not in 1..=100000", self.scenes)));
         }
-        if !self.scene_seconds.is_finite() || self.scene_seconds < 0.5 || self.scene_seconds > 3600.0 {
-            return Err(Error::config("scene_seconds", format!("{} is not in [0.5, 3600] seconds", self.scene_seconds)));
+        // Up to 2 minutes: the ego then drives at most ~1.5 km, so the scene worlds (2 km apart) never
+        // overlap.
+        if !self.scene_seconds.is_finite() || self.scene_seconds < 0.5 || self.scene_seconds > 120.0 {
+            return Err(Error::config("scene_seconds", format!("{} is not in [0.5, 120] seconds", self.scene_seconds)));
         }
         if self.sweeps_per_keyframe > 49 {
             return Err(Error::config(

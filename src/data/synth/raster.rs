@@ -11,6 +11,12 @@ const MAX_PIXELS: u64 = 120_000_000;
 /// [`drivable_raster`] that reports bad input instead of returning an empty raster.
 pub fn try_drivable_raster(cfg: &SynthConfig, scene: &SynthScene, resolution_m: f64) -> Result<MapRaster> {
     cfg.validate()?;
+    if scene.index >= cfg.scenes {
+        return Err(Error::config(
+            "scenes",
+            format!("{} has index {} but the config has {} scenes", scene.name, scene.index, cfg.scenes),
+        ));
+    }
     if !(resolution_m.is_finite() && resolution_m > 0.0) {
         return Err(Error::config("resolution_m", format!("{resolution_m} is not a positive resolution")));
     }

@@ -138,6 +138,41 @@ fn annotations_match_points_and_boxes() {
 }
 
 #[test]
+fn sensor_and_objects_move_between_sweeps() {
+    let cfg = short_cfg(11);
+    let scene = simulate_scene_with(&cfg, 0, 90).expect("simulate");
+    let mut checked = 0;
+    for w in scene.frames.windows(2) {
+        let dt = (w[1].timestamp_us - w[0].timestamp_us) as f64 * 1e-6;
+        let before: BTreeMap<u32, &ObjectState> = w[0].objects.iter().map(|o| (o.object, o)).collect();
+        for o in &w[1].objects {
+            let Some(p) = before.get(&o.object) else { continue };
+            let v = p.bbox.velocity;
+            let moved = (o.bbox.center[0] - p.bbox.center[0]).hypot(o.bbox.center[1] - p.bbox.center[1]);
+            let want = v[0].hypot(v[1]) * dt;
+            let braking = (o.bbox.velocity[0].hypot(o.bbox.velocity[1]) - v[0].hypot(v[1])).abs() > 1e-9;
+            if !braking {
+                assert!((moved - want).abs() < 0.02 + 0.02 * want, "object {} moved {moved} m, expected {want} m", o.object);
+                checked += usize::from(want > 0.1);
+            }
+            if p.attribute == "vehicle.parked" {
+                assert_eq!(moved, 0.0);
+            }
+        }
+    }
+    assert!(checked > 20, "only {checked} moving objects checked");
+    // The ego moves between sweeps at its path's speed (horizontal distance, no braking at the start).
+    let layout = world::generate(&cfg, 0);
+    let (f0, f1) = (&scene.frames[0], &scene.frames[1]);
+    let dt = (f1.timestamp_us - f0.timestamp_us) as f64 * 1e-6;
+    let v = layout.ego.state(layout.road(), 0.0).speed;
+    let moved =
+        (f1.ego_pose.translation[0] - f0.ego_pose.translation[0]).hypot(f1.ego_pose.translation[1] - f0.ego_pose.translation[1]);
+    assert!(v > 0.0, "pick a seed whose ego drives");
+    assert!((moved - v * dt).abs() < 0.01 + 0.02 * v * dt, "ego moved {moved} m at {v} m/s in {dt} s");
+}
+
+#[test]
 fn categories_and_attributes_are_official() {
     let cfg = SynthConfig { scene_seconds: 1.0, ..SynthConfig::default() };
     let mut kinds = BTreeSet::new();
@@ -247,6 +282,7 @@ fn timeline_and_config_errors() {
         SynthConfig { beam_drop: 1.0, ..SynthConfig::default() },
         SynthConfig { beam_drop: f64::NAN, ..SynthConfig::default() },
         SynthConfig { scene_seconds: 0.0, ..SynthConfig::default() },
+        SynthConfig { scene_seconds: 1e6, ..SynthConfig::default() },
         SynthConfig { scenes: 0, ..SynthConfig::default() },
         SynthConfig { sweeps_per_keyframe: 100, ..SynthConfig::default() },
     ];
@@ -301,11 +337,13 @@ fn heavy_occlusion_hides_more() {
 }
 
 /// Timing of the default world (10 scenes × 6 s × 3 frames per keyframe period). Run with
-/// `cargo test --lib data::synth::tests::time_default_world -- --ignored --nocapture`.
+/// `cargo test --lib data::synth::tests::time_default_world -- --ignored --nocapture` (set
+/// `SYNTH_HEAVY=1` for heavy occlusion).
 #[test]
 #[ignore]
 fn time_default_world() {
-    let cfg = SynthConfig::default();
+    let heavy = std::env::var("SYNTH_HEAVY").is_ok();
+    let cfg = SynthConfig { occlusion: if heavy { Occlusion::Heavy } else { Occlusion::Normal }, ..SynthConfig::default() };
     let t0 = std::time::Instant::now();
     let (mut frames, mut points) = (0usize, 0usize);
     for i in 0..cfg.scenes {

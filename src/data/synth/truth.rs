@@ -68,6 +68,12 @@ pub fn visibility(world: &FrameWorld, origin: Vec3, prims: &[Primitive]) -> f32 
 /// [`truth_surface`] that reports bad input instead of returning nothing.
 pub fn try_truth_surface(cfg: &SynthConfig, scene: &SynthScene, frame: usize, spacing_m: f32) -> Result<Vec<([f32; 3], u32)>> {
     cfg.validate()?;
+    if scene.index >= cfg.scenes {
+        return Err(Error::config(
+            "scenes",
+            format!("{} has index {} but the config has {} scenes", scene.name, scene.index, cfg.scenes),
+        ));
+    }
     let fr = scene.frames.get(frame).ok_or_else(|| {
         Error::config("frame", format!("{frame} is out of range: {} has {} frames", scene.name, scene.frames.len()))
     })?;
