@@ -517,3 +517,43 @@ fn misses_per_beam() {
     );
     eprintln!("approx dropped per sweep {}", dropped / 4);
 }
+
+/// Writes a bird's-eye view of a keyframe (points coloured by category, truth samples in white) to
+/// `$SYNTH_BEV` (a PNG path) for eyeballing.
+#[test]
+#[ignore]
+fn render_bev() {
+    let Ok(path) = std::env::var("SYNTH_BEV") else { return };
+    let occlusion = if std::env::var("SYNTH_HEAVY").is_ok() { Occlusion::Heavy } else { Occlusion::Normal };
+    let cfg = SynthConfig { scene_seconds: 0.5, sweeps_per_keyframe: 0, occlusion, ..SynthConfig::default() };
+    let scene = simulate_scene(&cfg, 1).expect("simulate");
+    let (w, h, res) = (1000usize, 1000usize, 0.08f32);
+    let mut img = vec![0u8; w * h * 3];
+    let mut put = |x: f32, y: f32, c: [u8; 3]| {
+        let (col, row) = ((x / res + w as f32 / 2.0) as isize, (h as f32 / 2.0 - y / res) as isize);
+        if col >= 0 && row >= 0 && (col as usize) < w && (row as usize) < h {
+            let i = 3 * (row as usize * w + col as usize);
+            img[i..i + 3].copy_from_slice(&c);
+        }
+    };
+    for (p, _) in truth_surface(&cfg, &scene, 0, 0.1) {
+        put(p[0], p[1], [90, 90, 90]);
+    }
+    for p in &scene.frames[0].points {
+        let c = match p.category {
+            24 => [60, 60, 160],
+            26 => [160, 60, 160],
+            27 => [120, 90, 40],
+            28 => [200, 200, 0],
+            30 => [0, 180, 0],
+            2..=8 => [255, 0, 0],
+            12 | 9 => [255, 128, 0],
+            _ => [0, 220, 255],
+        };
+        put(p.xyz[0], p.xyz[1], c);
+    }
+    let file = std::fs::File::create(&path).expect("create");
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.write_header().expect("header").write_image_data(&img).expect("write");
+}
