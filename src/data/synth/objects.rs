@@ -2,27 +2,13 @@
 //! the primitives (in the annotation box's frame: origin at the box centre, x along the heading, y
 //! left, z up, ground at `z = -h/2`) that make up each object. Every primitive lies inside the box; the
 //! unit tests check it on the primitives' surface samples for many random objects.
+use crate::data::classes::DetClass;
 use crate::data::synth::primitives::{
     frame_with_z, from_cols, mat_mul, normalize, rot_z, Mat3, Primitive, Shape, Surface, IDENTITY,
 };
 use crate::geom::transform::{add, cross, mat_vec, norm, scale, sub, Vec3};
 use crate::util::rng::Rng;
 use std::f64::consts::TAU;
-
-/// Object kinds (one per detection class).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Kind {
-    Car,
-    Truck,
-    Bus,
-    Trailer,
-    Construction,
-    Pedestrian,
-    Motorcycle,
-    Bicycle,
-    Cone,
-    Barrier,
-}
 
 /// How a pedestrian is posed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,7 +22,7 @@ pub enum Posture {
 /// One object's shape recipe: everything needed to rebuild its primitives at any time.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObjectModel {
-    pub kind: Kind,
+    pub kind: DetClass,
     /// Official nuScenes category name.
     pub category: &'static str,
     /// Box size [l, w, h], m.
@@ -54,47 +40,47 @@ pub struct ObjectModel {
 }
 
 /// nuScenes mean size [l, w, h] of a kind.
-pub fn mean_size(kind: Kind) -> Vec3 {
+pub fn mean_size(kind: DetClass) -> Vec3 {
     match kind {
-        Kind::Car => [4.6, 1.95, 1.73],
-        Kind::Truck => [6.9, 2.5, 2.8],
-        Kind::Bus => [11.0, 2.9, 3.5],
-        Kind::Trailer => [12.0, 2.9, 3.9],
-        Kind::Construction => [6.4, 2.8, 3.2],
-        Kind::Pedestrian => [0.73, 0.67, 1.77],
-        Kind::Motorcycle => [2.1, 0.77, 1.47],
-        Kind::Bicycle => [1.7, 0.6, 1.3],
-        Kind::Cone => [0.41, 0.41, 1.07],
-        Kind::Barrier => [0.5, 2.5, 0.98],
+        DetClass::Car => [4.6, 1.95, 1.73],
+        DetClass::Truck => [6.9, 2.5, 2.8],
+        DetClass::Bus => [11.0, 2.9, 3.5],
+        DetClass::Trailer => [12.0, 2.9, 3.9],
+        DetClass::ConstructionVehicle => [6.4, 2.8, 3.2],
+        DetClass::Pedestrian => [0.73, 0.67, 1.77],
+        DetClass::Motorcycle => [2.1, 0.77, 1.47],
+        DetClass::Bicycle => [1.7, 0.6, 1.3],
+        DetClass::TrafficCone => [0.41, 0.41, 1.07],
+        DetClass::Barrier => [0.5, 2.5, 0.98],
     }
 }
 
 /// Sample a model: sizes are the class mean times a truncated normal factor (σ 8 %, ±20 %), with the
 /// class's own adjustments (riders make cycles taller, children and sitting people are smaller).
-pub fn sample_model(rng: &mut Rng, kind: Kind, category: &'static str, rider: bool, posture: Posture) -> ObjectModel {
+pub fn sample_model(rng: &mut Rng, kind: DetClass, category: &'static str, rider: bool, posture: Posture) -> ObjectModel {
     let mut jitter = |sigma: f64| (1.0 + sigma * rng.normal()).clamp(1.0 - 2.5 * sigma, 1.0 + 2.5 * sigma);
     let m = mean_size(kind);
     let mut size = [m[0] * jitter(0.08), m[1] * jitter(0.06), m[2] * jitter(0.08)];
     match kind {
-        Kind::Pedestrian => {
+        DetClass::Pedestrian => {
             let s = if category == "human.pedestrian.child" { 0.72 } else { 1.0 };
             size = [size[0] * s, size[1] * s, size[2] * s];
             if posture == Posture::Sitting {
                 size = [0.95 * s, size[1], 0.92 * s * jitter(0.05)];
             }
         }
-        Kind::Bicycle => size[2] = if rider { 1.72 * jitter(0.05) } else { 1.08 * jitter(0.04) },
-        Kind::Motorcycle => size[2] = if rider { 1.58 * jitter(0.05) } else { 1.25 * jitter(0.05) },
-        Kind::Cone => {
+        DetClass::Bicycle => size[2] = if rider { 1.72 * jitter(0.05) } else { 1.08 * jitter(0.04) },
+        DetClass::Motorcycle => size[2] = if rider { 1.58 * jitter(0.05) } else { 1.25 * jitter(0.05) },
+        DetClass::TrafficCone => {
             let s = jitter(0.15).clamp(0.6, 1.2);
             size = [m[0] * s.sqrt(), m[0] * s.sqrt(), m[2] * s];
         }
         _ => {}
     }
     let variant = match kind {
-        Kind::Car => rng.below(3) as u8,
-        Kind::Truck => u8::from(size[0] < 6.0 && rng.bernoulli(0.7)),
-        Kind::Barrier => rng.below(2) as u8,
+        DetClass::Car => rng.below(3) as u8,
+        DetClass::Truck => u8::from(size[0] < 6.0 && rng.bernoulli(0.7)),
+        DetClass::Barrier => rng.below(2) as u8,
         _ => 0,
     };
     let params = [rng.uniform(), rng.uniform(), rng.uniform()];
@@ -185,7 +171,7 @@ impl ObjectModel {
         let p = self.params;
         let paint = self.paint;
         match self.kind {
-            Kind::Car => {
+            DetClass::Car => {
                 let r = (0.19 * h).clamp(0.28, 0.40).min(0.18 * l);
                 let tw = (0.06 * w).min(0.11);
                 let wx = 0.5 * l - r - (0.12 + 0.1 * p[0]) * r;
@@ -203,7 +189,7 @@ impl ObjectModel {
                 b.cuboid([-hl, -hw + 0.03, zg + 0.17 + 0.06 * p[1]], [hl, hw - 0.03, zt], paint);
                 b.cuboid([cabin.0 * l, -hw + 0.12, zt], [cabin.1 * l, hw - 0.12, hh], paint * GLASS_FACTOR);
             }
-            Kind::Truck => {
+            DetClass::Truck => {
                 let r = (0.16 * h).clamp(0.38, 0.52);
                 let tw = 0.14;
                 let lc = (0.28 * l).clamp(1.6, 2.6);
@@ -229,7 +215,7 @@ impl ObjectModel {
                     }
                 }
             }
-            Kind::Bus => {
+            DetClass::Bus => {
                 let r = 0.5f64.min(0.15 * h);
                 let rc = (0.15 * w).min(0.45);
                 let z0 = zg + 0.32;
@@ -247,7 +233,7 @@ impl ObjectModel {
                     }
                 }
             }
-            Kind::Trailer => {
+            DetClass::Trailer => {
                 let r = 0.45f64.min(0.12 * h);
                 let floor = zg + (0.27 * h).min(1.1);
                 b.cuboid([-hl, -hw, floor], [hl - 0.35, hw, hh], paint + 0.1);
@@ -264,7 +250,7 @@ impl ObjectModel {
                     }
                 }
             }
-            Kind::Construction => {
+            DetClass::ConstructionVehicle => {
                 let track_h = (0.25 * h).min(0.9);
                 let track_w = (0.22 * w).min(0.65);
                 for y in [hw - track_w, -hw] {
@@ -282,8 +268,8 @@ impl ObjectModel {
                 b.beam(elbow, wrist, bw * 0.8, bt * 0.8, 0.3);
                 b.cuboid([hl - 0.75, -0.35 - 0.5, zg + 0.1], [hl, -0.35 + 0.5, zg + 0.9], 0.25);
             }
-            Kind::Pedestrian => self.pedestrian(&mut b, t),
-            Kind::Bicycle => {
+            DetClass::Pedestrian => self.pedestrian(&mut b, t),
+            DetClass::Bicycle => {
                 let r = (0.5 * (l - 0.06) / 2.0).min(0.35);
                 let (xr, xf) = (-hl + r, hl - r);
                 let axle = zg + r;
@@ -312,7 +298,7 @@ impl ObjectModel {
                     self.rider(&mut b, hip, [head[0], bar_z], bracket, zg + h);
                 }
             }
-            Kind::Motorcycle => {
+            DetClass::Motorcycle => {
                 let r = (0.5 * (l - 0.1) / 2.0).min(0.32);
                 let (xr, xf) = (-hl + r, hl - r);
                 let axle = zg + r;
@@ -332,7 +318,7 @@ impl ObjectModel {
                     self.rider(&mut b, hip, [fork_top[0] - 0.05, bar_z], [0.1 * l, 0.0, zg + 0.35], zg + h);
                 }
             }
-            Kind::Cone => {
+            DetClass::TrafficCone => {
                 let base_h = 0.03;
                 b.cuboid([-hl, -hw, zg], [hl, hw, zg + base_h], 0.3);
                 let (r0, r1) = (0.85 * hl.min(hw), 0.025);
@@ -344,7 +330,7 @@ impl ObjectModel {
                 b.frustum([0.0, 0.0, z + 0.45 * hc], r_at(0.45), r_at(0.7), 0.25 * hc, RETRO);
                 b.frustum([0.0, 0.0, z + 0.7 * hc], r_at(0.7), r1, 0.3 * hc, 0.35);
             }
-            Kind::Barrier => {
+            DetClass::Barrier => {
                 if self.variant == 0 {
                     // Concrete (Jersey) barrier: stepped profile.
                     b.cuboid([-hl, -hw, zg], [hl, hw, zg + 0.3 * h], 0.25);
@@ -433,33 +419,19 @@ impl ObjectModel {
     }
 }
 
-/// All kinds, for tests and sampling tables.
-pub const ALL_KINDS: [Kind; 10] = [
-    Kind::Car,
-    Kind::Truck,
-    Kind::Bus,
-    Kind::Trailer,
-    Kind::Construction,
-    Kind::Pedestrian,
-    Kind::Motorcycle,
-    Kind::Bicycle,
-    Kind::Cone,
-    Kind::Barrier,
-];
-
 /// Default official category of a kind.
-pub fn default_category(kind: Kind) -> &'static str {
+pub fn default_category(kind: DetClass) -> &'static str {
     match kind {
-        Kind::Car => "vehicle.car",
-        Kind::Truck => "vehicle.truck",
-        Kind::Bus => "vehicle.bus.rigid",
-        Kind::Trailer => "vehicle.trailer",
-        Kind::Construction => "vehicle.construction",
-        Kind::Pedestrian => "human.pedestrian.adult",
-        Kind::Motorcycle => "vehicle.motorcycle",
-        Kind::Bicycle => "vehicle.bicycle",
-        Kind::Cone => "movable_object.trafficcone",
-        Kind::Barrier => "movable_object.barrier",
+        DetClass::Car => "vehicle.car",
+        DetClass::Truck => "vehicle.truck",
+        DetClass::Bus => "vehicle.bus.rigid",
+        DetClass::Trailer => "vehicle.trailer",
+        DetClass::ConstructionVehicle => "vehicle.construction",
+        DetClass::Pedestrian => "human.pedestrian.adult",
+        DetClass::Motorcycle => "vehicle.motorcycle",
+        DetClass::Bicycle => "vehicle.bicycle",
+        DetClass::TrafficCone => "movable_object.trafficcone",
+        DetClass::Barrier => "movable_object.barrier",
     }
 }
 
@@ -471,12 +443,15 @@ mod tests {
     #[test]
     fn every_primitive_lies_inside_its_box() {
         let mut rng = Rng::new(21);
-        for kind in ALL_KINDS {
+        for kind in DetClass::ALL {
             for trial in 0..40 {
                 let rider = trial % 2 == 0;
                 let posture = [Posture::Standing, Posture::Walking, Posture::Sitting][trial % 3];
-                let category =
-                    if kind == Kind::Pedestrian && trial % 5 == 0 { "human.pedestrian.child" } else { default_category(kind) };
+                let category = if kind == DetClass::Pedestrian && trial % 5 == 0 {
+                    "human.pedestrian.child"
+                } else {
+                    default_category(kind)
+                };
                 let m = sample_model(&mut rng, kind, category, rider, posture);
                 let center = [rng.range(-100.0, 100.0), rng.range(-100.0, 100.0), 0.5 * m.size[2]];
                 let yaw = rng.range(-3.0, 3.0);
@@ -505,7 +480,7 @@ mod tests {
     #[test]
     fn sizes_follow_the_nuscenes_means() {
         let mut rng = Rng::new(3);
-        for kind in [Kind::Car, Kind::Truck, Kind::Bus, Kind::Barrier] {
+        for kind in [DetClass::Car, DetClass::Truck, DetClass::Bus, DetClass::Barrier] {
             let n = 400;
             let mean: f64 = (0..n)
                 .map(|_| sample_model(&mut rng, kind, default_category(kind), false, Posture::Standing).size[0])

@@ -5,7 +5,7 @@ use crate::data::classes::{category_index, DetClass};
 use crate::data::synth::bvh::Bvh;
 use crate::data::synth::ground::Ground;
 use crate::data::synth::lidar::{full_elevation_deg, sweep, FrameWorld, Sensor, AZIMUTH_STEPS, MAX_RANGE_M};
-use crate::data::synth::objects::{sample_model, Kind, Posture};
+use crate::data::synth::objects::{sample_model, Posture};
 use crate::data::synth::primitives::{rot_z, Primitive, Shape, Surface};
 use crate::data::synth::road::tests::test_road;
 use crate::data::synth::scene::{frame_times, simulate_scene_with};
@@ -68,7 +68,7 @@ fn wall_world_hits(wall_y: f64) -> (usize, usize, f32) {
         Surface { category: category_index("static.manmade").unwrap_or(0), instance: 0, reflectivity: 0.2, free_path: 0.0 },
     );
     let statics = Bvh::build(vec![wall]);
-    let car = sample_model(&mut Rng::new(1), Kind::Car, "vehicle.car", false, Posture::Standing);
+    let car = sample_model(&mut Rng::new(1), DetClass::Car, "vehicle.car", false, Posture::Standing);
     let mut prims = Vec::new();
     car.primitives([road.origin[0] + 20.0, 0.0, 0.5 * car.size[2]], 0.3, 0.0, 17, 1, &mut prims);
     let dynamic = Bvh::build(prims);

@@ -4,8 +4,9 @@
 //! sidewalk (one may be a construction site), parked cycles in the furniture strip, and pedestrians
 //! walking in sidewalk sub-lanes, standing or sitting along the facades. `heavy` occlusion packs the
 //! parked rows and puts pedestrians in groups.
+use crate::data::classes::DetClass;
 use crate::data::synth::motion::{Path, SpeedProfile};
-use crate::data::synth::objects::{default_category, sample_model, Kind, ObjectModel, Posture};
+use crate::data::synth::objects::{default_category, sample_model, ObjectModel, Posture};
 use crate::data::synth::road::{side_sign, Road};
 use crate::data::synth::world::{AttrRule, SideSpots, WorldObject};
 use crate::util::rng::Rng;
@@ -21,7 +22,7 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    fn model(&mut self, kind: Kind, category: &'static str, rider: bool, posture: Posture) -> ObjectModel {
+    fn model(&mut self, kind: DetClass, category: &'static str, rider: bool, posture: Posture) -> ObjectModel {
         sample_model(self.rng, kind, category, rider, posture)
     }
     /// A static object at road coordinates, heading `yaw_rel` relative to the road direction.
@@ -35,7 +36,7 @@ impl Ctx<'_> {
     }
 }
 
-fn pick_kind(rng: &mut Rng, table: &[(Kind, f64)]) -> Kind {
+fn pick_kind(rng: &mut Rng, table: &[(DetClass, f64)]) -> DetClass {
     let w: Vec<f64> = table.iter().map(|t| t.1).collect();
     table[rng.weighted(&w)].0
 }
@@ -53,9 +54,9 @@ fn pedestrian_category(rng: &mut Rng) -> &'static str {
     }
 }
 
-fn cycle_attr(kind: Kind, parked: bool) -> AttrRule {
+fn cycle_attr(kind: DetClass, parked: bool) -> AttrRule {
     match kind {
-        Kind::Bicycle | Kind::Motorcycle => AttrRule::Cycle,
+        DetClass::Bicycle | DetClass::Motorcycle => AttrRule::Cycle,
         _ if parked => AttrRule::Parked,
         _ => AttrRule::Driven,
     }
@@ -112,7 +113,7 @@ pub fn populate(
             let table = lane_kinds(slow);
             while s < s_range.1 + reach {
                 let kind = pick_kind(c.rng, &table);
-                let rider = matches!(kind, Kind::Bicycle | Kind::Motorcycle);
+                let rider = matches!(kind, DetClass::Bicycle | DetClass::Motorcycle);
                 let m = c.model(kind, default_category(kind), rider, Posture::Standing);
                 let l = m.size[0];
                 let centre = s + 0.5 * l;
@@ -147,7 +148,13 @@ pub fn populate(
             if c.rng.bernoulli(fill) {
                 let kind = pick_kind(
                     c.rng,
-                    &[(Kind::Car, 0.82), (Kind::Truck, 0.08), (Kind::Trailer, 0.03), (Kind::Bus, 0.02), (Kind::Motorcycle, 0.05)],
+                    &[
+                        (DetClass::Car, 0.82),
+                        (DetClass::Truck, 0.08),
+                        (DetClass::Trailer, 0.03),
+                        (DetClass::Bus, 0.02),
+                        (DetClass::Motorcycle, 0.05),
+                    ],
                 );
                 let m = c.model(kind, default_category(kind), false, Posture::Standing);
                 let l = m.size[0];
@@ -163,12 +170,13 @@ pub fn populate(
                     // A few loose cones or a barrier in the empty bay.
                     if c.rng.bernoulli(0.6) {
                         for i in 0..1 + c.rng.below(3) {
-                            let m = c.model(Kind::Cone, default_category(Kind::Cone), false, Posture::Standing);
+                            let m =
+                                c.model(DetClass::TrafficCone, default_category(DetClass::TrafficCone), false, Posture::Standing);
                             let dd = d_park + c.rng.range(-0.4, 0.4);
                             c.fixed(m, s + 1.0 + 1.2 * i as f64, dd, 0.0, AttrRule::None);
                         }
                     } else {
-                        let m = c.model(Kind::Barrier, default_category(Kind::Barrier), false, Posture::Standing);
+                        let m = c.model(DetClass::Barrier, default_category(DetClass::Barrier), false, Posture::Standing);
                         c.fixed(m, s + 2.0, d_park, FRAC_PI_2, AttrRule::None);
                     }
                 }
@@ -191,7 +199,7 @@ pub fn populate(
             let mut s = a + 1.4;
             while s + 1.4 < b {
                 if c.rng.bernoulli(if heavy { 0.85 } else { 0.6 }) {
-                    let m = c.model(Kind::Car, "vehicle.car", false, Posture::Standing);
+                    let m = c.model(DetClass::Car, "vehicle.car", false, Posture::Standing);
                     let yaw = if c.rng.bernoulli(0.5) { FRAC_PI_2 } else { -FRAC_PI_2 };
                     c.fixed(m, s, d, yaw, AttrRule::Parked);
                 }
@@ -206,7 +214,7 @@ pub fn populate(
             }
             let mut s = a;
             while s < b {
-                let kind = if c.rng.bernoulli(0.7) { Kind::Bicycle } else { Kind::Motorcycle };
+                let kind = if c.rng.bernoulli(0.7) { DetClass::Bicycle } else { DetClass::Motorcycle };
                 let m = c.model(kind, default_category(kind), false, Posture::Standing);
                 let l = m.size[0];
                 if s + l > b {
@@ -223,10 +231,10 @@ pub fn populate(
 }
 
 /// Vehicle kinds in traffic lanes (bicycles only in slow lanes).
-fn lane_kinds(slow: bool) -> Vec<(Kind, f64)> {
-    let mut k = vec![(Kind::Car, 0.76), (Kind::Truck, 0.1), (Kind::Bus, 0.05), (Kind::Motorcycle, 0.05)];
+fn lane_kinds(slow: bool) -> Vec<(DetClass, f64)> {
+    let mut k = vec![(DetClass::Car, 0.76), (DetClass::Truck, 0.1), (DetClass::Bus, 0.05), (DetClass::Motorcycle, 0.05)];
     if slow {
-        k.push((Kind::Bicycle, 0.06));
+        k.push((DetClass::Bicycle, 0.06));
     }
     k
 }
@@ -239,14 +247,14 @@ fn road_works(c: &mut Ctx, side: usize, a: f64, b: f64) {
     let d_bar = sg * (edge + 0.3);
     let mut s = a + 1.3;
     while s + 1.3 < b {
-        let m = c.model(Kind::Barrier, "movable_object.barrier", false, Posture::Standing);
+        let m = c.model(DetClass::Barrier, "movable_object.barrier", false, Posture::Standing);
         let w = m.size[1];
         c.fixed(m, s, d_bar, FRAC_PI_2, AttrRule::None);
         s += w + c.rng.range(0.1, 0.4);
     }
     for (s_end, dir) in [(a, -1.0), (b, 1.0)] {
         for i in 0..3 {
-            let m = c.model(Kind::Cone, "movable_object.trafficcone", false, Posture::Standing);
+            let m = c.model(DetClass::TrafficCone, "movable_object.trafficcone", false, Posture::Standing);
             let f = i as f64 / 2.0;
             c.fixed(
                 m,
@@ -264,7 +272,7 @@ fn road_works(c: &mut Ctx, side: usize, a: f64, b: f64) {
         if s > b - 1.0 {
             break;
         }
-        let m = c.model(Kind::Pedestrian, "human.pedestrian.construction_worker", false, Posture::Standing);
+        let m = c.model(DetClass::Pedestrian, "human.pedestrian.construction_worker", false, Posture::Standing);
         let yaw = c.rng.range(-PI, PI);
         c.fixed(m, s, d_work, yaw, AttrRule::Pedestrian);
     }
@@ -273,7 +281,7 @@ fn road_works(c: &mut Ctx, side: usize, a: f64, b: f64) {
 /// A construction vehicle (and possibly a truck) in a lot, fenced by barriers and cones.
 fn construction_site(c: &mut Ctx, side: usize, a: f64, b: f64, d_lot: f64) {
     let sg = side_sign(side);
-    let m = c.model(Kind::Construction, "vehicle.construction", false, Posture::Standing);
+    let m = c.model(DetClass::ConstructionVehicle, "vehicle.construction", false, Posture::Standing);
     let (l, w) = (m.size[0], m.size[1]);
     if b - a < l + 1.0 {
         return;
@@ -284,7 +292,7 @@ fn construction_site(c: &mut Ctx, side: usize, a: f64, b: f64, d_lot: f64) {
     c.fixed(m, s, d, yaw, AttrRule::Parked);
     let x = s + 0.5 * l + 1.0;
     if b - x > 8.0 && c.rng.bernoulli(0.5) {
-        let t = c.model(Kind::Truck, "vehicle.truck", false, Posture::Standing);
+        let t = c.model(DetClass::Truck, "vehicle.truck", false, Posture::Standing);
         let tl = t.size[0];
         if x + tl < b {
             c.fixed(t, x + 0.5 * tl, d_lot, 0.0, AttrRule::Parked);
@@ -294,7 +302,7 @@ fn construction_site(c: &mut Ctx, side: usize, a: f64, b: f64, d_lot: f64) {
     let front = d_lot - sg * 2.0;
     let mut s = a + 0.5;
     while s < b - 0.5 {
-        let m = c.model(Kind::Cone, "movable_object.trafficcone", false, Posture::Standing);
+        let m = c.model(DetClass::TrafficCone, "movable_object.trafficcone", false, Posture::Standing);
         c.fixed(m, s, front, 0.0, AttrRule::None);
         s += c.rng.range(2.0, 4.0);
     }
@@ -319,7 +327,7 @@ fn pedestrians(c: &mut Ctx, side: usize, s_range: (f64, f64), heavy: bool) {
             let group = if heavy && c.rng.bernoulli(0.6) { 2 + c.rng.below(3) } else { 1 };
             for _ in 0..group {
                 let cat = pedestrian_category(c.rng);
-                let m = c.model(Kind::Pedestrian, cat, false, Posture::Walking);
+                let m = c.model(DetClass::Pedestrian, cat, false, Posture::Walking);
                 c.moving(m, s, sg * d, dir, profile, AttrRule::Pedestrian);
                 s += c.rng.range(1.0, 1.5);
             }
@@ -340,7 +348,7 @@ fn pedestrians(c: &mut Ctx, side: usize, s_range: (f64, f64), heavy: bool) {
             let sitting = c.rng.bernoulli(0.15);
             let posture = if sitting { Posture::Sitting } else { Posture::Standing };
             let cat = if sitting { "human.pedestrian.adult" } else { pedestrian_category(c.rng) };
-            let m = c.model(Kind::Pedestrian, cat, false, posture);
+            let m = c.model(DetClass::Pedestrian, cat, false, posture);
             // A sitting person's length (legs) points to the street; back against the facade.
             let d = if sitting { sg * (outer - 0.5) } else { d_face };
             let yaw = face_yaw + if sitting { 0.0 } else { c.rng.range(-0.25, 0.25) };
