@@ -85,7 +85,9 @@ pub fn populate(
     let works = if c.rng.bernoulli(if heavy { 0.6 } else { 0.4 }) {
         let side = c.rng.below(2) as usize;
         let s0 = c.rng.range(-20.0, (s_range.1 - 110.0).max(0.0) + 30.0);
-        Some((side, s0, s0 + c.rng.range(15.0, 35.0)))
+        let s1 = s0 + c.rng.range(15.0, 35.0);
+        // Not across the mouth of the cross street (cones on the taper need 5 m either side).
+        (!cross_block(s0 - 5.0, s1 + 5.0)).then_some((side, s0, s1))
     } else {
         None
     };

@@ -246,7 +246,7 @@ fn build_side(
             sign_post(rng, road, &z_at, s, d_strip, out);
             0.5
         } else if pick < 0.75 {
-            tree(rng, road, &z_at, s, d_strip, 2.0, out);
+            tree(rng, road, &z_at, s, d_strip, 1.6, out);
             1.0
         } else if pick < 0.85 || (heavy && pick < 0.95) {
             let len = rng.range(2.0, 7.0);
