@@ -5,7 +5,7 @@ use crate::data::classes::{category_index, DetClass};
 use crate::data::synth::bvh::Bvh;
 use crate::data::synth::ground::Ground;
 use crate::data::synth::lidar::{full_elevation_deg, sweep, FrameWorld, Sensor, AZIMUTH_STEPS, MAX_RANGE_M};
-use crate::data::synth::objects::{sample_model, Kind, Posture};
+use crate::data::synth::objects::{sample_model, Posture};
 use crate::data::synth::primitives::{rot_z, Primitive, Shape, Surface};
 use crate::data::synth::road::tests::test_road;
 use crate::data::synth::scene::{frame_times, simulate_scene_with};
@@ -56,18 +56,19 @@ fn sensor_geometry_range_and_return_count() {
     assert!((full_elevation_deg(0) + 30.67).abs() < 1e-9 && (full_elevation_deg(31) - 10.67).abs() < 1e-9);
 }
 
-/// A flat street with a car 20 m ahead of a sensor at the origin and a wall at `wall_x`.
-fn wall_world_hits(wall_y: f64) -> (usize, usize) {
+/// A flat street with a car 20 m ahead of a sensor and a wall 10 m ahead at lateral offset `wall_y`:
+/// hits on the car, hits on the wall, visibility of the car.
+fn wall_world_hits(wall_y: f64) -> (usize, usize, f32) {
     let road = test_road();
     let ground = Ground::flat(road.clone());
     let wall = Primitive::new(
         Shape::Cuboid { half: [0.15, 3.0, 1.5] },
         rot_z(0.0),
         [road.origin[0] + 10.0, wall_y, 1.5],
-        Surface { category: category_index("static.manmade").unwrap_or(0), instance: 0, reflectivity: 0.2 },
+        Surface { category: category_index("static.manmade").unwrap_or(0), instance: 0, reflectivity: 0.2, free_path: 0.0 },
     );
     let statics = Bvh::build(vec![wall]);
-    let car = sample_model(&mut Rng::new(1), Kind::Car, "vehicle.car", false, Posture::Standing);
+    let car = sample_model(&mut Rng::new(1), DetClass::Car, "vehicle.car", false, Posture::Standing);
     let mut prims = Vec::new();
     car.primitives([road.origin[0] + 20.0, 0.0, 0.5 * car.size[2]], 0.3, 0.0, 17, 1, &mut prims);
     let dynamic = Bvh::build(prims);
@@ -77,18 +78,23 @@ fn wall_world_hits(wall_y: f64) -> (usize, usize) {
     let pts = sweep(&sensor, &world, &pose, 5);
     let on_car = pts.iter().filter(|p| p.instance == 1).count();
     let on_wall = pts.iter().filter(|p| p.category == 28).count();
-    (on_car, on_wall)
+    (on_car, on_wall, truth::visibility(&world, pose.translation, dynamic.primitives()))
 }
 
 #[test]
 fn occlusion_comes_from_the_rays() {
     // Wall (6 m wide, 3 m tall) between the sensor and the car: no hits on the car.
-    let (car, wall) = wall_world_hits(0.0);
+    let (car, wall, vis) = wall_world_hits(0.0);
     assert_eq!(car, 0, "the wall must hide the car");
     assert!(wall > 100);
+    assert_eq!(vis, 0.0);
     // Moved aside, the same car is seen.
-    let (car, _) = wall_world_hits(8.0);
+    let (car, _, vis) = wall_world_hits(8.0);
     assert!(car > 40, "only {car} hits on the unoccluded car");
+    assert!(vis > 0.9, "visibility {vis} of the unoccluded car");
+    // Half in the way: part of the car is hidden.
+    let (_, _, vis) = wall_world_hits(3.0);
+    assert!(vis > 0.1 && vis < 0.9, "visibility {vis} of the half-hidden car");
 }
 
 #[test]
@@ -129,6 +135,41 @@ fn annotations_match_points_and_boxes() {
         }
     }
     assert!(seen_objects > 10, "too few well-seen objects: {seen_objects}");
+}
+
+#[test]
+fn sensor_and_objects_move_between_sweeps() {
+    let cfg = short_cfg(11);
+    let scene = simulate_scene_with(&cfg, 0, 90).expect("simulate");
+    let mut checked = 0;
+    for w in scene.frames.windows(2) {
+        let dt = (w[1].timestamp_us - w[0].timestamp_us) as f64 * 1e-6;
+        let before: BTreeMap<u32, &ObjectState> = w[0].objects.iter().map(|o| (o.object, o)).collect();
+        for o in &w[1].objects {
+            let Some(p) = before.get(&o.object) else { continue };
+            let v = p.bbox.velocity;
+            let moved = (o.bbox.center[0] - p.bbox.center[0]).hypot(o.bbox.center[1] - p.bbox.center[1]);
+            let want = v[0].hypot(v[1]) * dt;
+            let braking = (o.bbox.velocity[0].hypot(o.bbox.velocity[1]) - v[0].hypot(v[1])).abs() > 1e-9;
+            if !braking {
+                assert!((moved - want).abs() < 0.02 + 0.02 * want, "object {} moved {moved} m, expected {want} m", o.object);
+                checked += usize::from(want > 0.1);
+            }
+            if p.attribute == "vehicle.parked" {
+                assert_eq!(moved, 0.0);
+            }
+        }
+    }
+    assert!(checked > 20, "only {checked} moving objects checked");
+    // The ego moves between sweeps at its path's speed (horizontal distance, no braking at the start).
+    let layout = world::generate(&cfg, 0);
+    let (f0, f1) = (&scene.frames[0], &scene.frames[1]);
+    let dt = (f1.timestamp_us - f0.timestamp_us) as f64 * 1e-6;
+    let v = layout.ego.state(layout.road(), 0.0).speed;
+    let moved =
+        (f1.ego_pose.translation[0] - f0.ego_pose.translation[0]).hypot(f1.ego_pose.translation[1] - f0.ego_pose.translation[1]);
+    assert!(v > 0.0, "pick a seed whose ego drives");
+    assert!((moved - v * dt).abs() < 0.01 + 0.02 * v * dt, "ego moved {moved} m at {v} m/s in {dt} s");
 }
 
 #[test]
@@ -241,6 +282,7 @@ fn timeline_and_config_errors() {
         SynthConfig { beam_drop: 1.0, ..SynthConfig::default() },
         SynthConfig { beam_drop: f64::NAN, ..SynthConfig::default() },
         SynthConfig { scene_seconds: 0.0, ..SynthConfig::default() },
+        SynthConfig { scene_seconds: 1e6, ..SynthConfig::default() },
         SynthConfig { scenes: 0, ..SynthConfig::default() },
         SynthConfig { sweeps_per_keyframe: 100, ..SynthConfig::default() },
     ];
@@ -295,11 +337,13 @@ fn heavy_occlusion_hides_more() {
 }
 
 /// Timing of the default world (10 scenes × 6 s × 3 frames per keyframe period). Run with
-/// `cargo test --lib data::synth::tests::time_default_world -- --ignored --nocapture`.
+/// `cargo test --lib data::synth::tests::time_default_world -- --ignored --nocapture` (set
+/// `SYNTH_HEAVY=1` for heavy occlusion).
 #[test]
 #[ignore]
 fn time_default_world() {
-    let cfg = SynthConfig::default();
+    let heavy = std::env::var("SYNTH_HEAVY").is_ok();
+    let cfg = SynthConfig { occlusion: if heavy { Occlusion::Heavy } else { Occlusion::Normal }, ..SynthConfig::default() };
     let t0 = std::time::Instant::now();
     let (mut frames, mut points) = (0usize, 0usize);
     for i in 0..cfg.scenes {
@@ -323,4 +367,193 @@ fn time_default_world() {
         points as f64 / frames as f64,
         rayon::current_num_threads()
     );
+}
+
+/// Where the time of a frame goes (one default scene). Run with
+/// `cargo test --lib data::synth::tests::time_frame_parts -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn time_frame_parts() {
+    use crate::data::synth::scene::{ego_pose, frame_objects};
+    let cfg = SynthConfig::default();
+    let t0 = std::time::Instant::now();
+    let layout = world::generate(&cfg, 0);
+    let t_layout = t0.elapsed().as_secs_f64();
+    let sensor = Sensor::new(32, 0.0, AZIMUTH_STEPS, &mut Rng::new(0));
+    let (mut t_obj, mut t_sweep, mut t_vis, mut n_pts, mut n_vis) = (0.0, 0.0, 0.0, 0, 0);
+    let frames = 12;
+    for fi in 0..frames {
+        let t = 0.5 * fi as f64;
+        let ego = ego_pose(&layout, t);
+        let pose = ego.compose(&lidar_to_ego());
+        let a = std::time::Instant::now();
+        let (dynamic, placed) = frame_objects(&layout, t, [ego.translation[0], ego.translation[1]], 90.0);
+        t_obj += a.elapsed().as_secs_f64();
+        let fw = FrameWorld { ground: &layout.ground, statics: &layout.statics, dynamic: &dynamic };
+        let a = std::time::Instant::now();
+        n_pts += sweep(&sensor, &fw, &pose, fi as u64).len();
+        t_sweep += a.elapsed().as_secs_f64();
+        let a = std::time::Instant::now();
+        for p in &placed {
+            let _ = truth::visibility(&fw, pose.translation, &dynamic.primitives()[p.prims.clone()]);
+            n_vis += 1;
+        }
+        t_vis += a.elapsed().as_secs_f64();
+    }
+    let f = frames as f64;
+    eprintln!(
+        "layout {:.1} ms; per frame: objects+BVH {:.1} ms, sweep {:.1} ms ({} pts), visibility {:.1} ms ({} objects, serial)",
+        1e3 * t_layout,
+        1e3 * t_obj / f,
+        1e3 * t_sweep / f,
+        n_pts / frames,
+        1e3 * t_vis / f,
+        n_vis / frames
+    );
+}
+
+#[test]
+#[ignore]
+fn time_ray_parts() {
+    use crate::data::synth::scene::{ego_pose, frame_objects};
+    let cfg = SynthConfig::default();
+    let layout = world::generate(&cfg, 0);
+    let ego = ego_pose(&layout, 1.0);
+    let pose = ego.compose(&lidar_to_ego());
+    let (dynamic, _) = frame_objects(&layout, 1.0, [ego.translation[0], ego.translation[1]], 90.0);
+    let rot = pose.rotation.to_mat();
+    let o = pose.translation;
+    let mut dirs = Vec::new();
+    for a in 0..AZIMUTH_STEPS {
+        let az = std::f64::consts::TAU * a as f64 / AZIMUTH_STEPS as f64;
+        for i in 0..32 {
+            let e = full_elevation_deg(i).to_radians();
+            dirs.push(crate::geom::transform::mat_vec(&rot, [e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]));
+        }
+    }
+    let time = |name: &str, f: &dyn Fn(Vec3) -> bool| {
+        let a = std::time::Instant::now();
+        let n = dirs.iter().filter(|d| f(**d)).count();
+        eprintln!("{name}: {:.1} ms serial, {n} hits", 1e3 * a.elapsed().as_secs_f64());
+    };
+    use crate::geom::transform::Vec3;
+    time("statics", &|d| layout.statics.cast(o, d, 1.0, 70.0).is_some());
+    time("dynamic", &|d| dynamic.cast(o, d, 1.0, 70.0).is_some());
+    time("ground", &|d| layout.ground.intersect(o, d, 1.0, 70.0).is_some());
+    eprintln!("{} static prims, {} dynamic prims", layout.statics.primitives().len(), dynamic.primitives().len());
+}
+
+#[test]
+#[ignore]
+fn category_histogram() {
+    let cfg = SynthConfig { scenes: 10, scene_seconds: 0.5, sweeps_per_keyframe: 0, ..SynthConfig::default() };
+    for occ in [Occlusion::Normal, Occlusion::Heavy] {
+        let cfg = SynthConfig { occlusion: occ, ..cfg.clone() };
+        let mut h: BTreeMap<u8, usize> = BTreeMap::new();
+        let mut n = 0;
+        let mut vis = Vec::new();
+        for i in 0..cfg.scenes {
+            let s = simulate_scene(&cfg, i).expect("sim");
+            for p in &s.frames[0].points {
+                *h.entry(p.category).or_default() += 1;
+                n += 1;
+            }
+            vis.extend(s.frames[0].objects.iter().map(|o| o.visibility));
+            let int: Vec<f32> = s.frames[0].points.iter().map(|p| p.intensity).collect();
+            eprintln!(
+                "scene {i}: {} pts, {} objects, mean intensity {:.1}",
+                int.len(),
+                s.frames[0].objects.len(),
+                int.iter().sum::<f32>() / int.len() as f32
+            );
+        }
+        for (c, k) in &h {
+            eprintln!(
+                "{occ:?} {:>40}: {:5.1}%",
+                crate::data::classes::NUSCENES_CATEGORIES[*c as usize].0,
+                100.0 * *k as f64 / n as f64
+            );
+        }
+        let bins = [0.4, 0.6, 0.8, 1.01];
+        let mut counts = [0; 4];
+        for v in &vis {
+            counts[bins.iter().position(|b| v < b).unwrap_or(3)] += 1;
+        }
+        eprintln!("{occ:?} visibility bins v0-40/40-60/60-80/80-100: {counts:?}");
+    }
+}
+
+#[test]
+#[ignore]
+fn misses_per_beam() {
+    use crate::data::synth::scene::{ego_pose, frame_objects};
+    let cfg = SynthConfig::default();
+    let mut miss = [0usize; 32];
+    let mut dropped = 0usize;
+    for i in 0..4 {
+        let layout = world::generate(&cfg, i);
+        let ego = ego_pose(&layout, 0.0);
+        let pose = ego.compose(&lidar_to_ego());
+        let (dynamic, _) = frame_objects(&layout, 0.0, [ego.translation[0], ego.translation[1]], 90.0);
+        let fw = FrameWorld { ground: &layout.ground, statics: &layout.statics, dynamic: &dynamic };
+        let rot = pose.rotation.to_mat();
+        for a in 0..AZIMUTH_STEPS {
+            let az = std::f64::consts::TAU * a as f64 / AZIMUTH_STEPS as f64;
+            for (b, m) in miss.iter_mut().enumerate() {
+                let e = full_elevation_deg(b).to_radians();
+                let d = crate::geom::transform::mat_vec(&rot, [e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]);
+                if fw.cast(pose.translation, d, 1.0, 70.0).is_none() {
+                    *m += 1;
+                }
+            }
+        }
+        let pts = sweep(&Sensor::new(32, 0.0, AZIMUTH_STEPS, &mut Rng::new(0)), &fw, &pose, 1).len();
+        let hits = 32 * AZIMUTH_STEPS - miss.iter().sum::<usize>() / (i + 1);
+        dropped += hits.saturating_sub(pts);
+    }
+    eprintln!(
+        "miss fraction per beam: {:?}",
+        miss.iter().map(|m| (100.0 * *m as f64 / (4 * AZIMUTH_STEPS) as f64).round()).collect::<Vec<_>>()
+    );
+    eprintln!("approx dropped per sweep {}", dropped / 4);
+}
+
+/// Writes a bird's-eye view of a keyframe (points coloured by category, truth samples in white) to
+/// `$SYNTH_BEV` (a PNG path) for eyeballing.
+#[test]
+#[ignore]
+fn render_bev() {
+    let Ok(path) = std::env::var("SYNTH_BEV") else { return };
+    let occlusion = if std::env::var("SYNTH_HEAVY").is_ok() { Occlusion::Heavy } else { Occlusion::Normal };
+    let cfg = SynthConfig { scene_seconds: 0.5, sweeps_per_keyframe: 0, occlusion, ..SynthConfig::default() };
+    let scene = simulate_scene(&cfg, 1).expect("simulate");
+    let (w, h, res) = (1000usize, 1000usize, 0.08f32);
+    let mut img = vec![0u8; w * h * 3];
+    let mut put = |x: f32, y: f32, c: [u8; 3]| {
+        let (col, row) = ((x / res + w as f32 / 2.0) as isize, (h as f32 / 2.0 - y / res) as isize);
+        if col >= 0 && row >= 0 && (col as usize) < w && (row as usize) < h {
+            let i = 3 * (row as usize * w + col as usize);
+            img[i..i + 3].copy_from_slice(&c);
+        }
+    };
+    for (p, _) in truth_surface(&cfg, &scene, 0, 0.1) {
+        put(p[0], p[1], [90, 90, 90]);
+    }
+    for p in &scene.frames[0].points {
+        let c = match p.category {
+            24 => [60, 60, 160],
+            26 => [160, 60, 160],
+            27 => [120, 90, 40],
+            28 => [200, 200, 0],
+            30 => [0, 180, 0],
+            2..=8 => [255, 0, 0],
+            12 | 9 => [255, 128, 0],
+            _ => [0, 220, 255],
+        };
+        put(p.xyz[0], p.xyz[1], c);
+    }
+    let file = std::fs::File::create(&path).expect("create");
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.write_header().expect("header").write_image_data(&img).expect("write");
 }

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 /// Samples strictly deeper than this inside another primitive of the same object are interior, m.
 const INTERIOR_MARGIN_M: f64 = 0.005;
 /// Surface samples per object used for its visibility.
-const VISIBILITY_SAMPLES: f64 = 120.0;
+const VISIBILITY_SAMPLES: f64 = 80.0;
 /// A line of sight counts as blocked only by something this much before the sample, m.
 const SIGHT_EPS_M: f64 = 0.01;
 
@@ -31,7 +31,8 @@ pub fn object_samples(prims: &[Primitive], spacing: f64, out: &mut Vec<Vec3>) {
 
 /// Fraction of the object's outward surface samples that are seen from `origin`: a sample counts
 /// when no part of the object itself hides it, and is seen when nothing else (stuff, other
-/// objects, ground) is in the way either. 0 when no sample faces the sensor.
+/// objects, ground; foliage counts as opaque here) is in the way either. 0 when no sample faces
+/// the sensor.
 pub fn visibility(world: &FrameWorld, origin: Vec3, prims: &[Primitive]) -> f32 {
     let area: f64 = prims.iter().map(|p| surface_area(&p.shape)).sum();
     if area <= 0.0 {
@@ -67,6 +68,12 @@ pub fn visibility(world: &FrameWorld, origin: Vec3, prims: &[Primitive]) -> f32 
 /// [`truth_surface`] that reports bad input instead of returning nothing.
 pub fn try_truth_surface(cfg: &SynthConfig, scene: &SynthScene, frame: usize, spacing_m: f32) -> Result<Vec<([f32; 3], u32)>> {
     cfg.validate()?;
+    if scene.index >= cfg.scenes {
+        return Err(Error::config(
+            "scenes",
+            format!("{} has index {} but the config has {} scenes", scene.name, scene.index, cfg.scenes),
+        ));
+    }
     let fr = scene.frames.get(frame).ok_or_else(|| {
         Error::config("frame", format!("{frame} is out of range: {} has {} frames", scene.name, scene.frames.len()))
     })?;
