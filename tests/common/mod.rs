@@ -170,7 +170,11 @@ pub fn small_world() -> PathBuf {
         beam_drop: 0.0,
         occlusion: Occlusion::Normal,
     };
-    let key = format!("{:016x}", ghostpoint::util::rng::derive_seed(7, &[3, 2, 2, 32, env!("CARGO_PKG_VERSION").len() as u64]));
+    // scripts/test sets GHOSTPOINT_TEST_RUN per run, so a changed simulator is never served from an old
+    // cache; plain `cargo test` reuses the last world of the same settings.
+    let run = std::env::var("GHOSTPOINT_TEST_RUN").unwrap_or_else(|_| "manual".into());
+    let run_hash = run.bytes().fold(0u64, |h, b| h.wrapping_mul(131).wrapping_add(b as u64));
+    let key = format!("{:016x}", ghostpoint::util::rng::derive_seed(7, &[3, 2, 2, 32, run_hash]));
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("small-world-{key}"));
     if base.join("ready").exists() {
         return base;
