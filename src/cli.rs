@@ -152,6 +152,9 @@ pub struct BenchLoaderArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+    /// Where config.yaml, run.json and metrics.jsonl go (default runs/bench-loader-<UTC stamp>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
 }
 
 /// `--occlusion`.

@@ -72,7 +72,9 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval(EvalCommand::Nuscenes(a)) => {
             let (out_dir, summary) = match &a.out {
-                Some(p) if p.extension().map(|e| e == "json").unwrap_or(false) => (p.parent().map(|d| d.to_path_buf()).unwrap_or_default(), Some(p.clone())),
+                Some(p) if p.extension().map(|e| e == "json").unwrap_or(false) => {
+                    (p.parent().map(|d| d.to_path_buf()).unwrap_or_default(), Some(p.clone()))
+                }
                 Some(p) => (p.clone(), None),
                 None => (a.results.parent().map(|d| d.to_path_buf()).unwrap_or_default(), None),
             };
@@ -97,7 +99,13 @@ fn run(cli: Cli) -> Result<()> {
                 NuScenesView { dataroot: a.dataroot, version: a.version, split: a.split, sweeps: a.sweeps, point_labels: true };
             let cfg = LoaderConfig { batch_size: a.batch_size, workers: a.workers, ..Default::default() };
             cfg.validate("bench")?;
+            let mut run = ghostpoint::util::rundir::RunDir::create("bench-loader", a.run_dir.as_deref())?;
+            run.write_config(&serde_json::json!({"data": view, "loader": cfg, "epochs": a.epochs, "seed": a.seed}))?;
+            let mut info = ghostpoint::util::rundir::RunInfo::new("bench loader");
+            info.dataset = Some(format!("{} {} {}", view.dataroot.display(), view.version, view.split));
+            run.write_info(&info)?;
             let r = tasks::bench::bench_loader(view, cfg, a.epochs, a.seed)?;
+            run.log_metrics(&r)?;
             if a.json {
                 println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
             } else {

@@ -131,7 +131,20 @@ fn eval_nuscenes_on_perfect_and_degraded_results() {
         std::fs::write(&res, serde_json::to_vec(&mk(shift)).unwrap()).unwrap();
         let out = dir.join(format!("{name}_summary.json"));
         let o = gp()
-            .args(["eval", "nuscenes", "--dataroot", root.to_str().unwrap(), "--version", "v1.0-synth", "--split", "val", "--results", res.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args([
+                "eval",
+                "nuscenes",
+                "--dataroot",
+                root.to_str().unwrap(),
+                "--version",
+                "v1.0-synth",
+                "--split",
+                "val",
+                "--results",
+                res.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -156,7 +169,21 @@ fn eval_nuscenes_on_perfect_and_degraded_results() {
     bad["results"].as_object_mut().unwrap().insert("nope".into(), serde_json::json!([]));
     let res = dir.join("bad.json");
     std::fs::write(&res, serde_json::to_vec(&bad).unwrap()).unwrap();
-    let o = gp().args(["eval", "nuscenes", "--dataroot", root.to_str().unwrap(), "--version", "v1.0-synth", "--split", "val", "--results", res.to_str().unwrap()]).output().unwrap();
+    let o = gp()
+        .args([
+            "eval",
+            "nuscenes",
+            "--dataroot",
+            root.to_str().unwrap(),
+            "--version",
+            "v1.0-synth",
+            "--split",
+            "val",
+            "--results",
+            res.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope"), "{}", String::from_utf8_lossy(&o.stderr));
 }
@@ -167,7 +194,10 @@ fn eval_waymo_on_the_real_ground_truth() {
     let gt = shared.join("data/real/waymo/mmdet3d_tests/waymo_format/gt.bin");
     let dir = common::scratch("cli-eval-waymo");
     let out = dir.join("m.json");
-    let o = gp().args(["eval", "waymo", "--gt", gt.to_str().unwrap(), "--pred", gt.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = gp()
+        .args(["eval", "waymo", "--gt", gt.to_str().unwrap(), "--pred", gt.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2: [mAP 1"), "{text}");

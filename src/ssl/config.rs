@@ -251,3 +251,40 @@ impl SslConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Deserialize, Default)]
+    #[serde(deny_unknown_fields, default)]
+    struct Wrap {
+        ssl: SslConfig,
+    }
+    impl crate::config::Validate for Wrap {
+        fn validate(&self) -> Result<()> {
+            self.ssl.validate("ssl")
+        }
+    }
+
+    #[test]
+    fn paper_defaults_and_refused_values() {
+        let c: Wrap = crate::config::load(None, &[]).unwrap();
+        assert_eq!((c.ssl.mask_ratio, c.ssl.tau_teacher, c.ssl.tau_student, c.ssl.zipf_alpha), (0.6, 0.035, 0.05, 1.3));
+        assert_eq!((c.ssl.neighbourhood.ks, c.ssl.cluster.knn, c.ssl.cluster.min_size), (5, 20, 10));
+        assert_eq!(c.ssl.lambda(), 0.1);
+        let p: Wrap = crate::config::load(None, &["ssl.method=pointins".into()]).unwrap();
+        assert_eq!(p.ssl.lambda(), 0.25);
+        let e = crate::config::load::<Wrap>(None, &["ssl.mask_ratio=1.5".into()]).unwrap_err();
+        assert!(e.to_string().contains("ssl.mask_ratio") && e.to_string().contains("1.5"), "{e}");
+        assert_eq!(e.exit_code(), 2);
+        let e = crate::config::load::<Wrap>(None, &["ssl.mask_size=0.5".into()]).unwrap_err();
+        assert!(e.to_string().contains("0.2 m loss voxel"), "{e}");
+        let e = crate::config::load::<Wrap>(None, &["ssl.neighbourhood.ks=4".into()]).unwrap_err();
+        assert!(e.to_string().contains("ks"), "{e}");
+        let e = crate::config::load::<Wrap>(None, &["ssl.token_init={type: knn, k: 3, extra: 1}".into()]).unwrap_err();
+        assert!(e.to_string().contains("extra"), "{e}");
+        let e = crate::config::load::<Wrap>(None, &["ssl.method=simclr".into()]).unwrap_err();
+        assert!(e.to_string().contains("ssl.method") && e.to_string().contains("ghostpoint"), "{e}");
+    }
+}

@@ -30,7 +30,17 @@ pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth
             let Some(class) = DetClass::from_category(cat) else { continue };
             let v = box_velocity(db, ai);
             let attr = a.attribute_tokens.first().map(|t| db.attribute[db.idx.attribute[t]].name.clone()).unwrap_or_default();
-            boxes.push(nus::ground_truth_box(&sample.token, a.translation, a.size, a.rotation, [v[0], v[1]], a.num_lidar_pts, a.num_radar_pts, class, &attr));
+            boxes.push(nus::ground_truth_box(
+                &sample.token,
+                a.translation,
+                a.size,
+                a.rotation,
+                [v[0], v[1]],
+                a.num_lidar_pts,
+                a.num_radar_pts,
+                class,
+                &attr,
+            ));
         }
         gt.samples.insert(sample.token.clone(), info);
         if !boxes.is_empty() {
@@ -41,7 +51,14 @@ pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth
 }
 
 /// `ghostpoint eval nuscenes`: writes metrics_summary.json and metrics_details.json into `out_dir`.
-pub fn eval_nuscenes(dataroot: &Path, version: &str, split: &str, results: &Path, config: Option<&Path>, out_dir: &Path) -> Result<nus::Evaluation> {
+pub fn eval_nuscenes(
+    dataroot: &Path,
+    version: &str,
+    split: &str,
+    results: &Path,
+    config: Option<&Path>,
+    out_dir: &Path,
+) -> Result<nus::Evaluation> {
     let db = NuScenesDb::load(dataroot, version)?;
     let gt = nuscenes_ground_truth(&db, split)?;
     let cfg = match config {
@@ -61,7 +78,9 @@ pub fn waymo_boxes(path: &Path, prediction: bool) -> Result<Vec<WaymoEvalBox>> {
         let b = label.r#box.as_ref().ok_or_else(|| bad("no box"))?;
         let t = label.r#type.unwrap_or(0);
         let object_type = WaymoType::from_i32(t).ok_or_else(|| bad(&format!("unknown type {t}")))?;
-        let get = |v: Option<f64>, name: &str| v.filter(|x| x.is_finite()).ok_or_else(|| bad(&format!("missing or non-finite box.{name}")));
+        let get = |v: Option<f64>, name: &str| {
+            v.filter(|x| x.is_finite()).ok_or_else(|| bad(&format!("missing or non-finite box.{name}")))
+        };
         let bbox = Box3d::new(
             [get(b.center_x, "center_x")?, get(b.center_y, "center_y")?, get(b.center_z, "center_z")?],
             [get(b.length, "length")?, get(b.width, "width")?, get(b.height, "height")?],
