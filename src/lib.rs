@@ -7,6 +7,7 @@ pub mod config;
 pub mod data;
 pub mod error;
 pub mod geom;
+pub mod nn;
 pub mod tasks;
 pub mod util;
 

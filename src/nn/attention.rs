@@ -1,0 +1,286 @@
+//! Serialized patch attention (PTv3 §A5, D5): multi-head self-attention inside patches of `K`
+//! consecutive points along a space-filling curve, with `scaled_dot_product_attention`.
+//!
+//! Patch grouping follows Pointcept's flash path: a sample with `n ≤ K` points is one short patch of
+//! length `n` (no padding); a larger sample is cut into `ceil(n/K)` patches of `K`, the last one
+//! holding the **last K points** of the sample (its first points are computed twice, but each point
+//! reads its result back from one slot only: the earliest patch that owns it). The grouping depends
+//! only on the per-sample counts, so it is built once per level and patch size and shared by all
+//! blocks (encoder and decoder) at that level; each block then applies its curve's order.
+use crate::error::{Error, Result};
+use crate::nn::layers::{Linear, WeightInit};
+use tch::{nn, Kind, Tensor};
+
+/// Patch layout of one level for one patch size, in sorted-sequence positions.
+#[derive(Debug)]
+pub struct PatchGrouping {
+    pub k: i64,
+    /// Number of full patches (each of length `k`).
+    pub num_full: i64,
+    /// `[num_full · k]` int64 sequence positions of the full patches, patch-major.
+    pub full: Tensor,
+    /// Short patches (samples with `n < k`): `(start, len)` in sequence positions.
+    pub short: Vec<(i64, i64)>,
+    /// `[N]` int64: slot (in `full` then the short patches, concatenated) that owns each position.
+    pub slot_of_pos: Tensor,
+    /// Host copies (tests, diagnostics).
+    pub full_host: Vec<i64>,
+    pub slot_host: Vec<i64>,
+}
+
+impl PatchGrouping {
+    /// `counts[b]` = points of sample `b`, in batch order (serialized codes are batch-prefixed, so the
+    /// samples are contiguous in every sorted order).
+    pub fn new(counts: &[i64], k: i64, device: tch::Device) -> Result<Self> {
+        if k < 1 {
+            return Err(Error::runtime(format!("patch size {k} must be positive")));
+        }
+        let n: i64 = counts.iter().sum();
+        let mut full = Vec::new();
+        let mut short = Vec::new();
+        let mut slot = vec![0i64; n as usize];
+        let mut short_pos = Vec::new(); // positions of short-patch slots, in order
+        let mut start = 0i64;
+        for &nb in counts {
+            if nb < 0 {
+                return Err(Error::runtime("negative sample size"));
+            }
+            if nb == 0 {
+                continue;
+            }
+            if nb < k {
+                short.push((start, nb));
+                for j in start..start + nb {
+                    slot[j as usize] = -(short_pos.len() as i64) - 1; // fixed up below
+                    short_pos.push(j);
+                }
+            } else {
+                let patches = (nb + k - 1) / k;
+                for p in 0..patches {
+                    let base = full.len() as i64;
+                    let (ps, own_from) = if p + 1 < patches { (start + p * k, start + p * k) } else { (start + nb - k, start + p * k) };
+                    for j in ps..ps + k {
+                        full.push(j);
+                        if j >= own_from {
+                            slot[j as usize] = base + (j - ps);
+                        }
+                    }
+                }
+            }
+            start += nb;
+        }
+        let nf = full.len() as i64;
+        for s in slot.iter_mut() {
+            if *s < 0 {
+                *s = nf + (-*s - 1);
+            }
+        }
+        Ok(PatchGrouping {
+            k,
+            num_full: nf / k,
+            full: Tensor::f_from_slice(&full)?.f_to_device(device)?,
+            short,
+            slot_of_pos: Tensor::f_from_slice(&slot)?.f_to_device(device)?,
+            full_host: full,
+            slot_host: slot,
+        })
+    }
+}
+
+/// Precision of the attention kernel (decided at construction: bf16 only on CUDA).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AttnPrecision {
+    /// The features' dtype.
+    Native,
+    /// Cast q, k, v to bf16 for SDPA (flash kernels) and the output back.
+    Bf16,
+}
+
+/// `SerializedAttention`: `qkv = Linear(C, 3C)`, `proj = Linear(C, C)`, no RPE (outdoor configs).
+#[derive(Debug)]
+pub struct SerializedAttention {
+    pub qkv: Linear,
+    pub proj: Linear,
+    pub channels: i64,
+    pub heads: i64,
+    pub patch: i64,
+    pub precision: AttnPrecision,
+}
+
+impl SerializedAttention {
+    pub fn new(
+        p: &nn::Path,
+        channels: i64,
+        heads: i64,
+        patch: i64,
+        qkv_bias: bool,
+        init: WeightInit,
+        precision: AttnPrecision,
+    ) -> Result<Self> {
+        if heads < 1 || channels % heads != 0 {
+            return Err(Error::runtime(format!("{channels} channels are not divisible by {heads} heads")));
+        }
+        Ok(SerializedAttention {
+            qkv: Linear::new(&(p / "qkv"), channels, 3 * channels, qkv_bias, init)?,
+            proj: Linear::new(&(p / "proj"), channels, channels, true, init)?,
+            channels,
+            heads,
+            patch,
+            precision,
+        })
+    }
+
+    /// `x [N, C]` (normalised features), `order [N]` (sequence position → point) and `inverse [N]`
+    /// (point → sequence position) of this block's curve → `[N, C]`.
+    pub fn forward(&self, x: &Tensor, g: &PatchGrouping, order: &Tensor, inverse: &Tensor) -> Result<Tensor> {
+        let (c, h) = (self.channels, self.heads);
+        let d = c / h;
+        let qkv = self.qkv.forward(x); // [N, 3C]
+        let mut outs = Vec::with_capacity(1 + g.short.len());
+        if g.num_full > 0 {
+            let pts = order.f_index_select(0, &g.full)?; // [P·K] point indices
+            outs.push(self.patches(&qkv.f_index_select(0, &pts)?, g.num_full, g.k, d)?);
+        }
+        for &(start, len) in &g.short {
+            let pts = order.f_narrow(0, start, len)?;
+            outs.push(self.patches(&qkv.f_index_select(0, &pts)?, 1, len, d)?);
+        }
+        let slots = Tensor::f_cat(&outs, 0)?; // [S, C]
+        let y = slots.f_index_select(0, &g.slot_of_pos.f_index_select(0, inverse)?)?; // [N, C]
+        Ok(self.proj.forward(&y))
+    }
+
+    /// Attention inside `p` patches of length `k`: `qkv [p·k, 3C] → [p·k, C]`.
+    fn patches(&self, qkv: &Tensor, p: i64, k: i64, d: i64) -> Result<Tensor> {
+        let h = self.heads;
+        let qkv = qkv.f_view([p, k, 3, h, d])?.f_permute([2, 0, 3, 1, 4])?; // [3, P, H, K, d]
+        let (mut q, mut kk, mut v) = (qkv.f_get(0)?, qkv.f_get(1)?, qkv.f_get(2)?);
+        let kind = q.kind();
+        if self.precision == AttnPrecision::Bf16 {
+            q = q.f_to_kind(Kind::BFloat16)?;
+            kk = kk.f_to_kind(Kind::BFloat16)?;
+            v = v.f_to_kind(Kind::BFloat16)?;
+        }
+        let scale = (d as f64).powf(-0.5);
+        let y = Tensor::f_scaled_dot_product_attention(&q, &kk, &v, None::<Tensor>, 0.0, false, scale, false)?; // [P, H, K, d]
+        Ok(y.f_to_kind(kind)?.f_permute([0, 2, 1, 3])?.f_reshape([p * k, h * d])?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::rng::Rng;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn every_point_owns_exactly_one_slot() {
+        let k = 8i64;
+        let sizes = [1, k - 1, k, k + 1, 3 * k - 5];
+        for counts in sizes.iter().map(|&n| vec![n]).chain(std::iter::once(sizes.to_vec())) {
+            let g = PatchGrouping::new(&counts, k, Device::Cpu).unwrap();
+            let n: i64 = counts.iter().sum();
+            // Slot → position table.
+            let mut pos_of_slot = g.full_host.clone();
+            for &(s, l) in &g.short {
+                pos_of_slot.extend(s..s + l);
+            }
+            let mut owners = vec![0usize; n as usize];
+            for j in 0..n as usize {
+                let s = g.slot_host[j] as usize;
+                assert_eq!(pos_of_slot[s], j as i64, "counts {counts:?} position {j}");
+                owners[j] += 1;
+            }
+            assert!(owners.iter().all(|&o| o == 1));
+            // Each slot's position is in range and every position appears in at least one slot.
+            let mut covered = vec![false; n as usize];
+            for &p in &pos_of_slot {
+                covered[p as usize] = true;
+            }
+            assert!(covered.iter().all(|&c| c));
+            // Patch counts and the last-K rule per sample.
+            let mut start = 0i64;
+            let mut patch = 0usize;
+            for &nb in &counts {
+                if nb >= k {
+                    let np = ((nb + k - 1) / k) as usize;
+                    let last = &g.full_host[(patch + np - 1) * k as usize..(patch + np) * k as usize];
+                    assert_eq!(last, &(start + nb - k..start + nb).collect::<Vec<_>>()[..]);
+                    patch += np;
+                }
+                start += nb;
+            }
+            assert_eq!(patch as i64, g.num_full);
+            assert_eq!(g.short.len(), counts.iter().filter(|&&c| c < k).count());
+        }
+    }
+
+    /// softmax(QKᵀ/√d)V per patch, written out explicitly.
+    fn naive(att: &SerializedAttention, x: &Tensor, counts: &[i64], order: &[i64], k: i64) -> Tensor {
+        let (c, h) = (att.channels, att.heads);
+        let d = c / h;
+        let qkv = att.qkv.forward(x);
+        let n = x.size()[0];
+        let y = Tensor::zeros([n, c], (Kind::Double, Device::Cpu));
+        let mut start = 0i64;
+        for &nb in counts {
+            let patches: Vec<(i64, i64, i64)> = if nb <= k {
+                vec![(start, nb, start)]
+            } else {
+                let np = (nb + k - 1) / k;
+                (0..np).map(|p| if p + 1 < np { (start + p * k, k, start + p * k) } else { (start + nb - k, k, start + p * k) }).collect()
+            };
+            for (ps, len, own_from) in patches {
+                let idx = Tensor::from_slice(&order[ps as usize..(ps + len) as usize]);
+                let t = qkv.index_select(0, &idx).view([len, 3, h, d]);
+                for hh in 0..h {
+                    let q = t.select(1, 0).select(1, hh);
+                    let kk = t.select(1, 1).select(1, hh);
+                    let v = t.select(1, 2).select(1, hh);
+                    let a = (q.matmul(&kk.tr()) / (d as f64).sqrt()).softmax(-1, Kind::Double);
+                    let o = a.matmul(&v); // [len, d]
+                    for r in 0..len {
+                        if ps + r >= own_from {
+                            let pt = order[(ps + r) as usize];
+                            y.get(pt).narrow(0, hh * d, d).copy_(&o.get(r));
+                        }
+                    }
+                }
+            }
+            start += nb;
+        }
+        att.proj.forward(&y)
+    }
+
+    #[test]
+    fn sdpa_patches_match_naive_attention() {
+        tch::manual_seed(7);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let k = 8i64;
+        let att = SerializedAttention::new(&vs.root(), 8, 2, k, true, WeightInit::TorchDefault, AttnPrecision::Native).unwrap();
+        let mut vs = vs;
+        vs.double();
+        let counts = vec![1, k - 1, k, k + 1, 3 * k - 5];
+        let n: i64 = counts.iter().sum();
+        let x = Tensor::randn([n, 8], (Kind::Double, Device::Cpu));
+        // A random order that keeps samples contiguous (as batch-prefixed codes do).
+        let mut rng = Rng::new(1);
+        let mut order = Vec::new();
+        let mut s = 0i64;
+        for &nb in &counts {
+            let mut seg: Vec<i64> = (s..s + nb).collect();
+            rng.shuffle(&mut seg);
+            order.extend(seg);
+            s += nb;
+        }
+        let mut inverse = vec![0i64; n as usize];
+        for (j, &p) in order.iter().enumerate() {
+            inverse[p as usize] = j as i64;
+        }
+        let g = PatchGrouping::new(&counts, k, Device::Cpu).unwrap();
+        let y = att.forward(&x, &g, &Tensor::from_slice(&order), &Tensor::from_slice(&inverse)).unwrap();
+        let want = naive(&att, &x, &counts, &order, k);
+        let diff = (y - want).abs().max().double_value(&[]);
+        assert!(diff < 1e-10, "max diff {diff}");
+    }
+}

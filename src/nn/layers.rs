@@ -1,0 +1,165 @@
+//! Small layers with PyTorch's parameter names and initialisations: Linear, LayerNorm, BatchNorm1d,
+//! DropPath (per row), GELU. Each stores its tensors under the names the Pointcept checkpoint uses.
+use crate::error::Result;
+use crate::util::rng::Rng;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+/// Weight initialisation scheme (decided at construction).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum WeightInit {
+    /// PyTorch / spconv defaults: weight and bias ~ U(±1/√fan_in) (kaiming_uniform with a = √5). PT-v3m1.
+    #[default]
+    TorchDefault,
+    /// trunc_normal(std 0.02) weights (timm's bounds ±2 absolute), zero biases. PT-v3m2 / Sonata.
+    TruncNormal,
+}
+
+/// A weight `[dims]` with fan-in `fan_in`, initialised by `init`.
+pub fn init_weight(p: &nn::Path, name: &str, dims: &[i64], fan_in: i64, init: WeightInit) -> Result<Tensor> {
+    match init {
+        WeightInit::TorchDefault => {
+            let b = 1.0 / (fan_in.max(1) as f64).sqrt();
+            Ok(p.f_var(name, dims, nn::Init::Uniform { lo: -b, up: b })?)
+        }
+        WeightInit::TruncNormal => {
+            let w = p.f_var(name, dims, nn::Init::Randn { mean: 0.0, stdev: 0.02 })?;
+            tch::no_grad(|| -> Result<()> {
+                let mut w2 = w.shallow_clone();
+                let _ = w2.f_clamp_(-2.0, 2.0)?;
+                Ok(())
+            })?;
+            Ok(w)
+        }
+    }
+}
+
+pub fn init_bias(p: &nn::Path, name: &str, dims: &[i64], fan_in: i64, init: WeightInit) -> Result<Tensor> {
+    match init {
+        WeightInit::TorchDefault => {
+            let b = 1.0 / (fan_in.max(1) as f64).sqrt();
+            Ok(p.f_var(name, dims, nn::Init::Uniform { lo: -b, up: b })?)
+        }
+        WeightInit::TruncNormal => Ok(p.f_zeros(name, dims)?),
+    }
+}
+
+/// `nn.Linear(in, out)`: `weight [out, in]`, `bias [out]`.
+#[derive(Debug)]
+pub struct Linear {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+}
+
+impl Linear {
+    pub fn new(p: &nn::Path, c_in: i64, c_out: i64, bias: bool, init: WeightInit) -> Result<Self> {
+        let weight = init_weight(p, "weight", &[c_out, c_in], c_in, init)?;
+        let bias = if bias { Some(init_bias(p, "bias", &[c_out], c_in, init)?) } else { None };
+        Ok(Linear { weight, bias })
+    }
+    /// `[N, in] → [N, out]`.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.linear(&self.weight, self.bias.as_ref())
+    }
+}
+
+/// `nn.LayerNorm(C)` (eps 1e-5, affine).
+#[derive(Debug)]
+pub struct LayerNorm {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub eps: f64,
+}
+
+impl LayerNorm {
+    pub fn new(p: &nn::Path, c: i64) -> Result<Self> {
+        Ok(LayerNorm { weight: p.f_ones("weight", &[c])?, bias: p.f_zeros("bias", &[c])?, eps: 1e-5 })
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let c = x.size()[x.dim() - 1];
+        x.layer_norm([c], Some(&self.weight), Some(&self.bias), self.eps, true)
+    }
+}
+
+/// `nn.BatchNorm1d(C, eps, momentum)` on an `[N, C]` matrix (statistics over active sites).
+/// Running statistics are non-trainable variables (`running_mean`, `running_var`).
+#[derive(Debug)]
+pub struct BatchNorm1d {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub running_mean: Tensor,
+    pub running_var: Tensor,
+    pub eps: f64,
+    pub momentum: f64,
+}
+
+impl BatchNorm1d {
+    /// Pointcept's `bn_layer`: eps 1e-3, momentum 0.01.
+    pub fn new(p: &nn::Path, c: i64) -> Result<Self> {
+        Ok(BatchNorm1d {
+            weight: p.f_ones("weight", &[c])?,
+            bias: p.f_zeros("bias", &[c])?,
+            running_mean: p.f_zeros_no_train("running_mean", &[c])?,
+            running_var: p.f_ones_no_train("running_var", &[c])?,
+            eps: 1e-3,
+            momentum: 0.01,
+        })
+    }
+    /// Training mode uses batch statistics and updates the running ones in place.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        x.batch_norm(
+            Some(&self.weight),
+            Some(&self.bias),
+            Some(&self.running_mean),
+            Some(&self.running_var),
+            train,
+            self.momentum,
+            self.eps,
+            true,
+        )
+    }
+}
+
+/// Exact (erf) GELU, PyTorch's default.
+pub fn gelu(x: &Tensor) -> Tensor {
+    x.gelu("none")
+}
+
+/// timm `DropPath` on `[N, C]` features: each row is zeroed with probability `p` and kept rows are
+/// scaled by `1/(1−p)`. The mask comes from the caller's [`Rng`] (deterministic for a seed). `None`
+/// (p = 0) is the identity, decided at construction.
+#[derive(Debug, Clone, Copy)]
+pub struct DropPath {
+    pub p: f64,
+}
+
+impl DropPath {
+    pub fn new(p: f64) -> Option<Self> {
+        (p > 0.0).then_some(DropPath { p })
+    }
+    pub fn forward(&self, x: &Tensor, rng: &mut Rng) -> Result<Tensor> {
+        let n = x.size()[0];
+        let keep = 1.0 - self.p;
+        let mask: Vec<f32> = (0..n).map(|_| if rng.uniform() < keep { (1.0 / keep) as f32 } else { 0.0 }).collect();
+        let m = Tensor::f_from_slice(&mask)?.f_to_device(x.device())?.f_to_kind(x.kind())?.f_unsqueeze(1)?;
+        Ok(x.f_mul(&m)?)
+    }
+}
+
+/// Apply an optional drop-path in training; identity otherwise.
+pub fn drop_path(dp: &Option<DropPath>, x: Tensor, train: bool, rng: &mut Rng) -> Result<Tensor> {
+    match (dp, train) {
+        (Some(d), true) => d.forward(&x, rng),
+        _ => Ok(x),
+    }
+}
+
+/// Number of elements of a floating tensor (parameter counting).
+pub fn numel(t: &Tensor) -> i64 {
+    if t.kind() == Kind::Int64 {
+        0
+    } else {
+        t.numel() as i64
+    }
+}

@@ -1,0 +1,237 @@
+//! Sparse 3-D convolution executed from a [`KernelMap`] as gather → GEMM → scatter-add (§D4):
+//! `out[o] += in[i] · W_κ` for every pair (i, o) of offset κ. Built from `index_select`, `matmul` and
+//! `index_add`, so autograd gives input and weight gradients for free.
+//!
+//! Weights are stored as `kernel [k³, C_in, C_out]` (offset-major, see [`crate::nn::kmap`] for the
+//! offset order). [`kernel_to_spconv`] / [`kernel_from_spconv`] convert to spconv-2.x's
+//! `[C_out, kx, ky, kz, C_in]`; [`kernel_to_dense`] to `conv3d`'s `[C_out, C_in, kx, ky, kz]`. The sign
+//! convention of spconv's offsets was not checked against a spconv checkpoint (spec open point 3); we
+//! use the cross-correlation convention of `conv3d`, which the tests pin.
+use crate::error::{Error, Result};
+use crate::nn::kmap::KernelMap;
+use crate::nn::layers::{init_bias, init_weight, WeightInit};
+use tch::{nn, Tensor};
+
+#[derive(Debug)]
+pub struct SparseConv3d {
+    /// `[k³, C_in, C_out]`.
+    pub kernel: Tensor,
+    /// `[C_out]`.
+    pub bias: Option<Tensor>,
+    pub k: usize,
+    pub c_in: i64,
+    pub c_out: i64,
+}
+
+impl SparseConv3d {
+    /// Variables `kernel` and (optionally) `bias` under `p`; spconv's default init uses
+    /// fan_in = C_in·k³.
+    pub fn new(p: &nn::Path, c_in: i64, c_out: i64, k: usize, bias: bool, init: WeightInit) -> Result<Self> {
+        let vol = (k * k * k) as i64;
+        let fan_in = c_in * vol;
+        let kernel = init_weight(p, "kernel", &[vol, c_in, c_out], fan_in, init)?;
+        let bias = if bias { Some(init_bias(p, "bias", &[c_out], fan_in, init)?) } else { None };
+        Ok(SparseConv3d { kernel, bias, k, c_in, c_out })
+    }
+
+    /// `x [map.n_in, C_in] → [map.n_out, C_out]`.
+    pub fn forward(&self, x: &Tensor, map: &KernelMap) -> Result<Tensor> {
+        apply_kernel(x, &self.kernel, self.bias.as_ref(), map)
+    }
+}
+
+/// Execute one sparse convolution with an explicit `kernel [k³, C_in, C_out]`.
+pub fn apply_kernel(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &KernelMap) -> Result<Tensor> {
+    let (n, c_in) = x.size2()?;
+    let (vol, kc_in, c_out) = kernel.size3()?;
+    if vol != map.volume() as i64 || kc_in != c_in || n != map.n_in {
+        return Err(Error::runtime(format!(
+            "sparse conv: input [{n}, {c_in}], kernel [{vol}, {kc_in}, {c_out}], map k={} n_in={}",
+            map.k, map.n_in
+        )));
+    }
+    let mut parts = Vec::new();
+    let mut start = 0i64;
+    let gathered = x.f_index_select(0, &map.in_idx)?; // [P, C_in]
+    for (kappa, &c) in map.counts.iter().enumerate() {
+        if c > 0 {
+            parts.push(gathered.f_narrow(0, start, c)?.f_matmul(&kernel.f_get(kappa as i64)?)?); // [c, C_out]
+        }
+        start += c;
+    }
+    let base = match map.identity {
+        Some(centre) => x.f_matmul(&kernel.f_get(centre as i64)?)?, // [N, C_out]
+        None => {
+            let kind = parts.first().map(|t| t.kind()).unwrap_or(x.kind());
+            Tensor::f_zeros([map.n_out, c_out], (kind, x.device()))?
+        }
+    };
+    let mut out = if parts.is_empty() {
+        base
+    } else {
+        let src = Tensor::f_cat(&parts, 0)?;
+        base.f_index_add(0, &map.out_idx, &src.f_to_kind(base.kind())?)?
+    };
+    if let Some(b) = bias {
+        out = out.f_add(b)?;
+    }
+    Ok(out)
+}
+
+/// `[k³, C_in, C_out] → [C_out, kx, ky, kz, C_in]` (spconv 2.x layout).
+pub fn kernel_to_spconv(kernel: &Tensor, k: usize) -> Result<Tensor> {
+    let (_, c_in, c_out) = kernel.size3()?;
+    let k = k as i64;
+    Ok(kernel.f_view([k, k, k, c_in, c_out])?.f_permute([4, 0, 1, 2, 3])?.f_contiguous()?)
+}
+
+/// `[C_out, kx, ky, kz, C_in] → [k³, C_in, C_out]`.
+pub fn kernel_from_spconv(w: &Tensor) -> Result<Tensor> {
+    let s = w.size();
+    if s.len() != 5 || s[1] != s[2] || s[2] != s[3] {
+        return Err(Error::runtime(format!("spconv weight must be [out, k, k, k, in], got {s:?}")));
+    }
+    Ok(w.f_permute([1, 2, 3, 4, 0])?.f_contiguous()?.f_view([s[1] * s[2] * s[3], s[4], s[0]])?)
+}
+
+/// `[k³, C_in, C_out] → [C_out, C_in, kx, ky, kz]` (`conv3d` layout).
+pub fn kernel_to_dense(kernel: &Tensor, k: usize) -> Result<Tensor> {
+    let (_, c_in, c_out) = kernel.size3()?;
+    let k = k as i64;
+    Ok(kernel.f_view([k, k, k, c_in, c_out])?.f_permute([4, 3, 0, 1, 2])?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::kmap::{KernelMap, KmapBackend};
+    use crate::util::rng::Rng;
+    use tch::{Device, Kind};
+
+    /// Dense `[1, C, D, D, D]` grid from sparse rows (batch 0 only).
+    fn scatter_dense(feat: &Tensor, grid: &[[i64; 3]], d: i64) -> Tensor {
+        let c = feat.size()[1];
+        let flat: Vec<i64> = grid.iter().map(|g| (g[0] * d + g[1]) * d + g[2]).collect();
+        let idx = Tensor::from_slice(&flat);
+        let dense = Tensor::zeros([d * d * d, c], (Kind::Double, Device::Cpu)).index_add(0, &idx, feat);
+        dense.transpose(0, 1).reshape([1, c, d, d, d])
+    }
+    fn gather_dense(dense: &Tensor, grid: &[[i64; 3]]) -> Tensor {
+        let s = dense.size();
+        let (c, d) = (s[1], s[2]);
+        let flat: Vec<i64> = grid.iter().map(|g| (g[0] * d + g[1]) * d + g[2]).collect();
+        dense.reshape([c, -1]).transpose(0, 1).index_select(0, &Tensor::from_slice(&flat))
+    }
+    fn all_sites(d: i64) -> Vec<[i64; 3]> {
+        crate::nn::kmap::cube(d as usize)
+    }
+    fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    #[test]
+    fn submanifold_equals_dense_conv3d_values_and_gradients() {
+        tch::manual_seed(0);
+        let d = 5i64;
+        for k in [3usize, 5] {
+            let grid = all_sites(d);
+            let n = grid.len() as i64;
+            let (c_in, c_out) = (3i64, 4i64);
+            let vol = (k * k * k) as i64;
+            let x = Tensor::randn([n, c_in], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+            let w = Tensor::randn([vol, c_in, c_out], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+            let bias = Tensor::randn([c_out], (Kind::Double, Device::Cpu));
+            let map = KernelMap::submanifold_hash(&vec![0; grid.len()], &grid, k, Device::Cpu).unwrap();
+            let y = apply_kernel(&x, &w, Some(&bias), &map).unwrap();
+            let probe = Tensor::randn([n, c_out], (Kind::Double, Device::Cpu));
+            (&y * &probe).sum(Kind::Double).backward();
+            let (gx, gw) = (x.grad(), w.grad());
+
+            let x2 = x.detach().set_requires_grad(true);
+            let w2 = w.detach().set_requires_grad(true);
+            let dense = scatter_dense(&x2, &grid, d);
+            let r = (k / 2) as i64;
+            let yd = dense.conv3d(&kernel_to_dense(&w2, k).unwrap(), Some(&bias), [1, 1, 1], [r, r, r], [1, 1, 1], 1);
+            let y2 = gather_dense(&yd, &grid);
+            (&y2 * &probe).sum(Kind::Double).backward();
+            assert!(max_diff(&y, &y2) < 1e-9, "k{k} values");
+            assert!(max_diff(&gx, &x2.grad()) < 1e-9, "k{k} input grad");
+            assert!(max_diff(&gw, &w2.grad()) < 1e-9, "k{k} weight grad");
+        }
+    }
+
+    #[test]
+    fn submanifold_equals_masked_dense_conv_on_random_sparse_grid() {
+        tch::manual_seed(1);
+        let mut rng = Rng::new(2);
+        let d = 8i64;
+        let mut grid: Vec<[i64; 3]> = all_sites(d).into_iter().filter(|_| rng.uniform() < 0.3).collect();
+        rng.shuffle(&mut grid);
+        let n = grid.len() as i64;
+        let x = Tensor::randn([n, 2], (Kind::Double, Device::Cpu));
+        let w = Tensor::randn([27, 2, 3], (Kind::Double, Device::Cpu));
+        for backend in [KmapBackend::Hash, KmapBackend::Sorted] {
+            let map = KernelMap::submanifold(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), 3, backend)
+                .unwrap();
+            let y = apply_kernel(&x, &w, None, &map).unwrap();
+            let yd = scatter_dense(&x, &grid, d).conv3d(&kernel_to_dense(&w, 3).unwrap(), None::<Tensor>, [1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
+            assert!(max_diff(&y, &gather_dense(&yd, &grid)) < 1e-9, "{backend:?}");
+        }
+    }
+
+    #[test]
+    fn strided_and_transposed_equal_dense_conv() {
+        tch::manual_seed(3);
+        let mut rng = Rng::new(4);
+        let d = 10i64;
+        // Active sites away from the upper border so the dense output covers every sparse output.
+        let grid: Vec<[i64; 3]> = crate::nn::kmap::cube(8).into_iter().filter(|_| rng.uniform() < 0.25).collect();
+        let n = grid.len() as i64;
+        let x = Tensor::randn([n, 3], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+        for (k, s, p) in [(3usize, 2i64, 1i64), (2, 2, 0)] {
+            let vol = (k * k * k) as i64;
+            let w = Tensor::randn([vol, 3, 2], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+            let (map, _ob, og) = KernelMap::strided(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), k, s, p).unwrap();
+            let og = crate::nn::kmap::rows3(&og).unwrap();
+            let y = apply_kernel(&x, &w, None, &map).unwrap();
+            let yd = scatter_dense(&x, &grid, d).conv3d(&kernel_to_dense(&w, k).unwrap(), None::<Tensor>, [s, s, s], [p, p, p], [1, 1, 1], 1);
+            assert!(max_diff(&y, &gather_dense(&yd, &og)) < 1e-9, "strided k{k}");
+            // Outside the active output set the dense result is exactly zero.
+            let dn = yd.size()[2];
+            let active: std::collections::HashSet<[i64; 3]> = og.iter().copied().collect();
+            let inactive: Vec<[i64; 3]> = crate::nn::kmap::cube(dn as usize).into_iter().filter(|c| !active.contains(c)).collect();
+            assert_eq!(gather_dense(&yd, &inactive).abs().max().double_value(&[]), 0.0);
+            // Weight gradient of the strided conv.
+            let probe = Tensor::randn([og.len() as i64, 2], (Kind::Double, Device::Cpu));
+            let gw = Tensor::run_backward(&[(&y * &probe).sum(Kind::Double)], &[&w], false, false)[0].shallow_clone();
+            let w2 = w.detach().set_requires_grad(true);
+            let yd2 = scatter_dense(&x.detach(), &grid, d).conv3d(&kernel_to_dense(&w2, k).unwrap(), None::<Tensor>, [s, s, s], [p, p, p], [1, 1, 1], 1);
+            let gw2 = Tensor::run_backward(&[(gather_dense(&yd2, &og) * &probe).sum(Kind::Double)], &[&w2], false, false)[0].shallow_clone();
+            assert!(max_diff(&gw, &gw2) < 1e-9, "strided k{k} weight grad");
+
+            // Transposed: coarse → fine with the same pairs = conv_transpose3d at the fine sites.
+            let t = map.transposed().unwrap();
+            let wt = Tensor::randn([vol, 2, 3], (Kind::Double, Device::Cpu));
+            let xc = Tensor::randn([og.len() as i64, 2], (Kind::Double, Device::Cpu));
+            let yt = apply_kernel(&xc, &wt, None, &t).unwrap();
+            // conv_transpose3d weight layout: [C_in, C_out, kx, ky, kz].
+            let kk = k as i64;
+            let wdt = wt.view([kk, kk, kk, 2, 3]).permute([3, 4, 0, 1, 2]);
+            let dense_c = scatter_dense(&xc, &og, dn);
+            let ytd = dense_c.conv_transpose3d(&wdt, None::<Tensor>, [s, s, s], [p, p, p], [0, 0, 0], 1, [1, 1, 1]);
+            assert!(max_diff(&yt, &gather_dense(&ytd, &grid)) < 1e-9, "transposed k{k}");
+        }
+    }
+
+    #[test]
+    fn spconv_layout_round_trip() {
+        let w = Tensor::randn([27, 4, 6], (Kind::Float, Device::Cpu));
+        let s = kernel_to_spconv(&w, 3).unwrap();
+        assert_eq!(s.size(), vec![6, 3, 3, 3, 4]);
+        // Element check: kernel[κ=(1,2,0)][ci=3][co=5] = spconv[5][1][2][0][3].
+        let kappa = (1 * 3 + 2) * 3;
+        assert_eq!(w.double_value(&[kappa, 3, 5]), s.double_value(&[5, 1, 2, 0, 3]));
+        assert!(kernel_from_spconv(&s).unwrap().equal(&w));
+        assert!(kernel_from_spconv(&Tensor::zeros([2, 3], (Kind::Float, Device::Cpu))).is_err());
+    }
+}
