@@ -1,0 +1,283 @@
+//! PTv3 configuration: Pointcept `PT-v3m1` defaults (nuScenes / Waymo base, spec §A8) with the m2
+//! fixes behind switches, and the `tiny` preset for tests and CPU demos.
+use crate::config::{check_range, Validate};
+use crate::error::{Error, Result};
+use crate::nn::kmap::KmapBackend;
+use crate::nn::layers::WeightInit;
+use crate::nn::serialize::Curve;
+use serde::{Deserialize, Serialize};
+
+/// Encoder–decoder (segmentation-style, full resolution output) or encoder-only with up-casting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Ptv3Mode {
+    /// Pointcept `enc_mode=False`: U-Net decoder back to level 0.
+    EncoderDecoder,
+    /// Pointcept `enc_mode=True` + Sonata up-cast: the deepest features are unpooled and concatenated
+    /// onto their parents (`[parent, child]` channel order) down to level `up_cast_level`.
+    EncoderOnly { up_cast_level: usize },
+}
+
+/// What the first decoder block's xCPE convolves after an unpooling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UnpoolCpeInput {
+    /// PT-v3m2 (recommended, §A6): the summed `skip + up` features.
+    Summed,
+    /// PT-v3m1 as released: only the projected skip features (the sparse tensor is not refreshed).
+    SkipOnly,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ptv3Config {
+    /// Input feature channels: ours `[x, y, z, intensity/255, Δt]` = 5; Pointcept's nuScenes 4.
+    pub in_channels: i64,
+    /// Serialization curves (§A2); block `i` of a stage uses row `i mod len`.
+    pub orders: Vec<Curve>,
+    /// Shuffle the order rows at every forward and after every pooling (Pointcept does, also in eval).
+    pub shuffle_orders: bool,
+    /// Stem SubMConv3d kernel (§A3: 5).
+    pub stem_kernel: usize,
+    /// xCPE SubMConv3d kernel (§A4: 3).
+    pub cpe_kernel: usize,
+    /// Blocks per encoder stage; its length is the number of stages (pooling stride 2 between stages).
+    pub enc_depths: Vec<usize>,
+    pub enc_channels: Vec<i64>,
+    pub enc_num_head: Vec<i64>,
+    /// Patch size K per stage (§A5).
+    pub enc_patch_size: Vec<i64>,
+    /// Decoder stages 0..S−2 (used in encoder–decoder mode only).
+    pub dec_depths: Vec<usize>,
+    pub dec_channels: Vec<i64>,
+    pub dec_num_head: Vec<i64>,
+    pub dec_patch_size: Vec<i64>,
+    pub mlp_ratio: f64,
+    pub qkv_bias: bool,
+    /// Stochastic depth, linspace(0, drop_path) over encoder blocks and over decoder blocks (§A4).
+    pub drop_path: f64,
+    pub mode: Ptv3Mode,
+    pub unpool_cpe_input: UnpoolCpeInput,
+    /// `torch-default` (m1) or `trunc-normal` (std 0.02, m2).
+    pub init: WeightInit,
+    /// Kernel-map builder (auto: hash on CPU, sorted keys on CUDA).
+    pub kmap: KmapBackend,
+    /// Run SDPA in bf16 on CUDA (as Pointcept's flash path); ignored on CPU.
+    pub attn_bf16: bool,
+    /// Wrap the forward in bf16 autocast on CUDA; ignored on CPU.
+    pub autocast_bf16: bool,
+}
+
+impl Default for Ptv3Config {
+    /// GhostPoint's backbone: nuScenes-base sizes, 5 input channels, encoder-only with up-cast level 2.
+    fn default() -> Self {
+        Ptv3Config { mode: Ptv3Mode::EncoderOnly { up_cast_level: 2 }, ..Self::nuscenes_base() }
+    }
+}
+
+impl Ptv3Config {
+    /// Pointcept `semseg-pt-v3m1-0-base` for nuScenes/Waymo (§A8), with our 5 input channels and the
+    /// decoder (encoder–decoder mode).
+    pub fn nuscenes_base() -> Self {
+        Ptv3Config {
+            in_channels: 5,
+            orders: Curve::ALL.to_vec(),
+            shuffle_orders: true,
+            stem_kernel: 5,
+            cpe_kernel: 3,
+            enc_depths: vec![2, 2, 2, 6, 2],
+            enc_channels: vec![32, 64, 128, 256, 512],
+            enc_num_head: vec![2, 4, 8, 16, 32],
+            enc_patch_size: vec![1024; 5],
+            dec_depths: vec![2, 2, 2, 2],
+            dec_channels: vec![64, 64, 128, 256],
+            dec_num_head: vec![4, 4, 8, 16],
+            dec_patch_size: vec![1024; 4],
+            mlp_ratio: 4.0,
+            qkv_bias: true,
+            drop_path: 0.3,
+            mode: Ptv3Mode::EncoderDecoder,
+            unpool_cpe_input: UnpoolCpeInput::Summed,
+            init: WeightInit::TorchDefault,
+            kmap: KmapBackend::Auto,
+            attn_bf16: true,
+            autocast_bf16: false,
+        }
+    }
+
+    /// Small model for tests and CPU demos (head dim 16 as in base, one block a stage, K = 64).
+    pub fn tiny() -> Self {
+        Ptv3Config {
+            enc_depths: vec![1; 5],
+            enc_channels: vec![16, 32, 64, 128, 256],
+            enc_num_head: vec![1, 2, 4, 8, 16],
+            enc_patch_size: vec![64; 5],
+            dec_depths: vec![1; 4],
+            dec_channels: vec![32, 32, 64, 128],
+            dec_num_head: vec![2, 2, 4, 8],
+            dec_patch_size: vec![64; 4],
+            drop_path: 0.1,
+            ..Self::nuscenes_base()
+        }
+    }
+
+    /// Preset by name (`tiny`, `nuscenes-base`).
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "tiny" => Ok(Self::tiny()),
+            "nuscenes-base" | "base" => Ok(Self::nuscenes_base()),
+            _ => Err(Error::config("model.preset", format!("unknown preset {name:?} (expected tiny | nuscenes-base)"))),
+        }
+    }
+
+    pub fn num_stages(&self) -> usize {
+        self.enc_depths.len()
+    }
+
+    pub fn with_mode(mut self, mode: Ptv3Mode) -> Self {
+        self.mode = mode;
+        self
+    }
+
+    /// Channels of the up-cast features (encoder-only mode): `Σ_{s ≥ L} enc_channels[s]`.
+    pub fn upcast_channels(&self) -> Option<i64> {
+        match self.mode {
+            Ptv3Mode::EncoderOnly { up_cast_level } => Some(self.enc_channels[up_cast_level..].iter().sum()),
+            Ptv3Mode::EncoderDecoder => None,
+        }
+    }
+
+    /// Drop-path rate of every encoder block (per stage) and decoder block (per stage), §A4.
+    pub fn drop_path_schedule(&self) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+        let lin = |n: usize| -> Vec<f64> {
+            match n {
+                0 => vec![],
+                1 => vec![0.0],
+                _ => (0..n).map(|i| self.drop_path * i as f64 / (n - 1) as f64).collect(),
+            }
+        };
+        let split = |rates: Vec<f64>, depths: &[usize]| -> Vec<Vec<f64>> {
+            let mut out = Vec::new();
+            let mut start = 0;
+            for &d in depths {
+                out.push(rates[start..start + d].to_vec());
+                start += d;
+            }
+            out
+        };
+        let enc = split(lin(self.enc_depths.iter().sum()), &self.enc_depths);
+        let mut dec = split(lin(self.dec_depths.iter().sum()), &self.dec_depths);
+        for d in dec.iter_mut() {
+            d.reverse();
+        }
+        (enc, dec)
+    }
+}
+
+fn check_len<T>(key: &str, v: &[T], n: usize) -> Result<()> {
+    if v.len() == n {
+        Ok(())
+    } else {
+        Err(Error::config(key, format!("has {} entries, expected {n} (one per stage)", v.len())))
+    }
+}
+
+impl Validate for Ptv3Config {
+    fn validate(&self) -> Result<()> {
+        let s = self.num_stages();
+        if s == 0 || s > 8 {
+            return Err(Error::config("model.enc_depths", format!("{s} stages; expected 1 to 8")));
+        }
+        if self.in_channels < 1 {
+            return Err(Error::config("model.in_channels", format!("{} must be ≥ 1", self.in_channels)));
+        }
+        if self.orders.is_empty() {
+            return Err(Error::config("model.orders", "at least one serialization order is needed"));
+        }
+        for (key, k) in [("model.stem_kernel", self.stem_kernel), ("model.cpe_kernel", self.cpe_kernel)] {
+            if k % 2 == 0 || k > 5 {
+                return Err(Error::config(key, format!("{k} must be 1, 3 or 5 (odd, ≤ 5)")));
+            }
+        }
+        check_len("model.enc_channels", &self.enc_channels, s)?;
+        check_len("model.enc_num_head", &self.enc_num_head, s)?;
+        check_len("model.enc_patch_size", &self.enc_patch_size, s)?;
+        check_stages("enc", &self.enc_channels, &self.enc_num_head, &self.enc_patch_size)?;
+        check_range("model.mlp_ratio", self.mlp_ratio, 0.0, 64.0, false, true)?;
+        check_range("model.drop_path", self.drop_path, 0.0, 1.0, true, false)?;
+        match self.mode {
+            Ptv3Mode::EncoderDecoder => {
+                check_len("model.dec_depths", &self.dec_depths, s - 1)?;
+                check_len("model.dec_channels", &self.dec_channels, s - 1)?;
+                check_len("model.dec_num_head", &self.dec_num_head, s - 1)?;
+                check_len("model.dec_patch_size", &self.dec_patch_size, s - 1)?;
+                check_stages("dec", &self.dec_channels, &self.dec_num_head, &self.dec_patch_size)?;
+            }
+            Ptv3Mode::EncoderOnly { up_cast_level } => {
+                if up_cast_level >= s {
+                    return Err(Error::config(
+                        "model.mode.up_cast_level",
+                        format!("{up_cast_level} must be below the number of stages ({s})"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_stages(prefix: &str, channels: &[i64], heads: &[i64], patch: &[i64]) -> Result<()> {
+    for i in 0..channels.len() {
+        if channels[i] < 1 {
+            return Err(Error::config(format!("model.{prefix}_channels[{i}]"), format!("{} must be ≥ 1", channels[i])));
+        }
+        if heads[i] < 1 || channels[i] % heads[i] != 0 {
+            return Err(Error::config(
+                format!("model.{prefix}_channels[{i}]"),
+                format!("{} is not divisible by model.{prefix}_num_head[{i}] = {}", channels[i], heads[i]),
+            ));
+        }
+        if patch[i] < 1 {
+            return Err(Error::config(format!("model.{prefix}_patch_size[{i}]"), format!("{} must be ≥ 1", patch[i])));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_errors_name_keys() {
+        Ptv3Config::default().validate().unwrap();
+        Ptv3Config::tiny().validate().unwrap();
+        Ptv3Config::nuscenes_base().validate().unwrap();
+        let mut c = Ptv3Config::nuscenes_base();
+        c.enc_channels[3] = 250;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("model.enc_channels[3]") && e.contains("model.enc_num_head[3] = 16"), "{e}");
+        let c = Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 5 });
+        assert!(c.validate().unwrap_err().to_string().contains("up_cast_level"));
+        let mut c = Ptv3Config::tiny();
+        c.dec_depths.pop();
+        assert!(c.validate().unwrap_err().to_string().contains("model.dec_depths"));
+        assert_eq!(Ptv3Config::default().upcast_channels(), Some(896));
+        let y = "mode: {type: encoder-only, up_cast_level: 1}\nenc_depths: [1, 1]\nenc_channels: [8, 16]\nenc_num_head: [1, 1]\nenc_patch_size: [4, 4]\norders: [z, hilbert-trans]\n";
+        let c: Ptv3Config = serde_yaml::from_str(y).unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.orders, vec![Curve::Z, Curve::HilbertTrans]);
+        assert!(serde_yaml::from_str::<Ptv3Config>("orders: [zz]").is_err());
+    }
+
+    #[test]
+    fn drop_path_schedule_matches_the_spec() {
+        let (enc, dec) = Ptv3Config::nuscenes_base().drop_path_schedule();
+        let r = |v: f64| (v * 1e4).round() / 1e4;
+        assert_eq!(enc[0].iter().map(|&v| r(v)).collect::<Vec<_>>(), vec![0.0, 0.0231]);
+        assert_eq!(enc[3].iter().map(|&v| r(v)).collect::<Vec<_>>(), vec![0.1385, 0.1615, 0.1846, 0.2077, 0.2308, 0.2538]);
+        assert_eq!(enc[4].iter().map(|&v| r(v)).collect::<Vec<_>>(), vec![0.2769, 0.3]);
+        assert_eq!(dec[3].iter().map(|&v| r(v)).collect::<Vec<_>>(), vec![0.3, 0.2571]);
+        assert_eq!(dec[0].iter().map(|&v| r(v)).collect::<Vec<_>>(), vec![0.0429, 0.0]);
+    }
+}

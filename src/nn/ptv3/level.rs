@@ -1,0 +1,172 @@
+//! Grid levels of PTv3: the sparse structure of each stage (coordinates, serialization, cached kernel
+//! maps and patch groupings) and the serialized pooling that links consecutive levels (§A7). The
+//! geometry depends only on coordinates, so the whole hierarchy is built before any feature flows.
+use crate::error::{Error, Result};
+use crate::nn::attention::PatchGrouping;
+use crate::nn::kmap::{KernelMap, KmapBackend};
+use crate::nn::ptv3::batch::PointBatch;
+use crate::nn::segment::{Clusters, Reduce};
+use crate::nn::serialize::{Curve, Serialization};
+use crate::nn::voxel::MAX_LOCAL_COORD;
+use crate::util::rng::Rng;
+use std::cell::RefCell;
+use std::rc::Rc;
+use tch::{Device, Kind, Tensor};
+
+/// One grid level (stage `s`, cell = input cell · 2^s).
+#[derive(Debug)]
+pub struct SparseLevel {
+    pub stage: usize,
+    /// `[N_s, 3]` int64 local grid coordinates (caller's frame minus `origin >> s`).
+    pub grid: Tensor,
+    /// `[N_s]` int64 sample index.
+    pub batch: Tensor,
+    /// `[N_s, 3]` float32 mean coordinate of the input points in each cell.
+    pub coord: Tensor,
+    /// Cells per sample.
+    pub counts: Vec<i64>,
+    pub ser: Serialization,
+    backend: KmapBackend,
+    kmaps: RefCell<Vec<(usize, Rc<KernelMap>)>>,
+    patches: RefCell<Vec<(i64, Rc<PatchGrouping>)>>,
+}
+
+impl SparseLevel {
+    pub fn len(&self) -> i64 {
+        self.grid.size()[0]
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Submanifold kernel map of size `k`, built on first use and shared by all blocks of the level.
+    pub fn kmap(&self, k: usize) -> Result<Rc<KernelMap>> {
+        if let Some((_, m)) = self.kmaps.borrow().iter().find(|(kk, _)| *kk == k) {
+            return Ok(m.clone());
+        }
+        let _span = tracing::trace_span!("kmap", stage = self.stage, k).entered();
+        let t = crate::nn::ptv3::timing::start();
+        let m = Rc::new(KernelMap::submanifold(&self.batch, &self.grid, k, self.backend)?);
+        crate::nn::ptv3::timing::stop(crate::nn::ptv3::timing::Part::KernelMap, t);
+        self.kmaps.borrow_mut().push((k, m.clone()));
+        Ok(m)
+    }
+
+    /// Patch grouping for patch size `k` (cached).
+    pub fn patches(&self, k: i64) -> Result<Rc<PatchGrouping>> {
+        if let Some((_, g)) = self.patches.borrow().iter().find(|(kk, _)| *kk == k) {
+            return Ok(g.clone());
+        }
+        let g = Rc::new(PatchGrouping::new(&self.counts, k, self.grid.device())?);
+        self.patches.borrow_mut().push((k, g.clone()));
+        Ok(g)
+    }
+
+    /// Serialized pooling geometry (stride 2): `code >> 3`, clusters by row 0, parent cells
+    /// `grid[head] >> 1`, mean coordinates, re-sorted and (optionally) re-shuffled orders.
+    pub fn pool(&self, rng: Option<&mut Rng>) -> Result<(SparseLevel, Clusters)> {
+        let shift = if self.ser.depth >= 1 { 3 } else { 0 };
+        let code = self.ser.code.f_bitwise_right_shift_tensor_scalar(shift)?; // [R, N]
+        let clusters = Clusters::from_keys(&code.f_get(0)?)?;
+        let grid = self.grid.f_index_select(0, &clusters.head)?.f_bitwise_right_shift_tensor_scalar(1)?;
+        let batch = self.batch.f_index_select(0, &clusters.head)?;
+        let coord = clusters.reduce(&self.coord, Reduce::Mean)?;
+        let ser = Serialization::from_codes(code.f_index_select(1, &clusters.head)?, self.ser.depth.saturating_sub(1), self.ser.curves.clone())?;
+        let ser = match rng {
+            Some(r) => ser.shuffled(r)?,
+            None => ser,
+        };
+        let b = self.counts.len() as i64;
+        let counts: Vec<i64> = Vec::try_from(&batch.f_bincount(None::<Tensor>, b)?.f_to_device(Device::Cpu)?)?;
+        let level = SparseLevel {
+            stage: self.stage + 1,
+            grid,
+            batch,
+            coord,
+            counts,
+            ser,
+            backend: self.backend,
+            kmaps: RefCell::new(Vec::new()),
+            patches: RefCell::new(Vec::new()),
+        };
+        Ok((level, clusters))
+    }
+}
+
+/// All levels of one forward pass and the poolings between them.
+#[derive(Debug)]
+pub struct Hierarchy {
+    pub levels: Vec<SparseLevel>,
+    /// `pools[s]` groups level `s` into level `s + 1`.
+    pub pools: Vec<Clusters>,
+    /// Batch-wide origin subtracted from the caller's grid (a multiple of `2^(S−1)` on every axis).
+    pub origin: [i64; 3],
+}
+
+impl Hierarchy {
+    /// Build `stages` levels for `batch`. With `shuffle`, the curve rows are permuted by `rng` at level
+    /// 0 and after every pooling.
+    pub fn build(batch: &PointBatch, stages: usize, curves: &[Curve], shuffle: bool, backend: KmapBackend, rng: &mut Rng) -> Result<Self> {
+        if batch.is_empty() {
+            return Err(Error::data("point batch", "no points"));
+        }
+        let align = 1i64 << (stages.max(1) - 1);
+        let mut origin = [i64::MAX; 3];
+        let mut max = [i64::MIN; 3];
+        for g in &batch.grid_host {
+            for a in 0..3 {
+                origin[a] = origin[a].min(g[a]);
+                max[a] = max[a].max(g[a]);
+            }
+        }
+        for a in 0..3 {
+            origin[a] = origin[a].div_euclid(align) * align;
+            if max[a] - origin[a] > MAX_LOCAL_COORD {
+                return Err(Error::data(
+                    "point batch",
+                    format!("grid axis {a} spans {}..={} (more than {MAX_LOCAL_COORD} cells)", origin[a], max[a]),
+                ));
+            }
+        }
+        let local: Vec<[i64; 3]> = batch.grid_host.iter().map(|g| [g[0] - origin[0], g[1] - origin[1], g[2] - origin[2]]).collect();
+        let device = batch.device();
+        let ser = Serialization::encode(&local, &batch.batch_host, batch.num_samples(), curves, shuffle.then_some(&mut *rng), device)?;
+        let flat: Vec<i64> = local.iter().flatten().copied().collect();
+        let level0 = SparseLevel {
+            stage: 0,
+            grid: Tensor::f_from_slice(&flat)?.f_view([-1, 3])?.f_to_device(device)?,
+            batch: batch.batch.shallow_clone(),
+            coord: batch.coord.f_to_kind(Kind::Float)?,
+            counts: batch.counts(),
+            ser,
+            backend,
+            kmaps: RefCell::new(Vec::new()),
+            patches: RefCell::new(Vec::new()),
+        };
+        let mut levels = vec![level0];
+        let mut pools = Vec::new();
+        for _ in 1..stages {
+            let (next, clusters) = levels.last().expect("level 0 exists").pool(shuffle.then_some(&mut *rng))?;
+            levels.push(next);
+            pools.push(clusters);
+        }
+        Ok(Hierarchy { levels, pools, origin })
+    }
+
+    /// Grid coordinates of level `s` in the caller's frame: `floor(grid / 2^s)`.
+    pub fn caller_grid(&self, s: usize) -> Result<Tensor> {
+        let o: Vec<i64> = self.origin.iter().map(|&v| v >> s).collect();
+        let lv = &self.levels[s];
+        Ok(lv.grid.f_add(&Tensor::f_from_slice(&o)?.f_to_device(lv.grid.device())?)?)
+    }
+
+    /// Map from level-0 rows to level-`s` rows (composition of the pooling inverses).
+    pub fn inverse_to(&self, s: usize) -> Result<Tensor> {
+        let n0 = self.levels[0].len();
+        let mut m = Tensor::f_arange(n0, (Kind::Int64, self.levels[0].grid.device()))?;
+        for p in &self.pools[..s] {
+            m = p.inverse.f_index_select(0, &m)?;
+        }
+        Ok(m)
+    }
+}
