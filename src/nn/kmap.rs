@@ -55,6 +55,8 @@ pub struct KernelMap {
     pub counts: Vec<i64>,
     /// Submanifold maps: the centre offset (identity, `n_in == n_out`), not listed in the pairs.
     pub identity: Option<usize>,
+    /// Cached `[n_out, k³]` neighbour table (im2col execution), built on first use.
+    pub table: std::cell::OnceCell<Tensor>,
 }
 
 impl KernelMap {
@@ -119,6 +121,7 @@ impl KernelMap {
             out_idx: Tensor::f_from_slice(&outs)?.f_to_device(device)?,
             counts,
             identity: Some(centre),
+            table: Default::default(),
         })
     }
 
@@ -157,7 +160,7 @@ impl KernelMap {
                 Ok(Tensor::f_cat(v, 0)?)
             }
         };
-        Ok(KernelMap { k, n_in: n, n_out: n, in_idx: cat(&ins)?, out_idx: cat(&outs)?, counts, identity: Some(centre) })
+        Ok(KernelMap { k, n_in: n, n_out: n, in_idx: cat(&ins)?, out_idx: cat(&outs)?, counts, identity: Some(centre), table: Default::default() })
     }
 
     /// Strided map (kernel `k`, stride `s`, padding `p`). Returns the map and the output level's
@@ -191,6 +194,7 @@ impl KernelMap {
             out_idx: u.inverse,
             counts,
             identity: None,
+            table: Default::default(),
         };
         Ok((map, ob, og))
     }
@@ -209,6 +213,7 @@ impl KernelMap {
             out_idx: self.in_idx.shallow_clone(),
             counts: self.counts.clone(),
             identity: None,
+            table: Default::default(),
         })
     }
 }

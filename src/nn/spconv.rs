@@ -10,7 +10,8 @@
 use crate::error::{Error, Result};
 use crate::nn::kmap::KernelMap;
 use crate::nn::layers::{init_bias, init_weight, WeightInit};
-use tch::{nn, Tensor};
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Tensor};
 
 #[derive(Debug)]
 pub struct SparseConv3d {
@@ -21,6 +22,7 @@ pub struct SparseConv3d {
     pub k: usize,
     pub c_in: i64,
     pub c_out: i64,
+    pub exec: ExecPolicy,
 }
 
 impl SparseConv3d {
@@ -31,17 +33,123 @@ impl SparseConv3d {
         let fan_in = c_in * vol;
         let kernel = init_weight(p, "kernel", &[vol, c_in, c_out], fan_in, init)?;
         let bias = if bias { Some(init_bias(p, "bias", &[c_out], fan_in, init)?) } else { None };
-        Ok(SparseConv3d { kernel, bias, k, c_in, c_out })
+        Ok(SparseConv3d { kernel, bias, k, c_in, c_out, exec: ExecPolicy::Auto })
+    }
+
+    pub fn with_exec(mut self, exec: ExecPolicy) -> Self {
+        self.exec = exec;
+        self
     }
 
     /// `x [map.n_in, C_in] → [map.n_out, C_out]`.
     pub fn forward(&self, x: &Tensor, map: &KernelMap) -> Result<Tensor> {
-        apply_kernel(x, &self.kernel, self.bias.as_ref(), map)
+        apply_kernel_with(x, &self.kernel, self.bias.as_ref(), map, self.exec)
     }
 }
 
-/// Execute one sparse convolution with an explicit `kernel [k³, C_in, C_out]`.
+/// Execute one sparse convolution with an explicit `kernel [k³, C_in, C_out]` (automatic execution).
 pub fn apply_kernel(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &KernelMap) -> Result<Tensor> {
+    apply_kernel_with(x, kernel, bias, map, ExecPolicy::Auto)
+}
+
+pub fn apply_kernel_with(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &KernelMap, policy: ExecPolicy) -> Result<Tensor> {
+    let c_in = x.size().get(1).copied().unwrap_or(0);
+    match policy.choose(map, c_in, x.device()) {
+        Exec::Pairs => apply_pairs(x, kernel, bias, map),
+        Exec::Im2col => apply_im2col(x, kernel, bias, map),
+    }
+}
+
+/// How a sparse convolution is executed. Both give the same result (tested); they differ in cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exec {
+    /// One `[P_κ, C_in] × [C_in, C_out]` GEMM per offset on the gathered pairs, one `index_add`.
+    /// Memory ∝ number of pairs.
+    Pairs,
+    /// Neighbour table `[N_out, k³]` (missing → a zero row), one gather to `[N_out, k³·C_in]` and one
+    /// GEMM with `[k³·C_in, C_out]`. Spends FLOPs on empty offsets but avoids per-offset launches and
+    /// the scatter (backward is one gather-scatter). Memory ∝ `N_out·k³·C_in`.
+    Im2col,
+}
+
+/// Execution choice (config `model.spconv_exec`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExecPolicy {
+    /// Im2col on CPU (1.5x faster forward and backward than pairs on the nuScenes-base benchmark);
+    /// on CUDA im2col while the column matrix stays under 2^26 elements, pairs above (memory).
+    #[default]
+    Auto,
+    Pairs,
+    Im2col,
+}
+
+impl ExecPolicy {
+    pub fn choose(self, map: &KernelMap, c_in: i64, device: Device) -> Exec {
+        match self {
+            ExecPolicy::Pairs => Exec::Pairs,
+            ExecPolicy::Im2col => Exec::Im2col,
+            ExecPolicy::Auto if device == Device::Cpu => Exec::Im2col,
+            ExecPolicy::Auto => {
+                if map.n_out * map.volume() as i64 * c_in <= 1 << 26 {
+                    Exec::Im2col
+                } else {
+                    Exec::Pairs
+                }
+            }
+        }
+    }
+}
+
+/// Neighbour table `[n_out, k³]` of a map: input row per (output, offset), `n_in` where absent.
+/// Built once per map (cached on it).
+pub fn neighbour_table(map: &KernelMap) -> Result<Tensor> {
+    if let Some(t) = map.table.get() {
+        return Ok(t.shallow_clone());
+    }
+    let t = build_neighbour_table(map)?;
+    let _ = map.table.set(t.shallow_clone());
+    Ok(t)
+}
+
+fn build_neighbour_table(map: &KernelMap) -> Result<Tensor> {
+    let vol = map.volume() as i64;
+    let dev = map.in_idx.device();
+    let mut table = Tensor::f_full([map.n_out * vol], map.n_in, (tch::Kind::Int64, dev))?;
+    let mut kappa = Vec::with_capacity(map.in_idx.size()[0] as usize);
+    for (k, &c) in map.counts.iter().enumerate() {
+        kappa.extend(std::iter::repeat(k as i64).take(c as usize));
+    }
+    let kappa = Tensor::f_from_slice(&kappa)?.f_to_device(dev)?;
+    let flat = map.out_idx.f_mul_scalar(vol)?.f_add(&kappa)?;
+    let _ = table.f_index_copy_(0, &flat, &map.in_idx)?;
+    if let Some(c) = map.identity {
+        let ar = Tensor::f_arange(map.n_out, (tch::Kind::Int64, dev))?;
+        let _ = table.f_index_copy_(0, &ar.f_mul_scalar(vol)?.f_add_scalar(c as i64)?, &ar)?;
+    }
+    Ok(table.f_view([map.n_out, vol])?)
+}
+
+/// Im2col execution (see [`Exec::Im2col`]).
+pub fn apply_im2col(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &KernelMap) -> Result<Tensor> {
+    let (n, c_in) = x.size2()?;
+    let (vol, kc_in, c_out) = kernel.size3()?;
+    if vol != map.volume() as i64 || kc_in != c_in || n != map.n_in {
+        return Err(Error::runtime(format!("sparse conv: input [{n}, {c_in}], kernel [{vol}, {kc_in}, {c_out}], map k={} n_in={}", map.k, map.n_in)));
+    }
+    let table = neighbour_table(map)?; // [N_out, k³]
+    let zero = Tensor::f_zeros([1, c_in], (x.kind(), x.device()))?;
+    let xp = Tensor::f_cat(&[x.shallow_clone(), zero], 0)?; // [N_in + 1, C_in]
+    let cols = xp.f_index_select(0, &table.f_view([-1])?)?.f_view([map.n_out, vol * c_in])?; // [N_out, k³·C_in]
+    let mut out = cols.f_matmul(&kernel.f_reshape([vol * c_in, c_out])?)?; // [N_out, C_out]
+    if let Some(b) = bias {
+        out = out.f_add(b)?;
+    }
+    Ok(out)
+}
+
+/// Pairs execution (see [`Exec::Pairs`]).
+pub fn apply_pairs(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &KernelMap) -> Result<Tensor> {
     let (n, c_in) = x.size2()?;
     let (vol, kc_in, c_out) = kernel.size3()?;
     if vol != map.volume() as i64 || kc_in != c_in || n != map.n_in {
@@ -142,8 +250,11 @@ mod tests {
             let w = Tensor::randn([vol, c_in, c_out], (Kind::Double, Device::Cpu)).set_requires_grad(true);
             let bias = Tensor::randn([c_out], (Kind::Double, Device::Cpu));
             let map = KernelMap::submanifold_hash(&vec![0; grid.len()], &grid, k, Device::Cpu).unwrap();
-            let y = apply_kernel(&x, &w, Some(&bias), &map).unwrap();
             let probe = Tensor::randn([n, c_out], (Kind::Double, Device::Cpu));
+            for policy in [ExecPolicy::Pairs, ExecPolicy::Im2col] {
+            let x = x.detach().set_requires_grad(true);
+            let w = w.detach().set_requires_grad(true);
+            let y = apply_kernel_with(&x, &w, Some(&bias), &map, policy).unwrap();
             (&y * &probe).sum(Kind::Double).backward();
             let (gx, gw) = (x.grad(), w.grad());
 
@@ -157,6 +268,7 @@ mod tests {
             assert!(max_diff(&y, &y2) < 1e-9, "k{k} values");
             assert!(max_diff(&gx, &x2.grad()) < 1e-9, "k{k} input grad");
             assert!(max_diff(&gw, &w2.grad()) < 1e-9, "k{k} weight grad");
+            }
         }
     }
 
@@ -173,9 +285,11 @@ mod tests {
         for backend in [KmapBackend::Hash, KmapBackend::Sorted] {
             let map = KernelMap::submanifold(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), 3, backend)
                 .unwrap();
-            let y = apply_kernel(&x, &w, None, &map).unwrap();
             let yd = scatter_dense(&x, &grid, d).conv3d(&kernel_to_dense(&w, 3).unwrap(), None::<Tensor>, [1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
-            assert!(max_diff(&y, &gather_dense(&yd, &grid)) < 1e-9, "{backend:?}");
+            for policy in [ExecPolicy::Pairs, ExecPolicy::Im2col] {
+                let y = apply_kernel_with(&x, &w, None, &map, policy).unwrap();
+                assert!(max_diff(&y, &gather_dense(&yd, &grid)) < 1e-9, "{backend:?} {policy:?}");
+            }
         }
     }
 
@@ -193,9 +307,11 @@ mod tests {
             let w = Tensor::randn([vol, 3, 2], (Kind::Double, Device::Cpu)).set_requires_grad(true);
             let (map, _ob, og) = KernelMap::strided(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), k, s, p).unwrap();
             let og = crate::nn::kmap::rows3(&og).unwrap();
-            let y = apply_kernel(&x, &w, None, &map).unwrap();
+            let y = apply_kernel_with(&x, &w, None, &map, ExecPolicy::Pairs).unwrap();
             let yd = scatter_dense(&x, &grid, d).conv3d(&kernel_to_dense(&w, k).unwrap(), None::<Tensor>, [s, s, s], [p, p, p], [1, 1, 1], 1);
             assert!(max_diff(&y, &gather_dense(&yd, &og)) < 1e-9, "strided k{k}");
+            let y_im2col = apply_kernel_with(&x, &w, None, &map, ExecPolicy::Im2col).unwrap();
+            assert!(max_diff(&y_im2col, &gather_dense(&yd, &og)) < 1e-9, "strided k{k} im2col");
             // Outside the active output set the dense result is exactly zero.
             let dn = yd.size()[2];
             let active: std::collections::HashSet<[i64; 3]> = og.iter().copied().collect();
@@ -213,7 +329,9 @@ mod tests {
             let t = map.transposed().unwrap();
             let wt = Tensor::randn([vol, 2, 3], (Kind::Double, Device::Cpu));
             let xc = Tensor::randn([og.len() as i64, 2], (Kind::Double, Device::Cpu));
-            let yt = apply_kernel(&xc, &wt, None, &t).unwrap();
+            let yt = apply_kernel_with(&xc, &wt, None, &t, ExecPolicy::Pairs).unwrap();
+            let yt2 = apply_kernel_with(&xc, &wt, None, &t, ExecPolicy::Im2col).unwrap();
+            assert!(max_diff(&yt, &yt2) < 1e-9, "transposed k{k} im2col");
             // conv_transpose3d weight layout: [C_in, C_out, kx, ky, kz].
             let kk = k as i64;
             let wdt = wt.view([kk, kk, kk, 2, 3]).permute([3, 4, 0, 1, 2]);

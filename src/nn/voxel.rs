@@ -68,6 +68,19 @@ pub fn unique(keys: &Tensor) -> Result<Unique> {
     Ok(Unique { keys: k, inverse: inv.f_view([-1])?, counts: c })
 }
 
+/// murmur3's 64-bit finaliser: a bijection that spreads every input bit over the low bits.
+/// `FxHasher` is a single multiply, whose low output bits depend only on the low input bits; packed
+/// voxel keys vary little in their low bits (z), which piles them into a few hashbrown buckets. Keys
+/// are mixed before they enter the map (a bijection, so no collisions are introduced).
+#[inline]
+pub fn fmix64(mut k: u64) -> u64 {
+    k ^= k >> 33;
+    k = k.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    k ^= k >> 33;
+    k = k.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+    k ^ (k >> 33)
+}
+
 /// Host hash index: key → row.
 pub struct HashIndex {
     map: FxHashMap<u64, u32>,
@@ -78,7 +91,7 @@ impl HashIndex {
     pub fn new(keys: &[u64]) -> Result<Self> {
         let mut map = map_with_capacity(keys.len());
         for (i, &k) in keys.iter().enumerate() {
-            if let Some(j) = map.insert(k, i as u32) {
+            if let Some(j) = map.insert(fmix64(k), i as u32) {
                 return Err(Error::runtime(format!("duplicate voxel key {k:#x} at rows {j} and {i}")));
             }
         }
@@ -86,7 +99,7 @@ impl HashIndex {
     }
     #[inline]
     pub fn get(&self, k: u64) -> Option<u32> {
-        self.map.get(&k).copied()
+        self.map.get(&fmix64(k)).copied()
     }
 }
 

@@ -4,7 +4,7 @@ use crate::nn::attention::{AttnPrecision, SerializedAttention};
 use crate::nn::layers::{drop_path, gelu, BatchNorm1d, DropPath, LayerNorm, Linear, WeightInit};
 use crate::nn::ptv3::level::SparseLevel;
 use crate::nn::ptv3::timing::{self, Part};
-use crate::nn::spconv::SparseConv3d;
+use crate::nn::spconv::{ExecPolicy, SparseConv3d};
 use crate::util::rng::Rng;
 use tch::{nn, Tensor};
 
@@ -16,9 +16,9 @@ pub struct Embedding {
 }
 
 impl Embedding {
-    pub fn new(p: &nn::Path, c_in: i64, c_out: i64, k: usize, init: WeightInit) -> Result<Self> {
+    pub fn new(p: &nn::Path, c_in: i64, c_out: i64, k: usize, init: WeightInit, exec: ExecPolicy) -> Result<Self> {
         let p = p / "stem";
-        Ok(Embedding { conv: SparseConv3d::new(&(&p / "conv"), c_in, c_out, k, false, init)?, norm: BatchNorm1d::new(&(&p / "norm"), c_out)? })
+        Ok(Embedding { conv: SparseConv3d::new(&(&p / "conv"), c_in, c_out, k, false, init)?.with_exec(exec), norm: BatchNorm1d::new(&(&p / "norm"), c_out)? })
     }
 
     /// `x [N0, C_in] → [N0, C0]`.
@@ -45,6 +45,7 @@ pub struct BlockSpec {
     pub order_row: i64,
     pub init: WeightInit,
     pub precision: AttnPrecision,
+    pub exec: ExecPolicy,
 }
 
 /// xCPE: SubMConv3d(k3, bias) → Linear → LayerNorm (`cpe.0`, `cpe.1`, `cpe.2`).
@@ -81,7 +82,7 @@ impl Block {
         let mlp = p / "mlp" / "0";
         Ok(Block {
             cpe: Cpe {
-                conv: SparseConv3d::new(&(&cpe / "0"), c, c, s.cpe_kernel, true, s.init)?,
+                conv: SparseConv3d::new(&(&cpe / "0"), c, c, s.cpe_kernel, true, s.init)?.with_exec(s.exec),
                 linear: Linear::new(&(&cpe / "1"), c, c, true, s.init)?,
                 norm: LayerNorm::new(&(&cpe / "2"), c)?,
             },

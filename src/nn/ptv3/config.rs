@@ -5,6 +5,7 @@ use crate::error::{Error, Result};
 use crate::nn::kmap::KmapBackend;
 use crate::nn::layers::WeightInit;
 use crate::nn::serialize::Curve;
+use crate::nn::spconv::ExecPolicy;
 use serde::{Deserialize, Serialize};
 
 /// Encoder–decoder (segmentation-style, full resolution output) or encoder-only with up-casting.
@@ -62,6 +63,9 @@ pub struct Ptv3Config {
     pub init: WeightInit,
     /// Kernel-map builder (auto: hash on CPU, sorted keys on CUDA).
     pub kmap: KmapBackend,
+    /// Sparse-conv execution (auto: im2col on CPU; on CUDA im2col for small column matrices, pairs
+    /// for large ones).
+    pub spconv_exec: ExecPolicy,
     /// Run SDPA in bf16 on CUDA (as Pointcept's flash path); ignored on CPU.
     pub attn_bf16: bool,
     /// Wrap the forward in bf16 autocast on CUDA; ignored on CPU.
@@ -100,6 +104,7 @@ impl Ptv3Config {
             unpool_cpe_input: UnpoolCpeInput::Summed,
             init: WeightInit::TorchDefault,
             kmap: KmapBackend::Auto,
+            spconv_exec: ExecPolicy::Auto,
             attn_bf16: true,
             autocast_bf16: false,
         }

@@ -20,6 +20,7 @@ use crate::nn::ptv3::block::{Block, BlockSpec, Embedding};
 use crate::nn::ptv3::config::{Ptv3Config, Ptv3Mode};
 use crate::nn::ptv3::level::Hierarchy;
 use crate::nn::ptv3::pooling::{SerializedPooling, SerializedUnpooling};
+use crate::nn::ptv3::timing;
 use crate::util::rng::Rng;
 use tch::{nn, Device, Tensor};
 
@@ -112,8 +113,9 @@ impl Ptv3 {
             order_row: i as i64 % n_orders,
             init: cfg.init,
             precision,
+            exec: cfg.spconv_exec,
         };
-        let embedding = Embedding::new(&(p / "embedding"), cfg.in_channels, cfg.enc_channels[0], cfg.stem_kernel, cfg.init)?;
+        let embedding = Embedding::new(&(p / "embedding"), cfg.in_channels, cfg.enc_channels[0], cfg.stem_kernel, cfg.init, cfg.spconv_exec)?;
         let mut enc = Vec::new();
         for s in 0..cfg.num_stages() {
             let ps = p / "enc" / format!("enc{s}");
@@ -160,7 +162,9 @@ impl Ptv3 {
 
     fn forward_inner(&self, batch: &PointBatch, rng: &mut Rng, train: bool) -> Result<Ptv3Output> {
         let cfg = &self.cfg;
+        let t = timing::start();
         let h = Hierarchy::build(batch, cfg.num_stages(), &cfg.orders, cfg.shuffle_orders, cfg.kmap, rng)?;
+        timing::stop(timing::Part::Hierarchy, t);
         if train && h.levels.iter().any(|l| l.len() < 2) {
             return Err(Error::data("point batch", "BatchNorm in training needs at least 2 cells at every level (the batch is too small)"));
         }

@@ -10,12 +10,14 @@ pub enum Part {
     KernelMap,
     SparseConv,
     Attention,
+    /// Level hierarchy: serialization, pooling geometry (clusters, mean coordinates, re-sorting).
+    Hierarchy,
 }
 
 static ENABLED: AtomicBool = AtomicBool::new(false);
 /// CUDA ordinal to synchronise, or −1 for CPU.
 static CUDA: AtomicI64 = AtomicI64::new(-1);
-static NANOS: [AtomicU64; 3] = [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)];
+static NANOS: [AtomicU64; 4] = [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)];
 
 /// Enable the timers (`cuda` = device ordinal to synchronise).
 pub fn enable(cuda: Option<usize>) {
@@ -50,8 +52,25 @@ pub fn stop(part: Part, t: Option<Instant>) {
     }
 }
 
-/// Seconds accumulated per part since the last reset: (kernel maps, sparse conv, attention).
-pub fn take() -> (f64, f64, f64) {
+/// Seconds accumulated per part since the last reset.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Times {
+    pub kernel_map: f64,
+    pub sparse_conv: f64,
+    pub attention: f64,
+    pub hierarchy: f64,
+}
+
+impl std::ops::AddAssign for Times {
+    fn add_assign(&mut self, o: Times) {
+        self.kernel_map += o.kernel_map;
+        self.sparse_conv += o.sparse_conv;
+        self.attention += o.attention;
+        self.hierarchy += o.hierarchy;
+    }
+}
+
+pub fn take() -> Times {
     let g = |i: usize| NANOS[i].swap(0, Ordering::Relaxed) as f64 * 1e-9;
-    (g(0), g(1), g(2))
+    Times { kernel_map: g(0), sparse_conv: g(1), attention: g(2), hierarchy: g(3) }
 }
