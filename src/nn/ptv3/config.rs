@@ -276,6 +276,21 @@ mod tests {
     }
 
     #[test]
+    fn checked_in_yaml_configs_parse_to_the_presets() {
+        let parse = |y: &str| -> Ptv3Config {
+            let c: Ptv3Config = serde_yaml::from_str(y).unwrap();
+            c.validate().unwrap();
+            c
+        };
+        let base = parse(include_str!("../../../configs/model/ptv3-nuscenes-base.yaml"));
+        assert_eq!(base, Ptv3Config::default());
+        let seg = parse(include_str!("../../../configs/model/ptv3-nuscenes-base-segdec.yaml"));
+        assert_eq!(seg, Ptv3Config::nuscenes_base());
+        let tiny = parse(include_str!("../../../configs/model/ptv3-tiny.yaml"));
+        assert_eq!(tiny, Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 2 }));
+    }
+
+    #[test]
     fn drop_path_schedule_matches_the_spec() {
         let (enc, dec) = Ptv3Config::nuscenes_base().drop_path_schedule();
         let r = |v: f64| (v * 1e4).round() / 1e4;
