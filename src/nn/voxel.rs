@@ -68,6 +68,30 @@ pub fn unique(keys: &Tensor) -> Result<Unique> {
     Ok(Unique { keys: k, inverse: inv.f_view([-1])?, counts: c })
 }
 
+/// Grid sampling on tensors (§D1, GPU path): one representative per occupied voxel.
+#[derive(Debug)]
+pub struct VoxelSample {
+    /// `[M]` sorted voxel keys (`pack_keys` layout, margin 0).
+    pub keys: Tensor,
+    /// `[M]` representative row of each voxel: its lowest row index (callers wanting a random
+    /// representative shuffle the rows first).
+    pub kept: Tensor,
+    /// `[N]` voxel of every row (to map voxel outputs back to all points).
+    pub inverse: Tensor,
+    /// `[M]` rows per voxel.
+    pub counts: Tensor,
+}
+
+/// Group rows `(batch [N], grid [N,3])` (non-negative grid below 2^16) into voxels.
+pub fn voxel_sample(batch: &Tensor, grid: &Tensor) -> Result<VoxelSample> {
+    let n = grid.size()[0];
+    let u = unique(&pack_keys(batch, grid, 0)?)?;
+    let m = u.keys.size1()?;
+    let rows = Tensor::f_arange(n, (Kind::Int64, grid.device()))?;
+    let kept = Tensor::f_full([m], n, (Kind::Int64, grid.device()))?.f_scatter_reduce(0, &u.inverse, &rows, "amin")?;
+    Ok(VoxelSample { keys: u.keys, kept, inverse: u.inverse, counts: u.counts })
+}
+
 /// murmur3's 64-bit finaliser: a bijection that spreads every input bit over the low bits.
 /// `FxHasher` is a single multiply, whose low output bits depend only on the low input bits; packed
 /// voxel keys vary little in their low bits (z), which piles them into a few hashbrown buckets. Keys
@@ -128,5 +152,12 @@ mod tests {
         assert_eq!(Vec::<i64>::try_from(&u.inverse).unwrap(), vec![1, 0, 1, 2, 0]);
         assert_eq!(Vec::<i64>::try_from(&u.counts).unwrap(), vec![2, 2, 1]);
         assert!(HashIndex::new(&[1, 2, 1]).is_err());
+        // Tensor grid sampling: rows 0 and 2 share a voxel, so do 1 and 3 (same batch).
+        let g = Tensor::from_slice2(&[[1i64, 2, 3], [0, 0, 0], [1, 2, 3], [0, 0, 0], [0, 0, 0]]);
+        let b = Tensor::from_slice(&[0i64, 1, 0, 1, 0]);
+        let vsmp = voxel_sample(&b, &g).unwrap();
+        assert_eq!(Vec::<i64>::try_from(&vsmp.kept).unwrap(), vec![4, 0, 1]);
+        assert_eq!(Vec::<i64>::try_from(&vsmp.inverse).unwrap(), vec![1, 2, 1, 2, 0]);
+        assert_eq!(Vec::<i64>::try_from(&vsmp.counts).unwrap(), vec![1, 2, 2]);
     }
 }
