@@ -185,13 +185,15 @@ mod tests {
             for &(s, l) in &g.short {
                 pos_of_slot.extend(s..s + l);
             }
-            let mut owners = vec![0usize; n as usize];
-            for j in 0..n as usize {
-                let s = g.slot_host[j] as usize;
-                assert_eq!(pos_of_slot[s], j as i64, "counts {counts:?} position {j}");
-                owners[j] += 1;
+            assert_eq!(g.slot_host.len(), n as usize, "one slot per position");
+            for (j, &s) in g.slot_host.iter().enumerate() {
+                assert_eq!(pos_of_slot[s as usize], j as i64, "counts {counts:?} position {j}");
             }
-            assert!(owners.iter().all(|&o| o == 1));
+            // No two positions read the same slot.
+            let mut slots = g.slot_host.clone();
+            slots.sort();
+            slots.dedup();
+            assert_eq!(slots.len(), n as usize);
             // Each slot's position is in range and every position appears in at least one slot.
             let mut covered = vec![false; n as usize];
             for &p in &pos_of_slot {

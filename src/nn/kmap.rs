@@ -72,7 +72,7 @@ impl KernelMap {
     /// Submanifold map of odd kernel `k ≤ 5` over one level (`batch [N]`, local `grid [N,3]`, both int64
     /// on the same device; coordinates in `[0, MAX_LOCAL_COORD]`).
     pub fn submanifold(batch: &Tensor, grid: &Tensor, k: usize, backend: KmapBackend) -> Result<Self> {
-        if k % 2 == 0 || k > 2 * KEY_MARGIN as usize + 1 {
+        if k.is_multiple_of(2) || k > 2 * KEY_MARGIN as usize + 1 {
             return Err(Error::runtime(format!("submanifold kernel {k} must be odd and at most {}", 2 * KEY_MARGIN + 1)));
         }
         let device = grid.device();

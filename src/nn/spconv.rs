@@ -118,7 +118,7 @@ fn build_neighbour_table(map: &KernelMap) -> Result<Tensor> {
     let mut table = Tensor::f_full([map.n_out * vol], map.n_in, (tch::Kind::Int64, dev))?;
     let mut kappa = Vec::with_capacity(map.in_idx.size()[0] as usize);
     for (k, &c) in map.counts.iter().enumerate() {
-        kappa.extend(std::iter::repeat(k as i64).take(c as usize));
+        kappa.extend(std::iter::repeat_n(k as i64, c as usize));
     }
     let kappa = Tensor::f_from_slice(&kappa)?.f_to_device(dev)?;
     let flat = map.out_idx.f_mul_scalar(vol)?.f_add(&kappa)?;
@@ -347,7 +347,7 @@ mod tests {
         let s = kernel_to_spconv(&w, 3).unwrap();
         assert_eq!(s.size(), vec![6, 3, 3, 3, 4]);
         // Element check: kernel[κ=(1,2,0)][ci=3][co=5] = spconv[5][1][2][0][3].
-        let kappa = (1 * 3 + 2) * 3;
+        let kappa = (3 + 2) * 3; // (1·3 + 2)·3 + 0
         assert_eq!(w.double_value(&[kappa, 3, 5]), s.double_value(&[5, 1, 2, 0, 3]));
         assert!(kernel_from_spconv(&s).unwrap().equal(&w));
         assert!(kernel_from_spconv(&Tensor::zeros([2, 3], (Kind::Float, Device::Cpu))).is_err());

@@ -64,7 +64,7 @@ impl PointBatch {
             if o <= prev {
                 return Err(Error::data(src, format!("sample {b} is empty or offsets decrease (offsets {offsets:?})")));
             }
-            batch_host.extend(std::iter::repeat(b as i64).take(o - prev));
+            batch_host.extend(std::iter::repeat_n(b as i64, o - prev));
             prev = o;
         }
         if let Some(i) = feat.iter().position(|v| !v.is_finite()) {

@@ -117,6 +117,7 @@ impl Ptv3 {
         };
         let embedding = Embedding::new(&(p / "embedding"), cfg.in_channels, cfg.enc_channels[0], cfg.stem_kernel, cfg.init, cfg.spconv_exec)?;
         let mut enc = Vec::new();
+        #[allow(clippy::needless_range_loop)] // s indexes five per-stage lists
         for s in 0..cfg.num_stages() {
             let ps = p / "enc" / format!("enc{s}");
             let c = cfg.enc_channels[s];
