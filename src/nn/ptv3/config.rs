@@ -15,7 +15,8 @@ pub enum Ptv3Mode {
     /// Pointcept `enc_mode=False`: U-Net decoder back to level 0.
     EncoderDecoder,
     /// Pointcept `enc_mode=True` + Sonata up-cast: the deepest features are unpooled and concatenated
-    /// onto their parents (`[parent, child]` channel order) down to level `up_cast_level`.
+    /// onto their parents (`[parent, child]` channel order) `up_cast_level` times, as Sonata counts
+    /// it: the output level is `num_stages − 1 − up_cast_level` (5 stages, 2 steps → level 2, stride 4).
     EncoderOnly { up_cast_level: usize },
 }
 
@@ -139,6 +140,14 @@ impl Ptv3Config {
         self.enc_depths.len()
     }
 
+    /// Level of the up-cast output in encoder-only mode (`num_stages − 1 − up_cast_level`).
+    pub fn upcast_target_level(&self) -> Option<usize> {
+        match self.mode {
+            Ptv3Mode::EncoderOnly { up_cast_level } => self.num_stages().checked_sub(1 + up_cast_level),
+            Ptv3Mode::EncoderDecoder => None,
+        }
+    }
+
     pub fn with_mode(mut self, mode: Ptv3Mode) -> Self {
         self.mode = mode;
         self
@@ -147,7 +156,9 @@ impl Ptv3Config {
     /// Channels of the up-cast features (encoder-only mode): `Σ_{s ≥ L} enc_channels[s]`.
     pub fn upcast_channels(&self) -> Option<i64> {
         match self.mode {
-            Ptv3Mode::EncoderOnly { up_cast_level } => Some(self.enc_channels[up_cast_level..].iter().sum()),
+            Ptv3Mode::EncoderOnly { up_cast_level } => {
+                Some(self.enc_channels[self.num_stages().saturating_sub(1 + up_cast_level)..].iter().sum())
+            }
             Ptv3Mode::EncoderDecoder => None,
         }
     }
@@ -222,7 +233,7 @@ impl Validate for Ptv3Config {
                 if up_cast_level >= s {
                     return Err(Error::config(
                         "model.mode.up_cast_level",
-                        format!("{up_cast_level} must be below the number of stages ({s})"),
+                        format!("{up_cast_level} up-cast steps need more than {up_cast_level} stages (have {s})"),
                     ));
                 }
             }
@@ -272,6 +283,7 @@ mod tests {
         let c: Ptv3Config = serde_yaml::from_str(y).unwrap();
         c.validate().unwrap();
         assert_eq!(c.orders, vec![Curve::Z, Curve::HilbertTrans]);
+        assert_eq!((c.upcast_target_level(), c.upcast_channels()), (Some(0), Some(24)));
         assert!(serde_yaml::from_str::<Ptv3Config>("orders: [zz]").is_err());
     }
 

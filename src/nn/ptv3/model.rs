@@ -88,7 +88,7 @@ pub struct Ptv3Output {
     pub pooling_inverse: Vec<Tensor>,
     /// Encoder–decoder mode: `[N_0, dec_channels[0]]` per input point.
     pub decoder: Option<Tensor>,
-    /// Encoder-only mode: the up-cast features.
+    /// Encoder-only mode: the up-cast features (at level `num_stages − 1 − up_cast_level`).
     pub upcast: Option<Upcast>,
 }
 
@@ -201,7 +201,9 @@ impl Ptv3 {
         };
         // Up-cast (encoder-only mode).
         let upcast = match cfg.mode {
-            Ptv3Mode::EncoderOnly { up_cast_level } => {
+            Ptv3Mode::EncoderOnly { up_cast_level: steps } => {
+                // Validated: steps < num_stages.
+                let up_cast_level = cfg.num_stages() - 1 - steps;
                 let mut f = x.shallow_clone();
                 for s in (up_cast_level..cfg.num_stages() - 1).rev() {
                     f = Tensor::f_cat(&[enc_feats[s].shallow_clone(), f.f_index_select(0, &h.pools[s].inverse)?], 1)?; // [N_s, C_s + C_up]

@@ -76,6 +76,12 @@ fn forward_shapes_in_both_modes() {
     assert!(cell.equal(&b.grid.floor_divide_scalar(4)));
     assert_eq!(up.key.internal_unique2(true, false, false).0.size()[0], n2);
     assert!(out.decoder.is_none());
+
+    // Sonata counts up-cast steps from the deepest level: 1 step → level 3, 128 + 256 channels.
+    let (_vs, m) = build(&tiny(Ptv3Mode::EncoderOnly { up_cast_level: 1 }), 0);
+    let out = m.forward(&b, &mut Rng::new(0), false).unwrap();
+    let up = out.upcast.unwrap();
+    assert_eq!((up.level, up.feat.size()), (3, vec![out.levels[3].feat.size()[0], 384]));
 }
 
 #[test]
