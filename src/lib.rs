@@ -9,6 +9,7 @@ pub mod det;
 pub mod error;
 pub mod eval;
 pub mod geom;
+pub mod nn;
 pub mod ssl;
 pub mod tasks;
 pub mod train;
