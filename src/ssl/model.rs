@@ -1,0 +1,118 @@
+//! The networks of pretraining: the PTv3 encoder F (encoder-only, up-cast to the 0.2 m level), the
+//! Softmap head H_sem and offset head H_off shared by both levels, and GhostPoint's predictor G: a
+//! projection C → C_G, `depth` PTv3 blocks on the sparse neighbourhood set Q (xCPE on Q's own 0.2 m
+//! grid, serialized patch attention), and a projection back to C so that the same heads read its
+//! output (spec §6.1). The teacher is a second instance of the same struct in its own VarStore.
+use crate::error::Result;
+use crate::nn::attention::AttnPrecision;
+use crate::nn::kmap::KmapBackend;
+use crate::nn::layers::{Linear, WeightInit};
+use crate::nn::ptv3::block::{Block, BlockSpec};
+use crate::nn::ptv3::level::Hierarchy;
+use crate::nn::ptv3::{PointBatch, Ptv3, Ptv3Config};
+use crate::nn::serialize::Curve;
+use crate::nn::spconv::ExecPolicy;
+use crate::ssl::config::{Method, SslConfig, TokenInit, Variant};
+use crate::ssl::heads::{OffsetHead, SoftmapHead};
+use crate::util::rng::Rng;
+use tch::{nn, Kind, Tensor};
+
+pub struct Predictor {
+    pub proj_in: Linear,
+    pub blocks: Vec<Block>,
+    pub proj_out: Linear,
+    /// The learnable mask token m ∈ R^C (mask-token initialisation only).
+    pub mask_token: Option<Tensor>,
+    orders: Vec<Curve>,
+}
+
+impl Predictor {
+    pub fn new(p: &nn::Path, c: i64, ssl: &SslConfig, orders: &[Curve]) -> Result<Predictor> {
+        let pc = &ssl.predictor;
+        let cg = pc.channels as i64;
+        let blocks = (0..pc.depth)
+            .map(|i| {
+                Block::new(
+                    &(p / "blocks" / i),
+                    BlockSpec {
+                        channels: cg,
+                        heads: pc.heads as i64,
+                        patch: pc.patch as i64,
+                        mlp_ratio: 4.0,
+                        qkv_bias: true,
+                        drop_path: 0.0,
+                        cpe_kernel: 3,
+                        order_row: i as i64,
+                        init: WeightInit::TruncNormal,
+                        precision: AttnPrecision::Native,
+                        exec: ExecPolicy::Auto,
+                    },
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mask_token = match ssl.token_init {
+            TokenInit::MaskToken => Some(p.var("mask_token", &[c], nn::Init::Randn { mean: 0.0, stdev: 0.02 })),
+            TokenInit::Knn { .. } => None,
+        };
+        Ok(Predictor {
+            proj_in: Linear::new(&(p / "proj_in"), c, cg, true, WeightInit::TruncNormal)?,
+            blocks,
+            proj_out: Linear::new(&(p / "proj_out"), cg, c, true, WeightInit::TruncNormal)?,
+            mask_token,
+            orders: orders.to_vec(),
+        })
+    }
+
+    /// G(tokens) on Q. `tokens [M, C]`, `cells` the 0.2 m cells of Q, `centres` their metric centres,
+    /// `offsets` cumulative Q sizes per view (strictly increasing).
+    pub fn forward(&self, tokens: &Tensor, cells: &[[i32; 3]], centres: &[[f32; 3]], offsets: &[usize], rng: &mut Rng, train: bool) -> Result<Tensor> {
+        let dummy = vec![0f32; cells.len()];
+        let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, tokens.device())?;
+        let h = Hierarchy::build(&pb, 1, &self.orders, true, KmapBackend::Auto, rng)?;
+        let level = &h.levels[0];
+        let mut x = self.proj_in.forward(tokens);
+        for b in &self.blocks {
+            x = b.forward(&x, &x, level, train, rng)?;
+        }
+        Ok(self.proj_out.forward(&x))
+    }
+}
+
+/// Encoder + heads (+ predictor for GhostPoint).
+pub struct SslNet {
+    pub encoder: Ptv3,
+    pub sem: SoftmapHead,
+    pub off: OffsetHead,
+    pub predictor: Option<Predictor>,
+    /// Up-cast feature width C.
+    pub channels: i64,
+}
+
+impl SslNet {
+    /// Build under `p`: `encoder.*` (Pointcept names), `sem.*`, `off.*`, `predictor.*`.
+    pub fn new(p: &nn::Path, model: &Ptv3Config, ssl: &SslConfig, drop_path: f64) -> Result<SslNet> {
+        let mut mcfg = model.clone();
+        mcfg.drop_path = drop_path;
+        let channels = mcfg
+            .upcast_channels()
+            .ok_or_else(|| crate::Error::config("model.mode", "pretraining needs the encoder-only mode with up-cast (type: encoder-only)"))?;
+        let encoder = Ptv3::new(&(p / "encoder"), &mcfg)?;
+        let sem = SoftmapHead::new(&(p / "sem"), channels, ssl.head_hidden as i64, ssl.head_embed as i64, ssl.prototypes as i64);
+        let off = OffsetHead::new(&(p / "off"), channels, ssl.offset_hidden as i64);
+        let predictor = match (ssl.method, ssl.variant) {
+            (Method::Ghostpoint, Variant::KnnOnly) | (Method::Dos, _) | (Method::Pointins, _) => None,
+            (Method::Ghostpoint, _) => Some(Predictor::new(&(p / "predictor"), channels, ssl, &mcfg.orders)?),
+        };
+        Ok(SslNet { encoder, sem, off, predictor, channels })
+    }
+}
+
+/// Σ_j w_j · F[idx_j] for k-NN interpolation: `idx`/`w` are `[M, k]`.
+pub fn interpolate(feat: &Tensor, idx: &[u32], w: &[f32], k: usize) -> Tensor {
+    let m = (idx.len() / k.max(1)) as i64;
+    let dev = feat.device();
+    let idx_t = Tensor::from_slice(&idx.iter().map(|&i| i as i64).collect::<Vec<_>>()).to_device(dev);
+    let w_t = Tensor::from_slice(w).to_device(dev).view([m, k as i64, 1]);
+    let g = feat.index_select(0, &idx_t).view([m, k as i64, -1]); // [M, k, C]
+    (g * w_t).sum_dim_intlist([1].as_slice(), false, Kind::Float)
+}
