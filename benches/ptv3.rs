@@ -1,13 +1,19 @@
 //! PTv3 forward / forward+backward benchmark on one procedural LiDAR-like scan.
 //!
 //! `cargo bench --bench ptv3 -- --config tiny|nuscenes-base --device cpu|cuda[:N] --points 30000 --iters 2
-//!  [--mode encoder-only|encoder-decoder] [--warmup 1] [--seed 0]`
+//!  [--mode encoder-only|encoder-decoder] [--spconv-exec auto|pairs|im2col] [--warmup 1] [--seed 0]`
 //!
 //! Reports wall time per iteration, the forward-time shares of kernel-map building, sparse convolution
 //! and patch attention (opt-in timers; on CUDA they synchronise), and host peak / current memory
-//! (VmHWM / VmRSS from /proc/self/status). Prints one JSON line at the end.
+//! (VmHWM / VmRSS from /proc/self/status), and process CPU time. Prints one JSON line at the end.
+//!
+//! `cargo bench` rebuilds everything with the release profile; on a shared machine
+//! `cargo build --bench ptv3` (dev profile, optimised) and running `target/debug/deps/ptv3-*` is cheaper.
+//! On an oversubscribed CPU set `OMP_WAIT_POLICY=passive` (libgomp reads it at load time), otherwise
+//! OpenMP workers spin and inflate both wall and CPU time.
 use ghostpoint::nn::ptv3::synth::{concat, synthetic_scan};
 use ghostpoint::nn::ptv3::{timing, PointBatch, Ptv3, Ptv3Config, Ptv3Mode};
+use ghostpoint::nn::spconv::ExecPolicy;
 use ghostpoint::util::rng::Rng;
 use std::time::Instant;
 use tch::{nn, Device, Kind};
@@ -20,6 +26,7 @@ struct Args {
     warmup: usize,
     mode: Ptv3Mode,
     seed: u64,
+    exec: ExecPolicy,
 }
 
 fn parse() -> Result<Args, String> {
@@ -31,6 +38,7 @@ fn parse() -> Result<Args, String> {
         warmup: 1,
         mode: Ptv3Mode::EncoderOnly { up_cast_level: 2 },
         seed: 0,
+        exec: ExecPolicy::Auto,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -57,6 +65,14 @@ fn parse() -> Result<Args, String> {
                     s => return Err(format!("unknown mode {s}")),
                 }
             }
+            "--spconv-exec" => {
+                a.exec = match val()?.as_str() {
+                    "auto" => ExecPolicy::Auto,
+                    "pairs" => ExecPolicy::Pairs,
+                    "im2col" => ExecPolicy::Im2col,
+                    s => return Err(format!("unknown sparse-conv execution {s} (auto | pairs | im2col)")),
+                }
+            }
             "--bench" => {} // passed by `cargo bench`
             s => return Err(format!("unknown argument {s}")),
         }
@@ -69,6 +85,19 @@ fn mem_kib(key: &str) -> i64 {
         .ok()
         .and_then(|s| s.lines().find(|l| l.starts_with(key)).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()))
         .unwrap_or(-1)
+}
+
+/// Process CPU seconds (user + system) from /proc/self/stat (clock ticks at 100 Hz). Wall time on a
+/// shared machine depends on the other load; CPU time is the steadier of the two.
+fn cpu_secs() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = &s[s.rfind(')')? + 2..];
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
 }
 
 fn sync(d: Device) {
@@ -99,7 +128,7 @@ fn main() {
         }
     };
     let cfg = match Ptv3Config::preset(&a.config) {
-        Ok(c) => c.with_mode(a.mode),
+        Ok(c) => Ptv3Config { spconv_exec: a.exec, ..c.with_mode(a.mode) },
         Err(e) => {
             eprintln!("ptv3 bench: {e}");
             std::process::exit(2);
@@ -120,12 +149,20 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
     let vs = nn::VarStore::new(a.device);
     let model = Ptv3::new(&vs.root(), cfg)?;
     let params: i64 = vs.trainable_variables().iter().map(|v| v.numel() as i64).sum();
-    println!("model: {} ({:?}), {params} parameters, device {:?}, torch threads {}", a.config, cfg.mode, a.device, tch::get_num_threads());
+    println!(
+        "model: {} ({:?}, sparse conv {:?}), {params} parameters, device {:?}, torch threads {}",
+        a.config,
+        cfg.mode,
+        cfg.spconv_exec,
+        a.device,
+        tch::get_num_threads()
+    );
     let cuda = if let Device::Cuda(i) = a.device { Some(i) } else { None };
     let mut rng = Rng::new(a.seed);
     let mut rows = Vec::new();
     for (name, train) in [("forward", false), ("forward+backward", true)] {
         let mut times = Vec::new();
+        let mut cpu = 0.0;
         let mut parts = timing::Times::default();
         let mut fwd = 0.0;
         for it in 0..a.warmup + a.iters {
@@ -135,6 +172,7 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
             }
             sync(a.device);
             let t0 = Instant::now();
+            let c0 = cpu_secs();
             let out = if train {
                 let out = model.forward(&batch, &mut rng, true)?;
                 let y = out.decoder.or(out.upcast.map(|u| u.feat)).expect("one of the outputs exists");
@@ -153,6 +191,7 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
             timing::disable();
             let pt = timing::take();
             if measured {
+                cpu += cpu_secs() - c0;
                 times.push(out.1);
                 fwd += out.0;
                 parts += pt;
@@ -167,9 +206,10 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
         let n = times.len().max(1) as f64;
         let mean = times.iter().sum::<f64>() / n;
         let fwd = fwd / n;
+        let cpu = cpu / n;
         let share = |x: f64| 100.0 * x / n / fwd.max(1e-12);
         println!(
-            "{name:<17} {mean:8.3} s/iter (forward part {fwd:.3} s: kernel maps {:.1}%, sparse conv {:.1}%, attention {:.1}%, serialization+pooling geometry {:.1}%, other {:.1}%)  VmHWM {} MiB, VmRSS {} MiB",
+            "{name:<17} {mean:8.3} s/iter wall, {cpu:8.3} s CPU (forward part {fwd:.3} s: kernel maps {:.1}%, sparse conv {:.1}%, attention {:.1}%, serialization+pooling geometry {:.1}%, other {:.1}%)  VmHWM {} MiB, VmRSS {} MiB",
             share(parts.kernel_map),
             share(parts.sparse_conv),
             share(parts.attention),
@@ -179,7 +219,7 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
             mem_kib("VmRSS:") / 1024
         );
         rows.push(format!(
-            "{{\"pass\":\"{name}\",\"sec_per_iter\":{mean:.4},\"forward_sec\":{fwd:.4},\"kmap_pct\":{:.2},\"spconv_pct\":{:.2},\"attn_pct\":{:.2},\"hierarchy_pct\":{:.2},\"vmhwm_mib\":{},\"vmrss_mib\":{}}}",
+            "{{\"pass\":\"{name}\",\"sec_per_iter\":{mean:.4},\"cpu_sec_per_iter\":{cpu:.4},\"forward_sec\":{fwd:.4},\"kmap_pct\":{:.2},\"spconv_pct\":{:.2},\"attn_pct\":{:.2},\"hierarchy_pct\":{:.2},\"vmhwm_mib\":{},\"vmrss_mib\":{}}}",
             share(parts.kernel_map),
             share(parts.sparse_conv),
             share(parts.attention),

@@ -76,8 +76,10 @@ pub enum Exec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ExecPolicy {
-    /// Im2col on CPU (1.5x faster forward and backward than pairs on the nuScenes-base benchmark);
-    /// on CUDA im2col while the column matrix stays under 2^26 elements, pairs above (memory).
+    /// CPU: im2col for `C_in < 256` (levels 0-2 of nuScenes-base, where it removes the per-offset
+    /// launches and the scatter; the stem with 125 offsets gains most), pairs for the wide deep levels
+    /// (im2col would spend most FLOPs on empty offsets there). CUDA: im2col while the column matrix
+    /// stays under 2^26 elements, pairs above (memory). See `benches/ptv3.rs` for measurements.
     #[default]
     Auto,
     Pairs,
@@ -89,7 +91,8 @@ impl ExecPolicy {
         match self {
             ExecPolicy::Pairs => Exec::Pairs,
             ExecPolicy::Im2col => Exec::Im2col,
-            ExecPolicy::Auto if device == Device::Cpu => Exec::Im2col,
+            ExecPolicy::Auto if device == Device::Cpu && c_in < 256 => Exec::Im2col,
+            ExecPolicy::Auto if device == Device::Cpu => Exec::Pairs,
             ExecPolicy::Auto => {
                 if map.n_out * map.volume() as i64 * c_in <= 1 << 26 {
                     Exec::Im2col
