@@ -11,6 +11,17 @@
 //! `cargo build --bench ptv3` (dev profile, optimised) and running `target/debug/deps/ptv3-*` is cheaper.
 //! On an oversubscribed CPU set `OMP_WAIT_POLICY=passive` (libgomp reads it at load time), otherwise
 //! OpenMP workers spin and inflate both wall and CPU time.
+//!
+//! Measured 2026-12-13 on the shared 2-core CPU dev box (other jobs running; about one core
+//! effectively available, so treat these as ±40 %), 29,177 points, `OMP_WAIT_POLICY=passive`, 2 iters:
+//!
+//! | config (mode)                   | forward | fwd+bwd | peak RSS | fwd shares: kmap / spconv / attn |
+//! |---------------------------------|---------|---------|----------|----------------------------------|
+//! | tiny (encoder-only, 3.56 M)     | 0.48 s  | 1.18 s  | 1.2 GiB  | 11 % / 54 % / 11 %               |
+//! | nuscenes-base (enc-only, 38.7 M)| 2.9 s   | 10.2 s  | 3.2 GiB  | 2 % / 32 % / 44 %                |
+//! | nuscenes-base (enc-dec, 46.2 M) | 5.3 s   | 19.2 s  | 4.9 GiB  | 1 % / 35 % / 44 %                |
+//!
+//! No CUDA numbers yet (no GPU was available when this was written).
 use ghostpoint::nn::ptv3::synth::{concat, synthetic_scan};
 use ghostpoint::nn::ptv3::{timing, PointBatch, Ptv3, Ptv3Config, Ptv3Mode};
 use ghostpoint::nn::spconv::ExecPolicy;
