@@ -8,3 +8,4 @@ if [ -z "${GHOSTPOINT_SHARED:-}" ] && [ -d "$root/../shared" ]; then
   export GHOSTPOINT_SHARED="$(cd "$root/../shared" && pwd)"
 fi
 cd "$root"
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"  # libgomp busy-waits otherwise, starving the loader threads

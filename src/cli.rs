@@ -19,6 +19,10 @@ pub enum Command {
     Synth(SynthArgs),
     /// Inspect a file or dataset: .pcd.bin, nuScenes dataroot, Waymo .tfrecord / Objects, .mcap.
     Inspect(InspectArgs),
+    /// Self-supervised pretraining (DOS, PointINS, GhostPoint) from a YAML config.
+    Pretrain(PretrainArgs),
+    /// Print the parameter counts of a PTv3 config per module, encoder-only and with the decoder.
+    Model(ModelArgs),
     /// Official detection metrics: `eval nuscenes` (mAP, NDS, TP errors) or `eval waymo` (AP/APH L1/L2).
     #[command(subcommand)]
     Eval(EvalCommand),
@@ -66,6 +70,29 @@ pub struct SynthArgs {
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SynthFormat {
     Nuscenes,
+}
+
+#[derive(Args, Debug)]
+pub struct PretrainArgs {
+    /// YAML config (keys of PretrainConfig: model, ssl, data, loader, augments, optim, ...).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Override a key: --set ssl.mask_ratio=0.7 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Run directory (default runs/pretrain-<UTC stamp>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in DIR from its latest checkpoint.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct ModelArgs {
+    /// A PTv3 config YAML (configs/model/*.yaml) or a preset name (tiny, nuscenes-base).
+    #[arg(long)]
+    pub config: String,
 }
 
 #[derive(Args, Debug)]

@@ -70,6 +70,19 @@ fn run(cli: Cli) -> Result<()> {
                 print!("{}", tasks::inspect::render(&report));
             }
         }
+        Command::Pretrain(a) => {
+            let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &a.overrides)?;
+            let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref())?;
+            println!("pretraining finished: {} (encoder.safetensors, metrics.jsonl, ckpt/)", dir.display());
+        }
+        Command::Model(a) => {
+            let cfg = if std::path::Path::new(&a.config).exists() {
+                ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(std::path::Path::new(&a.config)), &[])?
+            } else {
+                ghostpoint::nn::ptv3::Ptv3Config::preset(&a.config)?
+            };
+            print!("{}", ghostpoint::nn::ptv3::ParamTable::for_config(&cfg)?);
+        }
         Command::Eval(EvalCommand::Nuscenes(a)) => {
             let (out_dir, summary) = match &a.out {
                 Some(p) if p.extension().map(|e| e == "json").unwrap_or(false) => {

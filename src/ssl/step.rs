@@ -229,66 +229,58 @@ pub fn ssl_loss(student: &SslNet, teacher: &SslNet, cfg: &SslConfig, views: &[Vi
     // 11. Student tokens: encoder features on Q_vis, k-NN interpolation (or the mask token) elsewhere.
     let s_batch = vec_i64(&su.batch);
     let s_xyz = rows3(&su.coord);
-    let mut tok_rows: Vec<Tensor> = Vec::new();
-    let mut t_tok_rows: Vec<Tensor> = Vec::new();
     let f_tok = if detach { f.detach() } else { f.shallow_clone() };
-    for (b, w) in q.offsets.iter().enumerate() {
+    let k = match cfg.token_init {
+        TokenInit::Knn { k } => k,
+        TokenInit::MaskToken => 1,
+    };
+    let m_total = q.cells.len();
+    // k-NN (student: from V^vis; teacher: from V^o) for every query, view by view, as global rows.
+    let mut s_idx = vec![0u32; m_total * k];
+    let mut s_w = vec![0f32; m_total * k];
+    let mut t_idx = vec![0u32; m_total * k];
+    let mut t_w = vec![0f32; m_total * k];
+    for (b, &end) in q.offsets.iter().enumerate() {
         let start = if b == 0 { 0 } else { q.offsets[b - 1] };
-        let view = q.view[start];
-        let range = start..*w;
-        let svis: Vec<usize> = (0..s_batch.len()).filter(|&i| s_batch[i] == view as i64).collect();
-        let tocc: Vec<usize> = (0..n_o).filter(|&i| t_batch[i] == view as i64).collect();
+        let view = q.view[start] as i64;
+        let svis: Vec<usize> = (0..s_batch.len()).filter(|&i| s_batch[i] == view).collect();
+        let tocc: Vec<usize> = (0..n_o).filter(|&i| t_batch[i] == view).collect();
         let src_s: Vec<[f32; 3]> = svis.iter().map(|&i| s_xyz[i]).collect();
         let src_t: Vec<[f32; 3]> = tocc.iter().map(|&i| t_xyz[i]).collect();
-        let qs: Vec<[f32; 3]> = q.centres[range.clone()].to_vec();
-        let k = match cfg.token_init {
-            TokenInit::Knn { k } => k,
-            TokenInit::MaskToken => 1,
-        };
-        // Student: every non-visible query interpolates from V^vis of the view.
-        let (si, sw) = knn_idw(&src_s, &qs, k);
-        let s_interp = interpolate(&f_tok, &si.iter().map(|&i| svis[i as usize] as u32).collect::<Vec<_>>(), &sw, k);
-        // Teacher: unobserved queries interpolate from V^o.
-        let (ti, tw) = knn_idw(&src_t, &qs, k);
-        let t_interp = tch::no_grad(|| interpolate(&tu.feat, &ti.iter().map(|&i| tocc[i as usize] as u32).collect::<Vec<_>>(), &tw, k));
-        let mut s_rows = Vec::with_capacity(range.len());
-        let mut t_rows = Vec::with_capacity(range.len());
-        for (j, qi) in range.enumerate() {
-            match q.kind[qi] {
-                QKind::Vis => {
-                    let s = o_to_vis[&(q.occ[qi] as usize)] as i64;
-                    s_rows.push(f_tok.get(s));
-                    t_rows.push(tu.feat.get(q.occ[qi]));
-                }
-                QKind::Mask => {
-                    s_rows.push(match &student.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-                        Some(m) => m.shallow_clone(),
-                        None => s_interp.get(j as i64),
-                    });
-                    t_rows.push(tu.feat.get(q.occ[qi]));
-                }
-                QKind::Unobs => {
-                    s_rows.push(match &student.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-                        Some(m) => m.shallow_clone(),
-                        None => s_interp.get(j as i64),
-                    });
-                    t_rows.push(match &teacher.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-                        Some(m) => m.detach(),
-                        None => t_interp.get(j as i64),
-                    });
-                }
-            }
+        let qs = &q.centres[start..end];
+        let (si, sw) = knn_idw(&src_s, qs, k);
+        let (ti, tw) = knn_idw(&src_t, qs, k);
+        for j in 0..qs.len() * k {
+            s_idx[start * k + j] = svis[si[j] as usize] as u32;
+            s_w[start * k + j] = sw[j];
+            t_idx[start * k + j] = tocc[ti[j] as usize] as u32;
+            t_w[start * k + j] = tw[j];
         }
-        tok_rows.push(Tensor::stack(&s_rows, 0));
-        t_tok_rows.push(Tensor::stack(&t_rows, 0).detach());
     }
-    let tokens = Tensor::cat(&tok_rows, 0); // [M, C]
-    let t_tokens = Tensor::cat(&t_tok_rows, 0);
+    let is_vis: Vec<bool> = q.kind.iter().map(|x| *x == QKind::Vis).collect();
+    let is_occ: Vec<bool> = q.kind.iter().map(|x| *x != QKind::Unobs).collect();
+    let vis_mask = Tensor::from_slice(&is_vis).to_device(dev).unsqueeze(1);
+    let occ_mask = Tensor::from_slice(&is_occ).to_device(dev).unsqueeze(1);
+    // Rows of the encoders' outputs for occupied queries (0 where not applicable; masked below).
+    let s_row: Vec<i64> = (0..m_total).map(|i| if is_vis[i] { o_to_vis[&(q.occ[i] as usize)] as i64 } else { 0 }).collect();
+    let t_row: Vec<i64> = (0..m_total).map(|i| if is_occ[i] { q.occ[i] } else { 0 }).collect();
+    let s_enc = f_tok.index_select(0, &t_i64(&s_row, dev)); // [M, C]
+    let s_init = match student.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
+        Some(m) => m.unsqueeze(0).expand([m_total as i64, -1], false),
+        None => interpolate(&f_tok, &s_idx, &s_w, k),
+    };
+    let tokens = s_enc.where_self(&vis_mask, &s_init); // [M, C]
+    let t_tokens = tch::no_grad(|| {
+        let t_enc = tu.feat.index_select(0, &t_i64(&t_row, dev));
+        let t_init = match teacher.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
+            Some(m) => m.unsqueeze(0).expand([m_total as i64, -1], false),
+            None => interpolate(&tu.feat, &t_idx, &t_w, k),
+        };
+        t_enc.where_self(&occ_mask, &t_init)
+    });
     st.t_sample = t0.elapsed().as_secs_f64();
     // 12. Student predictor, identity overwrite on Q_vis.
     let t0 = Instant::now();
-    let vis_mask = Tensor::from_slice(&q.kind.iter().map(|k| *k == QKind::Vis).collect::<Vec<_>>()).to_device(dev).unsqueeze(1);
-    let occ_mask = Tensor::from_slice(&q.kind.iter().map(|k| *k != QKind::Unobs).collect::<Vec<_>>()).to_device(dev).unsqueeze(1);
     let h = match &student.predictor {
         Some(p) => p.forward(&tokens, &q.cells, &q.centres, &q.offsets, rng, true)?,
         None => tokens.shallow_clone(),

@@ -2,4 +2,5 @@
 pub mod bench;
 pub mod eval;
 pub mod inspect;
+pub mod pretrain;
 pub mod synth;

@@ -1,4 +1,5 @@
 //! Small shared helpers: deterministic randomness, atomic file output, progress bars, run directories.
+pub mod device;
 pub mod fsx;
 pub mod npz;
 pub mod progress;
