@@ -1,7 +1,8 @@
 //! The synthetic world behind `ghostpoint synth`: streets with buildings, walls, poles, trees, parked
 //! and moving objects of the 10 nuScenes detection classes, scanned by a ray-cast spinning LiDAR with
-//! nuScenes' HDL-32E geometry. This module is the in-memory simulator; the nuScenes tree writer
-//! consumes [`SynthScene`]s.
+//! nuScenes' HDL-32E geometry (or, with [`scene::simulate_scene_with_sensor`], a Waymo-like 64-beam
+//! TOP laser, [`lidar::TopLaser`]). This module is the in-memory simulator; the nuScenes tree writer
+//! and the Waymo segment writer consume [`SynthScene`]s.
 //!
 //! Frames: global (each scene's world at its own x offset, [`world::SCENE_SPACING_M`] apart), ego
 //! (origin on the ground under the rear axle, x forward, z up) and LiDAR (x forward, y left, z up,
@@ -35,7 +36,7 @@ use crate::geom::transform::{Pose, Quat};
 use serde::{Deserialize, Serialize};
 
 pub use raster::{drivable_raster, try_drivable_raster};
-pub use scene::simulate_scene;
+pub use scene::{simulate_scene, simulate_scene_with_sensor};
 pub use truth::{truth_surface, try_truth_surface};
 
 /// How much of the scene hides the objects.
@@ -123,6 +124,13 @@ pub struct SimPoint {
     pub category: u8,
     /// 0 = no object, else object index + 1.
     pub instance: u32,
+    /// Azimuth step of the ray within the revolution (HDL-32E: firing order from the sweep's random
+    /// phase; TOP laser: the range image column).
+    pub column: u16,
+    /// Range from the sensor origin, m (`|xyz|` before rounding to f32).
+    pub range: f32,
+    /// Pulse elongation (TOP laser; 0 for the HDL-32E).
+    pub elongation: f32,
 }
 
 /// An object's annotation in one frame.

@@ -3,7 +3,7 @@
 //! and the per-object hit counts and visibilities.
 use crate::data::classes::category_index;
 use crate::data::synth::bvh::Bvh;
-use crate::data::synth::lidar::{self, FrameWorld, Sensor, AZIMUTH_STEPS};
+use crate::data::synth::lidar::{self, FrameWorld, Sensor, SensorModel, AZIMUTH_STEPS};
 use crate::data::synth::objects::Posture;
 use crate::data::synth::world::{self, stream, AttrRule, Layout, WorldObject};
 use crate::data::synth::{lidar_to_ego, truth, ObjectState, SynthConfig, SynthFrame, SynthObject, SynthScene};
@@ -120,14 +120,27 @@ pub fn simulate_scene(cfg: &SynthConfig, index: usize) -> Result<SynthScene> {
 
 /// [`simulate_scene`] with a chosen azimuth resolution (tests use fewer steps to stay fast).
 pub(crate) fn simulate_scene_with(cfg: &SynthConfig, index: usize, azimuth_steps: usize) -> Result<SynthScene> {
+    simulate_scene_with_sensor(cfg, index, &SensorModel::Hdl32e { azimuth_steps })
+}
+
+/// Simulate scene `index` scanned by `model`. Points are in that sensor's frame; the sensor → ego
+/// calibration is [`lidar_to_ego`] for the HDL-32E and the [`lidar::TopLaser`]'s extrinsic for it.
+/// The layout, timeline and objects do not depend on the sensor.
+pub fn simulate_scene_with_sensor(cfg: &SynthConfig, index: usize, model: &SensorModel) -> Result<SynthScene> {
     cfg.validate()?;
+    if let SensorModel::Top(top) = model {
+        top.validate()?;
+    }
     if index >= cfg.scenes {
         return Err(Error::config("scenes", format!("scene index {index} is out of range for {} scenes", cfg.scenes)));
     }
     let layout = world::generate(cfg, index);
     let idx = index as u64;
-    let sensor = Sensor::new(cfg.beams, cfg.beam_drop, azimuth_steps, &mut Rng::derived(cfg.seed, &[idx, stream::SENSOR]));
-    let calib = lidar_to_ego();
+    let mut sensor_rng = Rng::derived(cfg.seed, &[idx, stream::SENSOR]);
+    let (sensor, calib) = match model {
+        SensorModel::Hdl32e { azimuth_steps } => (Sensor::new(cfg.beams, cfg.beam_drop, *azimuth_steps, &mut sensor_rng), lidar_to_ego()),
+        SensorModel::Top(top) => (Sensor::top(top, cfg.beam_drop, &mut sensor_rng), top.extrinsic),
+    };
     let start = scene_start_us(index);
     let mut frames = Vec::new();
     for (fi, (rel_us, is_keyframe)) in frame_times(cfg).into_iter().enumerate() {
@@ -137,7 +150,11 @@ pub(crate) fn simulate_scene_with(cfg: &SynthConfig, index: usize, azimuth_steps
         let ego_xy = [ego.translation[0], ego.translation[1]];
         let (dynamic, placed) = frame_objects(&layout, t, ego_xy, CULL_RANGE_M);
         let fw = FrameWorld { ground: &layout.ground, statics: &layout.statics, dynamic: &dynamic };
-        let points = lidar::sweep(&sensor, &fw, &sensor_pose, derive_seed(cfg.seed, &[idx, stream::SWEEP, fi as u64]));
+        let sweep_seed = derive_seed(cfg.seed, &[idx, stream::SWEEP, fi as u64]);
+        let points = match model {
+            SensorModel::Hdl32e { .. } => lidar::sweep(&sensor, &fw, &sensor_pose, sweep_seed),
+            SensorModel::Top(top) => lidar::sweep_top(&sensor, top, &fw, &sensor_pose, sweep_seed),
+        };
         let mut hits = vec![0u32; layout.objects.len()];
         for p in &points {
             if p.instance > 0 {
