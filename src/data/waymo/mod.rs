@@ -7,11 +7,13 @@ pub mod inspect;
 pub mod objects;
 pub mod proto;
 pub mod range_image;
+pub mod synth_writer;
 pub mod synthetic;
 pub mod tfrecord;
 
 pub use dataset::{WaymoDataset, WaymoOptions};
 pub use frame::{WaymoClasses, WaymoFrame};
+pub use synth_writer::{write_waymo_tree, WaymoTreeSpec, WaymoTreeSummary};
 pub use inspect::{inspect_json, inspect_objects_json, inspect_text, inspect_tfrecord_json};
 
 #[cfg(test)]
