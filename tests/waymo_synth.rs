@@ -19,7 +19,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 fn sim(seed: u64, scenes: usize, seconds: f64) -> SynthConfig {
-    SynthConfig { seed, scenes, scene_seconds: seconds, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal }
+    SynthConfig {
+        seed,
+        scenes,
+        scene_seconds: seconds,
+        sweeps_per_keyframe: 2,
+        beams: 32,
+        beam_drop: 0.0,
+        occlusion: Occlusion::Normal,
+    }
 }
 
 fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
@@ -119,10 +127,8 @@ fn check_segment(spec: &WaymoTreeSpec, k: usize, path: &Path, scene: &SynthScene
         for (st, t, c) in expected {
             let l = by_id[label_id(spec.sim.seed, k, st.object).as_str()];
             assert_eq!(l.type_id, t as i32);
-            for j in 0..3 {
-                assert!((l.bbox.center[j] - c[j]).abs() < 1e-9);
-                assert!((l.bbox.size[j] - st.bbox.size[j]).abs() < 1e-12);
-            }
+            assert!(l.bbox.center.iter().zip(&c).all(|(a, b)| (a - b).abs() < 1e-9), "{:?} vs {c:?}", l.bbox.center);
+            assert!(l.bbox.size.iter().zip(&st.bbox.size).all(|(a, b)| (a - b).abs() < 1e-12));
             let yaw = sf.ego_pose.rotation.yaw();
             assert!(wrap_angle(l.bbox.yaw - (st.bbox.yaw - yaw)).abs() < 1e-9);
             let v = to_vehicle.apply_vec([st.bbox.velocity[0], st.bbox.velocity[1], 0.0]);

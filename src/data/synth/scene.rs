@@ -138,7 +138,9 @@ pub fn simulate_scene_with_sensor(cfg: &SynthConfig, index: usize, model: &Senso
     let idx = index as u64;
     let mut sensor_rng = Rng::derived(cfg.seed, &[idx, stream::SENSOR]);
     let (sensor, calib) = match model {
-        SensorModel::Hdl32e { azimuth_steps } => (Sensor::new(cfg.beams, cfg.beam_drop, *azimuth_steps, &mut sensor_rng), lidar_to_ego()),
+        SensorModel::Hdl32e { azimuth_steps } => {
+            (Sensor::new(cfg.beams, cfg.beam_drop, *azimuth_steps, &mut sensor_rng), lidar_to_ego())
+        }
         SensorModel::Top(top) => (Sensor::top(top, cfg.beam_drop, &mut sensor_rng), top.extrinsic),
     };
     let start = scene_start_us(index);

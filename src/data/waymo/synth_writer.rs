@@ -81,7 +81,7 @@ pub const LABEL_RANGE_M: f64 = 75.0;
 /// Locations cycled over the segments.
 const LOCATIONS: [&str; 3] = ["location_sf", "location_phx", "location_other"];
 /// RNG stream of the context names and label ids.
-const STREAM_NAMES: u64 = 0x7761_796d_6f;
+const STREAM_NAMES: u64 = 0x77_6179_6d6f; // "waymo"
 /// Relative path of the real frame whose TOP calibration [`WaymoTreeSpec::for_cli`] uses.
 pub const SHARED_CALIBRATION_FRAME: &str = "data/real/waymo/waymo_repo/utils_testdata/pvps_data_one_frame.tfrecord";
 
@@ -141,7 +141,7 @@ impl WaymoTreeSpec {
     /// Check the spec; errors name the key.
     pub fn validate(&self) -> Result<()> {
         self.sim.validate()?;
-        if !(2..=100).contains(&self.frame_rate_hz) || self.frame_rate_hz % 2 != 0 {
+        if !(2..=100).contains(&self.frame_rate_hz) || !self.frame_rate_hz.is_multiple_of(2) {
             return Err(Error::config("frame_rate_hz", format!("{} is not an even number in 2..=100", self.frame_rate_hz)));
         }
         self.top.validate()
@@ -258,7 +258,13 @@ fn acceleration(scene: &SynthScene, vel: &[BTreeMap<u32, [f64; 2]>], i: usize, o
 }
 
 /// The labels of frame `i` (vehicle frame) and their objects.
-fn frame_labels(spec: &WaymoTreeSpec, scene: &SynthScene, vel: &[BTreeMap<u32, [f64; 2]>], k: usize, i: usize) -> Vec<proto::Label> {
+fn frame_labels(
+    spec: &WaymoTreeSpec,
+    scene: &SynthScene,
+    vel: &[BTreeMap<u32, [f64; 2]>],
+    k: usize,
+    i: usize,
+) -> Vec<proto::Label> {
     let f = &scene.frames[i];
     let to_vehicle = f.ego_pose.inverse();
     let ego_yaw = f.ego_pose.rotation.yaw();
@@ -301,7 +307,9 @@ fn range_image(top: &TopLaser, points: &[synth::SimPoint], scene: &str, i: usize
     for p in points {
         let (beam, col) = (p.ring as usize, p.column as usize);
         if beam >= h || col >= w {
-            return Err(Error::runtime(format!("{scene} frame {i}: return of beam {beam}, column {col} is outside the {h}x{w} image")));
+            return Err(Error::runtime(format!(
+                "{scene} frame {i}: return of beam {beam}, column {col} is outside the {h}x{w} image"
+            )));
         }
         let px = img.at_mut(top.row_of_beam(beam), col);
         if px[0] > 0.0 {
@@ -347,7 +355,8 @@ impl SegmentCtx<'_> {
         let (h, w) = (top.inclinations.len(), top.columns);
         let f = &self.scene.frames[i];
         let t = f.ego_pose.translation;
-        let pose = Pose::new(f.ego_pose.rotation, [t[0] - self.origin[0], t[1] - self.origin[1], t[2] - self.origin[2]]).to_matrix4();
+        let pose =
+            Pose::new(f.ego_pose.rotation, [t[0] - self.origin[0], t[1] - self.origin[1], t[2] - self.origin[2]]).to_matrix4();
         let img = range_image(top, &f.points, name, i)?;
         let pose_img = self.spec.pixel_poses.then(|| {
             let [roll, pitch, yaw] = rpy(&pose);
@@ -544,7 +553,8 @@ mod tests {
             "t",
         )
         .unwrap();
-        let exp = crate::data::waymo::range_image::row_inclinations(&c.beam_inclinations, 0.0, 0.0, 64, Path::new("x"), "t").unwrap();
+        let exp =
+            crate::data::waymo::range_image::row_inclinations(&c.beam_inclinations, 0.0, 0.0, 64, Path::new("x"), "t").unwrap();
         for (a, b) in uni.iter().zip(&exp) {
             assert!((a - b).abs() < 1e-12);
         }
