@@ -403,4 +403,44 @@ mod tests {
         assert_eq!(half.beams[15].ring, 15);
         assert!((half.beams[1].elevation - s.beams[2].elevation).abs() < 1e-12);
     }
+
+    #[test]
+    fn top_laser_geometry_matches_waymo_range_images() {
+        let top = TopLaser::default();
+        top.validate().unwrap();
+        assert_eq!((top.inclinations.len(), top.columns, top.max_range), (64, 2650, 75.0));
+        assert!((top.inclinations[0].to_degrees() + 17.6).abs() < 1e-9 && (top.inclinations[63].to_degrees() - 2.4).abs() < 1e-9);
+        assert!(top.inclinations.windows(2).all(|w| ((w[1] - w[0]).to_degrees() - 20.0 / 63.0).abs() < 1e-9));
+        assert_eq!((top.row_of_beam(0), top.row_of_beam(63)), (63, 0));
+        // Column azimuths are Waymo's pixel centres, for a yawed sensor too.
+        use crate::data::waymo::range_image::LaserGeometry;
+        for yaw in [0.0, 0.0148, -1.2] {
+            let t = TopLaser { extrinsic: Pose::new(Quat::from_yaw(yaw), TOP_TRANSLATION_M), ..top.clone() };
+            let g = LaserGeometry { extrinsic: t.extrinsic.to_matrix4(), inclinations: vec![0.0] };
+            for c in [0, 1, 1324, 1325, 2649] {
+                assert!((t.column_azimuth(c) - g.azimuth(c, t.columns)).abs() < 1e-12, "yaw {yaw} column {c}");
+            }
+        }
+        // Column 0 looks backwards, the middle column forwards (identity extrinsic).
+        assert!((top.column_azimuth(0) - std::f64::consts::PI).abs() < 2e-3);
+        assert!(top.column_azimuth(1325).abs() < 2e-3);
+        // Dead beams keep their ring (= beam index of the full table).
+        let s = Sensor::top(&top, 0.5, &mut Rng::new(3));
+        assert!(s.beams.len() < 64 && s.beams.len() > 10);
+        assert!(s.beams.iter().all(|b| b.elevation == top.inclinations[b.ring as usize]));
+        assert_eq!(Sensor::top(&top, 0.0, &mut Rng::new(3)).beams.len(), 64);
+    }
+
+    #[test]
+    fn bad_top_lasers_name_the_key() {
+        let ok = TopLaser::default();
+        let key = |t: TopLaser| t.validate().unwrap_err().to_string();
+        assert!(key(TopLaser { inclinations: vec![], ..ok.clone() }).contains("top_laser.inclinations"));
+        assert!(key(TopLaser { inclinations: vec![0.1, f64::NAN], ..ok.clone() }).contains("top_laser.inclinations"));
+        assert!(key(TopLaser { inclinations: vec![0.0, 0.0], ..ok.clone() }).contains("top_laser.inclinations"));
+        assert!(key(TopLaser { columns: 70_000, ..ok.clone() }).contains("top_laser.columns"));
+        assert!(key(TopLaser { max_range: 0.5, ..ok.clone() }).contains("top_laser.max_range"));
+        let bad = Pose::new(Quat::from_wxyz([2.0, 0.0, 0.0, 0.0]), TOP_TRANSLATION_M);
+        assert!(key(TopLaser { extrinsic: bad, ..ok }).contains("top_laser.extrinsic"));
+    }
 }

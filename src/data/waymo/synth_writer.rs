@@ -17,7 +17,7 @@
 //! row-major 4×4 sensor → vehicle `extrinsic`), `timestamp_micros` (10 Hz by default), `pose`
 //! (vehicle → global, row-major 4×4), `lasers[TOP]` and `laser_labels`.
 //!
-//! Range images: `ri_return1.range_image_compressed` is a zlib-compressed `MatrixFloat` of shape
+//! Range images: `ri_return1.range_image_compressed` is a zlib-compressed (fastest level) `MatrixFloat` of shape
 //! `[64, 2650, 4]` (range m, intensity, elongation, is_in_nlz). Every simulated return fills exactly
 //! its own pixel: the simulator casts the ray of pixel (row, column) along that pixel's centre
 //! direction (Waymo's row inclination and column azimuth), so decoding through Waymo's conversion
@@ -226,6 +226,20 @@ fn calibration(top: &TopLaser) -> LaserCalibration {
     }
 }
 
+/// Serialize a matrix as a `MatrixFloat` and zlib-compress it at the fastest level (6× faster than
+/// the default level for range images, ~9 % larger; any zlib level decodes the same).
+fn compress(m: &Matrix) -> Vec<u8> {
+    let raw = proto::MatrixFloat {
+        data: m.data.clone(),
+        shape: Some(proto::MatrixShape { dims: vec![m.height as i32, m.width as i32, m.channels as i32] }),
+    }
+    .encode_to_vec();
+    let mut enc = flate2::write::ZlibEncoder::new(Vec::with_capacity(raw.len() / 2), flate2::Compression::fast());
+    // Writing into a Vec cannot fail.
+    let _ = enc.write_all(&raw);
+    enc.finish().unwrap_or_default()
+}
+
 /// A `[H, W, C]` matrix filled with `v`.
 fn filled(h: usize, w: usize, c: usize, v: f32) -> Matrix {
     Matrix { height: h, width: w, channels: c, data: vec![v; h * w * c] }
@@ -365,7 +379,7 @@ impl SegmentCtx<'_> {
             for px in m.data.chunks_exact_mut(6) {
                 px.copy_from_slice(&v);
             }
-            m.to_compressed()
+            compress(&m)
         });
         let labels = frame_labels(self.spec, self.scene, self.vel, k, i);
         let mut counts: BTreeMap<i32, i32> = BTreeMap::new();
@@ -401,7 +415,7 @@ impl SegmentCtx<'_> {
             lasers: vec![proto::Laser {
                 name: Some(proto::LASER_TOP),
                 ri_return1: Some(RangeImage {
-                    range_image_compressed: Some(img.to_compressed()),
+                    range_image_compressed: Some(compress(&img)),
                     range_image_pose_compressed: pose_img,
                     ..Default::default()
                 }),
@@ -426,7 +440,7 @@ fn write_segment(spec: &WaymoTreeSpec, world: &SynthConfig, k: usize) -> Result<
     let (h, w) = (top.inclinations.len(), top.columns);
     let calib = calibration(top);
     // Second returns: none simulated; the same compressed all-(-1) image in every frame.
-    let empty_return = filled(h, w, 4, -1.0).to_compressed();
+    let empty_return = compress(&filled(h, w, 4, -1.0));
     let origin = scene.frames.first().map(|f| f.ego_pose.translation).unwrap_or([0.0; 3]);
     let vel = velocities(&scene);
     let seg = SegmentCtx { spec, scene: &scene, k, name: &name, calib: &calib, empty_return: &empty_return, origin, vel: &vel };
@@ -598,5 +612,36 @@ mod tests {
                 assert!((e[r][c] - real.extrinsic[r][c]).abs() < 1e-9, "{e:?} vs {:?}", real.extrinsic);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// Where a frame's encoding time goes (`cargo test --lib time_frame_encoding -- --ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn time_frame_encoding_parts() {
+        let cfg = SynthConfig { scenes: 1, scene_seconds: 0.5, sweeps_per_keyframe: 0, ..Default::default() };
+        let top = TopLaser::default();
+        let t = Instant::now();
+        let scene = synth::simulate_scene_with_sensor(&cfg, 0, &SensorModel::Top(top.clone())).unwrap();
+        eprintln!("simulate one frame: {:?}", t.elapsed());
+        let f = &scene.frames[0];
+        let t = Instant::now();
+        let img = range_image(&top, &f.points, "x", 0).unwrap();
+        eprintln!("fill range image: {:?}", t.elapsed());
+        let t = Instant::now();
+        let c = compress(&img);
+        eprintln!(
+            "compress range image: {:?} -> {} bytes (default level: {} bytes)",
+            t.elapsed(),
+            c.len(),
+            img.to_compressed().len()
+        );
+        let t = Instant::now();
+        let p = compress(&filled(64, 2650, 6, 0.25));
+        eprintln!("compress pose image: {:?} -> {} bytes", t.elapsed(), p.len());
     }
 }
