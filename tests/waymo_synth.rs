@@ -260,6 +260,15 @@ fn unwritable_output_and_bad_specs_are_errors() {
     let bad = WaymoTreeSpec { frame_rate_hz: 0, ..WaymoTreeSpec::new(base.join("x"), sim(1, 1, 0.5)) };
     assert!(write_waymo_tree(&bad, &indicatif::ProgressBar::hidden()).unwrap_err().to_string().contains("frame_rate_hz"));
     assert!(!base.join("x").exists(), "nothing is written for an invalid spec");
+    // A folder holding another world's segment is refused before anything is written; the same spec
+    // may overwrite its own files.
+    let spec = WaymoTreeSpec::new(base.join("y"), sim(1, 1, 0.5));
+    write_waymo_tree(&spec, &indicatif::ProgressBar::hidden()).unwrap();
+    write_waymo_tree(&spec, &indicatif::ProgressBar::hidden()).unwrap();
+    let other = WaymoTreeSpec::new(base.join("y"), sim(2, 1, 0.5));
+    let e = write_waymo_tree(&other, &indicatif::ProgressBar::hidden()).unwrap_err().to_string();
+    assert!(e.contains("segment-") && e.contains("already in the output folder"), "{e}");
+    assert_eq!(segments(&base.join("y/training")).len(), 1);
     std::fs::remove_dir_all(&base).unwrap();
 }
 

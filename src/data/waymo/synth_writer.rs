@@ -55,6 +55,9 @@
 //! uses the explicit list and extrinsic of a real TOP calibration instead when `GHOSTPOINT_SHARED`
 //! points at the project's shared data), and the built-in extrinsic has no rotation.
 //!
+//! Writing into a folder that already holds segment files this run would not write (another seed or
+//! scene count) is refused, so two worlds never mix; the same spec overwrites its own files.
+//!
 //! Deterministic: the same spec gives byte-identical files for any thread count. Scenes are simulated
 //! and written in parallel; every file is written atomically, the `Objects` files last.
 use crate::data::classes::{DetClass, WaymoType};
@@ -149,7 +152,7 @@ impl WaymoTreeSpec {
 
     /// The simulator configuration actually used (sweeps per keyframe from the frame rate).
     pub fn world(&self) -> SynthConfig {
-        SynthConfig { sweeps_per_keyframe: (self.frame_rate_hz / 2 - 1) as usize, ..self.sim.clone() }
+        SynthConfig { sweeps_per_keyframe: (self.frame_rate_hz / 2).saturating_sub(1) as usize, ..self.sim.clone() }
     }
 }
 
@@ -432,10 +435,9 @@ fn write_segment(spec: &WaymoTreeSpec, world: &SynthConfig, k: usize) -> Result<
     let scene = synth::simulate_scene_with_sensor(world, k, &SensorModel::Top(spec.top.clone()))?;
     let simulate_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let duration = synth::world::scene_duration(world);
-    let name = context_name(world.seed, k, duration);
+    let name = context_name(world.seed, k, synth::world::scene_duration(world));
     let split = if is_validation(k, world.scenes) { "validation" } else { "training" };
-    let path = spec.out.join(split).join(format!("segment-{name}_with_camera_labels.tfrecord"));
+    let path = segment_path(spec, world, k);
     let top = &spec.top;
     let (h, w) = (top.inclinations.len(), top.columns);
     let calib = calibration(top);
@@ -482,10 +484,38 @@ fn write_segment(spec: &WaymoTreeSpec, world: &SynthConfig, k: usize) -> Result<
     Ok(SegmentOut { objects: gt, summary })
 }
 
+/// Path of the segment file of scene `k`.
+fn segment_path(spec: &WaymoTreeSpec, world: &SynthConfig, k: usize) -> PathBuf {
+    let name = context_name(world.seed, k, synth::world::scene_duration(world));
+    let split = if is_validation(k, world.scenes) { "validation" } else { "training" };
+    spec.out.join(split).join(format!("segment-{name}_with_camera_labels.tfrecord"))
+}
+
+/// A folder that already holds segments this run would not write (another seed, scene count or
+/// length) would mix two worlds in one dataset: refuse before writing anything.
+fn refuse_stale_segments(spec: &WaymoTreeSpec, world: &SynthConfig) -> Result<()> {
+    let ours: std::collections::BTreeSet<PathBuf> = (0..world.scenes).map(|k| segment_path(spec, world, k)).collect();
+    for split in ["training", "validation"] {
+        let dir = spec.out.join(split);
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "tfrecord") && !ours.contains(&p) {
+                return Err(Error::data(
+                    &p,
+                    "a segment this run does not write is already in the output folder (mixing two synthetic worlds); remove it or choose another output folder",
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Simulate and write the whole tree (see the module documentation for the layout).
 pub fn write_waymo_tree(spec: &WaymoTreeSpec, progress: &indicatif::ProgressBar) -> Result<WaymoTreeSummary> {
     spec.validate()?;
     let world = spec.world();
+    refuse_stale_segments(spec, &world)?;
     let results: Vec<Result<SegmentOut>> = (0..world.scenes)
         .into_par_iter()
         .map(|k| {
