@@ -36,7 +36,7 @@ pub struct SynthArgs {
     /// Output dataroot.
     #[arg(long, default_value = "data/synth-mini")]
     pub out: PathBuf,
-    /// Table version; v1.0-mini names the 10 scenes like the official mini split.
+    /// Table version (nuScenes format); v1.0-mini names the 10 scenes like the official mini split.
     #[arg(long, default_value = "v1.0-mini")]
     pub version: String,
     /// Output format.
@@ -69,7 +69,10 @@ pub struct SynthArgs {
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SynthFormat {
+    /// A nuScenes tree (samples/, sweeps/, 13 tables, lidarseg/, panoptic/, maps/, truth/).
     Nuscenes,
+    /// Waymo v1 segments (64-beam TOP range images, laser labels, poses) + gt.bin Objects.
+    Waymo,
 }
 
 #[derive(Args, Debug)]

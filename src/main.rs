@@ -1,5 +1,5 @@
 use clap::Parser;
-use ghostpoint::cli::{BenchCommand, Cli, Command, EvalCommand, OcclusionArg, SynthArgs};
+use ghostpoint::cli::{BenchCommand, Cli, Command, EvalCommand, OcclusionArg, SynthArgs, SynthFormat};
 use ghostpoint::data::loader::LoaderConfig;
 use ghostpoint::data::nuscenes::source::NuScenesView;
 use ghostpoint::data::nuscenes::write::TreeSpec;
@@ -45,6 +45,26 @@ fn synth_config(a: &SynthArgs) -> Result<SynthConfig> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Synth(a) if a.format == SynthFormat::Waymo => {
+            let sim = synth_config(&a)?;
+            let spec = ghostpoint::data::waymo::WaymoTreeSpec::for_cli(a.out.clone(), sim)?;
+            let bar = ghostpoint::util::progress::bar(spec.sim.scenes as u64, "synth");
+            let s = ghostpoint::data::waymo::write_waymo_tree(&spec, &bar)?;
+            bar.finish_and_clear();
+            println!(
+                "wrote {} (Waymo v1): {} segments ({} training, {} validation), {} frames, {} labels, {} points, {:.1} MB (simulate {:.1} s, write {:.1} s)",
+                a.out.display(),
+                s.segments,
+                s.training_segments,
+                s.validation_segments,
+                s.frames,
+                s.labels,
+                s.points,
+                s.bytes as f64 / 1e6,
+                s.simulate_seconds,
+                s.write_seconds
+            );
+        }
         Command::Synth(a) => {
             let sim = synth_config(&a)?;
             let spec = TreeSpec { out: a.out.clone(), version: a.version.clone(), sim };
