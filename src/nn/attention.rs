@@ -58,7 +58,8 @@ impl PatchGrouping {
                 let patches = (nb + k - 1) / k;
                 for p in 0..patches {
                     let base = full.len() as i64;
-                    let (ps, own_from) = if p + 1 < patches { (start + p * k, start + p * k) } else { (start + nb - k, start + p * k) };
+                    let (ps, own_from) =
+                        if p + 1 < patches { (start + p * k, start + p * k) } else { (start + nb - k, start + p * k) };
                     for j in ps..ps + k {
                         full.push(j);
                         if j >= own_from {
@@ -230,7 +231,9 @@ mod tests {
                 vec![(start, nb, start)]
             } else {
                 let np = (nb + k - 1) / k;
-                (0..np).map(|p| if p + 1 < np { (start + p * k, k, start + p * k) } else { (start + nb - k, k, start + p * k) }).collect()
+                (0..np)
+                    .map(|p| if p + 1 < np { (start + p * k, k, start + p * k) } else { (start + nb - k, k, start + p * k) })
+                    .collect()
             };
             for (ps, len, own_from) in patches {
                 let idx = Tensor::from_slice(&order[ps as usize..(ps + len) as usize]);

@@ -160,7 +160,16 @@ impl KernelMap {
                 Ok(Tensor::f_cat(v, 0)?)
             }
         };
-        Ok(KernelMap { k, n_in: n, n_out: n, in_idx: cat(&ins)?, out_idx: cat(&outs)?, counts, identity: Some(centre), table: Default::default() })
+        Ok(KernelMap {
+            k,
+            n_in: n,
+            n_out: n,
+            in_idx: cat(&ins)?,
+            out_idx: cat(&outs)?,
+            counts,
+            identity: Some(centre),
+            table: Default::default(),
+        })
     }
 
     /// Strided map (kernel `k`, stride `s`, padding `p`). Returns the map and the output level's
@@ -312,7 +321,8 @@ mod tests {
         // k2 s2: every input has exactly one parent.
         let (m2, _, og2) = KernelMap::strided(&Tensor::from_slice(&b), &Tensor::from_slice2(&g), 2, 2, 0).unwrap();
         assert_eq!(m2.counts.iter().sum::<i64>(), b.len() as i64);
-        let mut parents: Vec<(i64, [i64; 3])> = b.iter().zip(&g).map(|(&bi, c)| (bi, [c[0] >> 1, c[1] >> 1, c[2] >> 1])).collect();
+        let mut parents: Vec<(i64, [i64; 3])> =
+            b.iter().zip(&g).map(|(&bi, c)| (bi, [c[0] >> 1, c[1] >> 1, c[2] >> 1])).collect();
         parents.sort();
         parents.dedup();
         assert_eq!(og2.size()[0], parents.len() as i64);

@@ -276,7 +276,10 @@ mod tests {
             for j in 0..6 {
                 assert_eq!(inv[order[j] as usize], j as i64);
                 let g = grid[j];
-                assert_eq!(code[j], ((batch[j] as u64) << 12 | s.curves[r as usize].encode(g[0] as u64, g[1] as u64, g[2] as u64, 4)) as i64);
+                assert_eq!(
+                    code[j],
+                    ((batch[j] as u64) << 12 | s.curves[r as usize].encode(g[0] as u64, g[1] as u64, g[2] as u64, 4)) as i64
+                );
             }
         }
         // Same seed, same shuffle.

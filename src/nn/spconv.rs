@@ -52,7 +52,13 @@ pub fn apply_kernel(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &Ke
     apply_kernel_with(x, kernel, bias, map, ExecPolicy::Auto)
 }
 
-pub fn apply_kernel_with(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &KernelMap, policy: ExecPolicy) -> Result<Tensor> {
+pub fn apply_kernel_with(
+    x: &Tensor,
+    kernel: &Tensor,
+    bias: Option<&Tensor>,
+    map: &KernelMap,
+    policy: ExecPolicy,
+) -> Result<Tensor> {
     let c_in = x.size().get(1).copied().unwrap_or(0);
     match policy.choose(map, c_in, x.device()) {
         Exec::Pairs => apply_pairs(x, kernel, bias, map),
@@ -138,7 +144,10 @@ pub fn apply_im2col(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &Ke
     let (n, c_in) = x.size2()?;
     let (vol, kc_in, c_out) = kernel.size3()?;
     if vol != map.volume() as i64 || kc_in != c_in || n != map.n_in {
-        return Err(Error::runtime(format!("sparse conv: input [{n}, {c_in}], kernel [{vol}, {kc_in}, {c_out}], map k={} n_in={}", map.k, map.n_in)));
+        return Err(Error::runtime(format!(
+            "sparse conv: input [{n}, {c_in}], kernel [{vol}, {kc_in}, {c_out}], map k={} n_in={}",
+            map.k, map.n_in
+        )));
     }
     let table = neighbour_table(map)?; // [N_out, k³]
     let zero = Tensor::f_zeros([1, c_in], (x.kind(), x.device()))?;
@@ -166,7 +175,8 @@ pub fn apply_pairs(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &Ker
     let gathered = x.f_index_select(0, &map.in_idx)?; // [P, C_in]
     for (kappa, &c) in map.counts.iter().enumerate() {
         if c > 0 {
-            parts.push(gathered.f_narrow(0, start, c)?.f_matmul(&kernel.f_get(kappa as i64)?)?); // [c, C_out]
+            parts.push(gathered.f_narrow(0, start, c)?.f_matmul(&kernel.f_get(kappa as i64)?)?);
+            // [c, C_out]
         }
         start += c;
     }
@@ -255,22 +265,22 @@ mod tests {
             let map = KernelMap::submanifold_hash(&vec![0; grid.len()], &grid, k, Device::Cpu).unwrap();
             let probe = Tensor::randn([n, c_out], (Kind::Double, Device::Cpu));
             for policy in [ExecPolicy::Pairs, ExecPolicy::Im2col] {
-            let x = x.detach().set_requires_grad(true);
-            let w = w.detach().set_requires_grad(true);
-            let y = apply_kernel_with(&x, &w, Some(&bias), &map, policy).unwrap();
-            (&y * &probe).sum(Kind::Double).backward();
-            let (gx, gw) = (x.grad(), w.grad());
+                let x = x.detach().set_requires_grad(true);
+                let w = w.detach().set_requires_grad(true);
+                let y = apply_kernel_with(&x, &w, Some(&bias), &map, policy).unwrap();
+                (&y * &probe).sum(Kind::Double).backward();
+                let (gx, gw) = (x.grad(), w.grad());
 
-            let x2 = x.detach().set_requires_grad(true);
-            let w2 = w.detach().set_requires_grad(true);
-            let dense = scatter_dense(&x2, &grid, d);
-            let r = (k / 2) as i64;
-            let yd = dense.conv3d(&kernel_to_dense(&w2, k).unwrap(), Some(&bias), [1, 1, 1], [r, r, r], [1, 1, 1], 1);
-            let y2 = gather_dense(&yd, &grid);
-            (&y2 * &probe).sum(Kind::Double).backward();
-            assert!(max_diff(&y, &y2) < 1e-9, "k{k} values");
-            assert!(max_diff(&gx, &x2.grad()) < 1e-9, "k{k} input grad");
-            assert!(max_diff(&gw, &w2.grad()) < 1e-9, "k{k} weight grad");
+                let x2 = x.detach().set_requires_grad(true);
+                let w2 = w.detach().set_requires_grad(true);
+                let dense = scatter_dense(&x2, &grid, d);
+                let r = (k / 2) as i64;
+                let yd = dense.conv3d(&kernel_to_dense(&w2, k).unwrap(), Some(&bias), [1, 1, 1], [r, r, r], [1, 1, 1], 1);
+                let y2 = gather_dense(&yd, &grid);
+                (&y2 * &probe).sum(Kind::Double).backward();
+                assert!(max_diff(&y, &y2) < 1e-9, "k{k} values");
+                assert!(max_diff(&gx, &x2.grad()) < 1e-9, "k{k} input grad");
+                assert!(max_diff(&gw, &w2.grad()) < 1e-9, "k{k} weight grad");
             }
         }
     }
@@ -286,9 +296,17 @@ mod tests {
         let x = Tensor::randn([n, 2], (Kind::Double, Device::Cpu));
         let w = Tensor::randn([27, 2, 3], (Kind::Double, Device::Cpu));
         for backend in [KmapBackend::Hash, KmapBackend::Sorted] {
-            let map = KernelMap::submanifold(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), 3, backend)
-                .unwrap();
-            let yd = scatter_dense(&x, &grid, d).conv3d(&kernel_to_dense(&w, 3).unwrap(), None::<Tensor>, [1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
+            let map =
+                KernelMap::submanifold(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), 3, backend)
+                    .unwrap();
+            let yd = scatter_dense(&x, &grid, d).conv3d(
+                &kernel_to_dense(&w, 3).unwrap(),
+                None::<Tensor>,
+                [1, 1, 1],
+                [1, 1, 1],
+                [1, 1, 1],
+                1,
+            );
             for policy in [ExecPolicy::Pairs, ExecPolicy::Im2col] {
                 let y = apply_kernel_with(&x, &w, None, &map, policy).unwrap();
                 assert!(max_diff(&y, &gather_dense(&yd, &grid)) < 1e-9, "{backend:?} {policy:?}");
@@ -308,24 +326,42 @@ mod tests {
         for (k, s, p) in [(3usize, 2i64, 1i64), (2, 2, 0)] {
             let vol = (k * k * k) as i64;
             let w = Tensor::randn([vol, 3, 2], (Kind::Double, Device::Cpu)).set_requires_grad(true);
-            let (map, _ob, og) = KernelMap::strided(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), k, s, p).unwrap();
+            let (map, _ob, og) =
+                KernelMap::strided(&Tensor::zeros([n], (Kind::Int64, Device::Cpu)), &Tensor::from_slice2(&grid), k, s, p)
+                    .unwrap();
             let og = crate::nn::kmap::rows3(&og).unwrap();
             let y = apply_kernel_with(&x, &w, None, &map, ExecPolicy::Pairs).unwrap();
-            let yd = scatter_dense(&x, &grid, d).conv3d(&kernel_to_dense(&w, k).unwrap(), None::<Tensor>, [s, s, s], [p, p, p], [1, 1, 1], 1);
+            let yd = scatter_dense(&x, &grid, d).conv3d(
+                &kernel_to_dense(&w, k).unwrap(),
+                None::<Tensor>,
+                [s, s, s],
+                [p, p, p],
+                [1, 1, 1],
+                1,
+            );
             assert!(max_diff(&y, &gather_dense(&yd, &og)) < 1e-9, "strided k{k}");
             let y_im2col = apply_kernel_with(&x, &w, None, &map, ExecPolicy::Im2col).unwrap();
             assert!(max_diff(&y_im2col, &gather_dense(&yd, &og)) < 1e-9, "strided k{k} im2col");
             // Outside the active output set the dense result is exactly zero.
             let dn = yd.size()[2];
             let active: std::collections::HashSet<[i64; 3]> = og.iter().copied().collect();
-            let inactive: Vec<[i64; 3]> = crate::nn::kmap::cube(dn as usize).into_iter().filter(|c| !active.contains(c)).collect();
+            let inactive: Vec<[i64; 3]> =
+                crate::nn::kmap::cube(dn as usize).into_iter().filter(|c| !active.contains(c)).collect();
             assert_eq!(gather_dense(&yd, &inactive).abs().max().double_value(&[]), 0.0);
             // Weight gradient of the strided conv.
             let probe = Tensor::randn([og.len() as i64, 2], (Kind::Double, Device::Cpu));
             let gw = Tensor::run_backward(&[(&y * &probe).sum(Kind::Double)], &[&w], false, false)[0].shallow_clone();
             let w2 = w.detach().set_requires_grad(true);
-            let yd2 = scatter_dense(&x.detach(), &grid, d).conv3d(&kernel_to_dense(&w2, k).unwrap(), None::<Tensor>, [s, s, s], [p, p, p], [1, 1, 1], 1);
-            let gw2 = Tensor::run_backward(&[(gather_dense(&yd2, &og) * &probe).sum(Kind::Double)], &[&w2], false, false)[0].shallow_clone();
+            let yd2 = scatter_dense(&x.detach(), &grid, d).conv3d(
+                &kernel_to_dense(&w2, k).unwrap(),
+                None::<Tensor>,
+                [s, s, s],
+                [p, p, p],
+                [1, 1, 1],
+                1,
+            );
+            let gw2 = Tensor::run_backward(&[(gather_dense(&yd2, &og) * &probe).sum(Kind::Double)], &[&w2], false, false)[0]
+                .shallow_clone();
             assert!(max_diff(&gw, &gw2) < 1e-9, "strided k{k} weight grad");
 
             // Transposed: coarse → fine with the same pairs = conv_transpose3d at the fine sites.

@@ -88,7 +88,8 @@ pub fn voxel_sample(batch: &Tensor, grid: &Tensor) -> Result<VoxelSample> {
     let u = unique(&pack_keys(batch, grid, 0)?)?;
     let m = u.keys.size1()?;
     let rows = Tensor::f_arange(n, (Kind::Int64, grid.device()))?;
-    let kept = Tensor::f_full([m], n, (Kind::Int64, grid.device()))?.f_internal_scatter_reduce(0, &u.inverse, &rows, "amin", true)?;
+    let kept =
+        Tensor::f_full([m], n, (Kind::Int64, grid.device()))?.f_internal_scatter_reduce(0, &u.inverse, &rows, "amin", true)?;
     Ok(VoxelSample { keys: u.keys, kept, inverse: u.inverse, counts: u.counts })
 }
 

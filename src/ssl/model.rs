@@ -65,7 +65,15 @@ impl Predictor {
 
     /// G(tokens) on Q. `tokens [M, C]`, `cells` the 0.2 m cells of Q, `centres` their metric centres,
     /// `offsets` cumulative Q sizes per view (strictly increasing).
-    pub fn forward(&self, tokens: &Tensor, cells: &[[i32; 3]], centres: &[[f32; 3]], offsets: &[usize], rng: &mut Rng, train: bool) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        tokens: &Tensor,
+        cells: &[[i32; 3]],
+        centres: &[[f32; 3]],
+        offsets: &[usize],
+        rng: &mut Rng,
+        train: bool,
+    ) -> Result<Tensor> {
         let dummy = vec![0f32; cells.len()];
         let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, tokens.device())?;
         let h = Hierarchy::build(&pb, 1, &self.orders, true, KmapBackend::Auto, rng)?;
@@ -93,9 +101,9 @@ impl SslNet {
     pub fn new(p: &nn::Path, model: &Ptv3Config, ssl: &SslConfig, drop_path: f64) -> Result<SslNet> {
         let mut mcfg = model.clone();
         mcfg.drop_path = drop_path;
-        let channels = mcfg
-            .upcast_channels()
-            .ok_or_else(|| crate::Error::config("model.mode", "pretraining needs the encoder-only mode with up-cast (type: encoder-only)"))?;
+        let channels = mcfg.upcast_channels().ok_or_else(|| {
+            crate::Error::config("model.mode", "pretraining needs the encoder-only mode with up-cast (type: encoder-only)")
+        })?;
         let encoder = Ptv3::new(&(p / "encoder"), &mcfg)?;
         let sem = SoftmapHead::new(&(p / "sem"), channels, ssl.head_hidden as i64, ssl.head_embed as i64, ssl.prototypes as i64);
         let off = OffsetHead::new(&(p / "off"), channels, ssl.offset_hidden as i64);

@@ -59,7 +59,8 @@ fn t_i64(v: &[i64], dev: tch::Device) -> Tensor {
 }
 
 fn rows3(t: &Tensor) -> Vec<[f32; 3]> {
-    let v: Vec<f32> = Vec::try_from(&t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous().view([-1])).unwrap_or_default();
+    let v: Vec<f32> =
+        Vec::try_from(&t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous().view([-1])).unwrap_or_default();
     v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
 
@@ -87,7 +88,10 @@ pub fn batches(views: &[ViewInput], dev: tch::Device) -> Result<(PointBatch, Poi
             }
         }
         if so.last().copied().unwrap_or(0) == sp.len() {
-            return Err(Error::data("pretraining batch", "a view has no visible points after masking (scan too small for the mask ratio)"));
+            return Err(Error::data(
+                "pretraining batch",
+                "a view has no visible points after masking (scan too small for the mask ratio)",
+            ));
         }
         so.push(sp.len());
     }
@@ -95,7 +99,14 @@ pub fn batches(views: &[ViewInput], dev: tch::Device) -> Result<(PointBatch, Poi
 }
 
 /// The full loss of one step. `phase` decides which terms are on; `rng` is the step's generator.
-pub fn ssl_loss(student: &SslNet, teacher: &SslNet, cfg: &SslConfig, views: &[ViewInput], phase: Phase, rng: &mut Rng) -> Result<(Tensor, StepStats)> {
+pub fn ssl_loss(
+    student: &SslNet,
+    teacher: &SslNet,
+    cfg: &SslConfig,
+    views: &[ViewInput],
+    phase: Phase,
+    rng: &mut Rng,
+) -> Result<(Tensor, StepStats)> {
     let dev = student.encoder.device;
     let mut st = StepStats::default();
     let (tb, sb) = batches(views, dev)?;
@@ -122,7 +133,11 @@ pub fn ssl_loss(student: &SslNet, teacher: &SslNet, cfg: &SslConfig, views: &[Vi
     let trow: HashMap<i64, usize> = tkeys.iter().enumerate().map(|(i, &k)| (k, i)).collect();
     let vis_to_o: Vec<i64> = skeys
         .iter()
-        .map(|k| trow.get(k).map(|&i| i as i64).ok_or_else(|| Error::runtime("a student voxel is not among the teacher's (V^vis ⊄ V^o): the views' grids differ")))
+        .map(|k| {
+            trow.get(k).map(|&i| i as i64).ok_or_else(|| {
+                Error::runtime("a student voxel is not among the teacher's (V^vis ⊄ V^o): the views' grids differ")
+            })
+        })
         .collect::<Result<_>>()?;
     let o_to_vis: HashMap<usize, usize> = vis_to_o.iter().enumerate().map(|(s, &t)| (t as usize, s)).collect();
     let vis_idx = t_i64(&vis_to_o, dev);
@@ -189,7 +204,8 @@ pub fn ssl_loss(student: &SslNet, teacher: &SslNet, cfg: &SslConfig, views: &[Vi
     }
     let mut q = Q { cells: vec![], centres: vec![], kind: vec![], occ: vec![], offsets: vec![], view: vec![] };
     for (b, (rows, instances)) in per_view.iter().enumerate() {
-        let cells: Vec<[i32; 3]> = rows.iter().map(|&i| [t_grid[i][0] as i32, t_grid[i][1] as i32, t_grid[i][2] as i32]).collect();
+        let cells: Vec<[i32; 3]> =
+            rows.iter().map(|&i| [t_grid[i][0] as i32, t_grid[i][1] as i32, t_grid[i][2] as i32]).collect();
         let visible: Vec<bool> = rows.iter().map(|i| o_to_vis.contains_key(i)).collect();
         let n = sample_neighbourhood(&cells, &visible, instances, &cfg.neighbourhood, rng);
         if n.cells.is_empty() {
@@ -366,7 +382,8 @@ pub fn ssl_loss(student: &SslNet, teacher: &SslNet, cfg: &SslConfig, views: &[Vi
         if !occ.is_empty() {
             let oi = t_i64(&occ, dev);
             let sk = zipf_sinkhorn(&zt_q.index_select(0, &oi), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
-            l = l + softmap_kl(&sk.log_target, &log_softmap(&pi.index_select(0, &oi), cfg.tau_student)) * (occ.len() as f64 / loss_rows.len() as f64);
+            l = l + softmap_kl(&sk.log_target, &log_softmap(&pi.index_select(0, &oi), cfg.tau_student))
+                * (occ.len() as f64 / loss_rows.len() as f64);
         }
         if !un.is_empty() {
             let ui = t_i64(&un, dev);

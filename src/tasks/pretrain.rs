@@ -34,17 +34,29 @@ use tch::nn::VarStore;
 pub enum DataSource {
     Nuscenes(NuScenesView),
     /// A folder of Waymo v1 segments; `every: 5` is the paper's 20 % pretraining subset.
-    Waymo { root: PathBuf, sweeps: usize, every: usize },
+    Waymo {
+        root: PathBuf,
+        sweeps: usize,
+        every: usize,
+    },
     /// A folder of .mcap files (or one file); `topic` None takes the only point-cloud topic.
-    Mcap { root: PathBuf, topic: Option<String>, sweeps: usize },
+    Mcap {
+        root: PathBuf,
+        topic: Option<String>,
+        sweeps: usize,
+    },
 }
 
 impl DataSource {
     pub fn open(&self) -> Result<Arc<dyn ScanSource>> {
         Ok(match self {
             DataSource::Nuscenes(v) => Arc::new(NuScenesSource::open(v.clone())?),
-            DataSource::Waymo { root, sweeps, every } => Arc::new(WaymoDataset::open(root, WaymoOptions { sweeps: *sweeps, every: *every, ..Default::default() })?),
-            DataSource::Mcap { root, topic, sweeps } => Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps })?),
+            DataSource::Waymo { root, sweeps, every } => {
+                Arc::new(WaymoDataset::open(root, WaymoOptions { sweeps: *sweeps, every: *every, ..Default::default() })?)
+            }
+            DataSource::Mcap { root, topic, sweeps } => {
+                Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps })?)
+            }
         })
     }
 }
@@ -69,7 +81,15 @@ pub struct OptimConfig {
 
 impl Default for OptimConfig {
     fn default() -> Self {
-        OptimConfig { lr: 2e-4, warmup: 0.05, adamw: AdamWConfig::default(), grad_clip: 3.0, epochs: 50, max_steps: None, accum_steps: 1 }
+        OptimConfig {
+            lr: 2e-4,
+            warmup: 0.05,
+            adamw: AdamWConfig::default(),
+            grad_clip: 3.0,
+            epochs: 50,
+            max_steps: None,
+            accum_steps: 1,
+        }
     }
 }
 
@@ -153,7 +173,12 @@ fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rn
                 return Err(Error::data(&scan.id, format!("only {} occupied voxels after grid sampling", gs.kept.len())));
             }
             let mask = block_mask(&gs.grid_coord, cell, LOSS_STRIDE, cfg.ssl.mask_ratio, rng)?;
-            Ok(ViewInput { points: gs.kept.iter().map(|&i| s.points[i]).collect(), grid: gs.grid_coord, origin: gs.origin, visible: mask.visible })
+            Ok(ViewInput {
+                points: gs.kept.iter().map(|&i| s.points[i]).collect(),
+                grid: gs.grid_coord,
+                origin: gs.origin,
+                visible: mask.visible,
+            })
         })
         .collect()
 }
@@ -161,7 +186,13 @@ fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rn
 fn latest_checkpoint(run: &Path) -> Option<PathBuf> {
     let rd = std::fs::read_dir(run.join("ckpt")).ok()?;
     rd.flatten()
-        .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_prefix("step_")).and_then(|n| n.parse::<u64>().ok()).map(|s| (s, e.path())))
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix("step_"))
+                .and_then(|n| n.parse::<u64>().ok())
+                .map(|s| (s, e.path()))
+        })
         .max_by_key(|(s, _)| *s)
         .map(|(_, p)| p)
 }
@@ -240,7 +271,8 @@ fn train_loop(
     let warmup_steps = (cfg.optim.warmup * total as f64).round() as u64;
     let bar = progress::bar(total, "pretrain");
     bar.set_position(state.step);
-    let mut micro = 0u64;
+    // Micro-batch counter, continued across resumes: the step RNG is derived from (seed, step, micro).
+    let mut micro = state.step * accum;
     'outer: while state.step < total {
         let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
         loop {
@@ -297,7 +329,10 @@ fn train_loop(
                 "time.cluster_ms": st.t_cluster * 1e3, "time.sample_ms": st.t_sample * 1e3, "time.predictor_ms": st.t_predictor * 1e3,
                 "time.backward_ms": backward_ms,
             }))?;
-            bar.set_message(format!("loss {lv:.4} sem {:.3} geo {:.3} | Q {}/{}/{} inst {}", st.sem_vis, st.geo_vis, st.q_vis, st.q_mask, st.q_unobs, st.n_instances));
+            bar.set_message(format!(
+                "loss {lv:.4} sem {:.3} geo {:.3} | Q {}/{}/{} inst {}",
+                st.sem_vis, st.geo_vis, st.q_vis, st.q_mask, st.q_unobs, st.n_instances
+            ));
             bar.inc(1);
             if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
                 save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;

@@ -16,7 +16,10 @@ pub fn parse_device(s: &str) -> Result<Device> {
 
 fn cuda(n: usize) -> Result<Device> {
     if !tch::Cuda::is_available() {
-        return Err(Error::config("device", format!("cuda:{n} requested but CUDA is not available (libtorch sees {} devices)", tch::Cuda::device_count())));
+        return Err(Error::config(
+            "device",
+            format!("cuda:{n} requested but CUDA is not available (libtorch sees {} devices)", tch::Cuda::device_count()),
+        ));
     }
     if n as i64 >= tch::Cuda::device_count() {
         return Err(Error::config("device", format!("cuda:{n} requested, {} devices present", tch::Cuda::device_count())));

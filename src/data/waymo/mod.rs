@@ -13,8 +13,8 @@ pub mod tfrecord;
 
 pub use dataset::{WaymoDataset, WaymoOptions};
 pub use frame::{WaymoClasses, WaymoFrame};
-pub use synth_writer::{write_waymo_tree, WaymoTreeSpec, WaymoTreeSummary};
 pub use inspect::{inspect_json, inspect_objects_json, inspect_text, inspect_tfrecord_json};
+pub use synth_writer::{write_waymo_tree, WaymoTreeSpec, WaymoTreeSummary};
 
 #[cfg(test)]
 mod tests {

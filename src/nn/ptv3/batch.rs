@@ -56,7 +56,10 @@ impl PointBatch {
             ));
         }
         if offsets.is_empty() || offsets.len() > MAX_BATCH || *offsets.last().unwrap_or(&0) != n {
-            return Err(Error::data(src, format!("offsets {offsets:?} must be cumulative counts ending at N = {n} (1 to {MAX_BATCH} samples)")));
+            return Err(Error::data(
+                src,
+                format!("offsets {offsets:?} must be cumulative counts ending at N = {n} (1 to {MAX_BATCH} samples)"),
+            ));
         }
         let mut batch_host = Vec::with_capacity(n);
         let mut prev = 0usize;
@@ -77,7 +80,10 @@ impl PointBatch {
         seen.reserve(n);
         for (i, g) in grid.iter().enumerate() {
             if !seen.insert((batch_host[i], *g)) {
-                return Err(Error::data(src, format!("sample {}: voxel {g:?} occurs twice (point {i}); grid-sample first", batch_host[i])));
+                return Err(Error::data(
+                    src,
+                    format!("sample {}: voxel {g:?} occurs twice (point {i}); grid-sample first", batch_host[i]),
+                ));
             }
         }
         let grid_host: Vec<[i64; 3]> = grid.iter().map(|g| [g[0] as i64, g[1] as i64, g[2] as i64]).collect();

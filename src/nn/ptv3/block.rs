@@ -18,7 +18,10 @@ pub struct Embedding {
 impl Embedding {
     pub fn new(p: &nn::Path, c_in: i64, c_out: i64, k: usize, init: WeightInit, exec: ExecPolicy) -> Result<Self> {
         let p = p / "stem";
-        Ok(Embedding { conv: SparseConv3d::new(&(&p / "conv"), c_in, c_out, k, false, init)?.with_exec(exec), norm: BatchNorm1d::new(&(&p / "norm"), c_out)? })
+        Ok(Embedding {
+            conv: SparseConv3d::new(&(&p / "conv"), c_in, c_out, k, false, init)?.with_exec(exec),
+            norm: BatchNorm1d::new(&(&p / "norm"), c_out)?,
+        })
     }
 
     /// `x [N0, C_in] → [N0, C0]`.
@@ -89,7 +92,10 @@ impl Block {
             norm1: LayerNorm::new(&(p / "norm1" / "0"), c)?,
             attn: SerializedAttention::new(&(p / "attn"), c, s.heads, s.patch, s.qkv_bias, s.init, s.precision)?,
             norm2: LayerNorm::new(&(p / "norm2" / "0"), c)?,
-            mlp: Mlp { fc1: Linear::new(&(&mlp / "fc1"), c, hidden, true, s.init)?, fc2: Linear::new(&(&mlp / "fc2"), hidden, c, true, s.init)? },
+            mlp: Mlp {
+                fc1: Linear::new(&(&mlp / "fc1"), c, hidden, true, s.init)?,
+                fc2: Linear::new(&(&mlp / "fc2"), hidden, c, true, s.init)?,
+            },
             drop_path: DropPath::new(s.drop_path),
             spec: s,
         })

@@ -17,7 +17,9 @@ use tch::{Device, Kind, Tensor};
 pub enum Layout {
     Same,
     /// Internal `[k³, C_in, C_out]` ↔ spconv `[C_out, k, k, k, C_in]`.
-    SpconvKernel { k: usize },
+    SpconvKernel {
+        k: usize,
+    },
     /// BatchNorm `num_batches_tracked` (int64 scalar, no variable).
     BnCounter,
 }
@@ -167,7 +169,10 @@ impl Ptv3 {
                     _ => src,
                 };
                 if src.size() != var.size() {
-                    return Err(Error::data(path, format!("{}: shape {:?} in the file, model has {:?}", e.name, src.size(), e.shape())));
+                    return Err(Error::data(
+                        path,
+                        format!("{}: shape {:?} in the file, model has {:?}", e.name, src.size(), e.shape()),
+                    ));
                 }
                 let mut v = var.shallow_clone();
                 v.f_copy_(&src.f_to_kind(v.kind())?.f_to_device(v.device())?)?;

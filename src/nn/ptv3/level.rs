@@ -71,7 +71,11 @@ impl SparseLevel {
         let grid = self.grid.f_index_select(0, &clusters.head)?.f_bitwise_right_shift_tensor_scalar(1)?;
         let batch = self.batch.f_index_select(0, &clusters.head)?;
         let coord = clusters.reduce(&self.coord, Reduce::Mean)?;
-        let ser = Serialization::from_codes(code.f_index_select(1, &clusters.head)?, self.ser.depth.saturating_sub(1), self.ser.curves.clone())?;
+        let ser = Serialization::from_codes(
+            code.f_index_select(1, &clusters.head)?,
+            self.ser.depth.saturating_sub(1),
+            self.ser.curves.clone(),
+        )?;
         let ser = match rng {
             Some(r) => ser.shuffled(r)?,
             None => ser,
@@ -106,7 +110,14 @@ pub struct Hierarchy {
 impl Hierarchy {
     /// Build `stages` levels for `batch`. With `shuffle`, the curve rows are permuted by `rng` at level
     /// 0 and after every pooling.
-    pub fn build(batch: &PointBatch, stages: usize, curves: &[Curve], shuffle: bool, backend: KmapBackend, rng: &mut Rng) -> Result<Self> {
+    pub fn build(
+        batch: &PointBatch,
+        stages: usize,
+        curves: &[Curve],
+        shuffle: bool,
+        backend: KmapBackend,
+        rng: &mut Rng,
+    ) -> Result<Self> {
         if batch.is_empty() {
             return Err(Error::data("point batch", "no points"));
         }
@@ -128,9 +139,11 @@ impl Hierarchy {
                 ));
             }
         }
-        let local: Vec<[i64; 3]> = batch.grid_host.iter().map(|g| [g[0] - origin[0], g[1] - origin[1], g[2] - origin[2]]).collect();
+        let local: Vec<[i64; 3]> =
+            batch.grid_host.iter().map(|g| [g[0] - origin[0], g[1] - origin[1], g[2] - origin[2]]).collect();
         let device = batch.device();
-        let ser = Serialization::encode(&local, &batch.batch_host, batch.num_samples(), curves, shuffle.then_some(&mut *rng), device)?;
+        let ser =
+            Serialization::encode(&local, &batch.batch_host, batch.num_samples(), curves, shuffle.then_some(&mut *rng), device)?;
         let flat: Vec<i64> = local.iter().flatten().copied().collect();
         let level0 = SparseLevel {
             stage: 0,

@@ -115,15 +115,19 @@ impl Ptv3 {
             precision,
             exec: cfg.spconv_exec,
         };
-        let embedding = Embedding::new(&(p / "embedding"), cfg.in_channels, cfg.enc_channels[0], cfg.stem_kernel, cfg.init, cfg.spconv_exec)?;
+        let embedding =
+            Embedding::new(&(p / "embedding"), cfg.in_channels, cfg.enc_channels[0], cfg.stem_kernel, cfg.init, cfg.spconv_exec)?;
         let mut enc = Vec::new();
         #[allow(clippy::needless_range_loop)] // s indexes five per-stage lists
         for s in 0..cfg.num_stages() {
             let ps = p / "enc" / format!("enc{s}");
             let c = cfg.enc_channels[s];
-            let down = if s > 0 { Some(SerializedPooling::new(&(&ps / "down"), cfg.enc_channels[s - 1], c, cfg.init)?) } else { None };
+            let down =
+                if s > 0 { Some(SerializedPooling::new(&(&ps / "down"), cfg.enc_channels[s - 1], c, cfg.init)?) } else { None };
             let blocks = (0..cfg.enc_depths[s])
-                .map(|i| Block::new(&(&ps / format!("block{i}")), spec(c, cfg.enc_num_head[s], cfg.enc_patch_size[s], enc_dp[s][i], i)))
+                .map(|i| {
+                    Block::new(&(&ps / format!("block{i}")), spec(c, cfg.enc_num_head[s], cfg.enc_patch_size[s], enc_dp[s][i], i))
+                })
                 .collect::<Result<Vec<_>>>()?;
             enc.push(EncStage { down, blocks });
         }
@@ -136,7 +140,12 @@ impl Ptv3 {
                 let c = cfg.dec_channels[s];
                 let up = SerializedUnpooling::new(&(&ps / "up"), c_in, cfg.enc_channels[s], c, cfg.unpool_cpe_input, cfg.init)?;
                 let blocks = (0..cfg.dec_depths[s])
-                    .map(|i| Block::new(&(&ps / format!("block{i}")), spec(c, cfg.dec_num_head[s], cfg.dec_patch_size[s], dec_dp[s][i], i)))
+                    .map(|i| {
+                        Block::new(
+                            &(&ps / format!("block{i}")),
+                            spec(c, cfg.dec_num_head[s], cfg.dec_patch_size[s], dec_dp[s][i], i),
+                        )
+                    })
                     .collect::<Result<Vec<_>>>()?;
                 dec.push(DecStage { level: s, up, blocks });
             }
@@ -149,7 +158,10 @@ impl Ptv3 {
     pub fn forward(&self, batch: &PointBatch, rng: &mut Rng, train: bool) -> Result<Ptv3Output> {
         let _span = tracing::debug_span!("ptv3", points = batch.len(), train).entered();
         if batch.channels() != self.cfg.in_channels {
-            return Err(Error::data("point batch", format!("{} feature channels, the model expects {}", batch.channels(), self.cfg.in_channels)));
+            return Err(Error::data(
+                "point batch",
+                format!("{} feature channels, the model expects {}", batch.channels(), self.cfg.in_channels),
+            ));
         }
         if batch.device() != self.device {
             return Err(Error::data("point batch", format!("batch on {:?}, model on {:?}", batch.device(), self.device)));
@@ -167,7 +179,10 @@ impl Ptv3 {
         let h = Hierarchy::build(batch, cfg.num_stages(), &cfg.orders, cfg.shuffle_orders, cfg.kmap, rng)?;
         timing::stop(timing::Part::Hierarchy, t);
         if train && h.levels.iter().any(|l| l.len() < 2) {
-            return Err(Error::data("point batch", "BatchNorm in training needs at least 2 cells at every level (the batch is too small)"));
+            return Err(Error::data(
+                "point batch",
+                "BatchNorm in training needs at least 2 cells at every level (the batch is too small)",
+            ));
         }
         // Stem and encoder.
         let mut x = self.embedding.forward(&batch.feat, &h.levels[0], train)?; // [N0, C0]
@@ -206,7 +221,8 @@ impl Ptv3 {
                 let up_cast_level = cfg.num_stages() - 1 - steps;
                 let mut f = x.shallow_clone();
                 for s in (up_cast_level..cfg.num_stages() - 1).rev() {
-                    f = Tensor::f_cat(&[enc_feats[s].shallow_clone(), f.f_index_select(0, &h.pools[s].inverse)?], 1)?; // [N_s, C_s + C_up]
+                    f = Tensor::f_cat(&[enc_feats[s].shallow_clone(), f.f_index_select(0, &h.pools[s].inverse)?], 1)?;
+                    // [N_s, C_s + C_up]
                 }
                 let l = &h.levels[up_cast_level];
                 let grid = h.caller_grid(up_cast_level)?;
@@ -226,7 +242,12 @@ impl Ptv3 {
             .into_iter()
             .enumerate()
             .map(|(s, feat)| {
-                Ok(LevelOutput { feat, grid: h.caller_grid(s)?, coord: h.levels[s].coord.shallow_clone(), batch: h.levels[s].batch.shallow_clone() })
+                Ok(LevelOutput {
+                    feat,
+                    grid: h.caller_grid(s)?,
+                    coord: h.levels[s].coord.shallow_clone(),
+                    batch: h.levels[s].batch.shallow_clone(),
+                })
             })
             .collect::<Result<Vec<_>>>()?;
         let pooling_inverse = h.pools.iter().map(|p| p.inverse.shallow_clone()).collect();

@@ -15,7 +15,10 @@ pub struct SerializedPooling {
 
 impl SerializedPooling {
     pub fn new(p: &nn::Path, c_in: i64, c_out: i64, init: WeightInit) -> Result<Self> {
-        Ok(SerializedPooling { proj: Linear::new(&(p / "proj"), c_in, c_out, true, init)?, norm: BatchNorm1d::new(&(p / "norm" / "0"), c_out)? })
+        Ok(SerializedPooling {
+            proj: Linear::new(&(p / "proj"), c_in, c_out, true, init)?,
+            norm: BatchNorm1d::new(&(p / "norm" / "0"), c_out)?,
+        })
     }
 
     /// `x [N_s, C_in] → [N_{s+1}, C_out]` (Linear before the max).

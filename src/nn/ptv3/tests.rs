@@ -36,7 +36,15 @@ fn forward_shapes_in_both_modes() {
     let b = small_batch(1);
     let n0 = b.len() as i64;
     assert!(n0 > 1000, "{n0} points");
-    let h = crate::nn::ptv3::level::Hierarchy::build(&b, 5, &crate::nn::serialize::Curve::ALL, true, Default::default(), &mut Rng::new(0)).unwrap();
+    let h = crate::nn::ptv3::level::Hierarchy::build(
+        &b,
+        5,
+        &crate::nn::serialize::Curve::ALL,
+        true,
+        Default::default(),
+        &mut Rng::new(0),
+    )
+    .unwrap();
     let sizes: Vec<i64> = h.levels.iter().map(|l| l.len()).collect();
     let pairs = h.levels[0].kmap(3).unwrap().counts.iter().sum::<i64>();
     assert!(pairs > n0 / 2 && sizes[4] < sizes[0] / 4, "levels {sizes:?}, level-0 neighbour pairs {pairs}");

@@ -1,0 +1,120 @@
+//! Pretraining end to end on the shared small world with the tiny model: every method runs and moves
+//! its losses, GhostPoint's Q has all three parts, the encoder is exported, and a resumed run continues
+//! the bit-identical loss trajectory (2N steps vs N + resume + N, one libtorch thread).
+mod common;
+use std::path::Path;
+use std::process::Command;
+
+fn pretrain(root: &Path, run: &Path, extra: &[&str], resume: bool) {
+    let mut args: Vec<String> = vec![
+        "pretrain".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
+    ];
+    let sets = [
+        format!("data.dataroot={}", root.display()),
+        "data.version=v1.0-synth".into(),
+        "data.split=train".into(),
+        "ssl.neighbourhood.max_q=1024".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=1".into(),
+    ];
+    for s in sets.iter().map(|s| s.as_str()).chain(extra.iter().copied()) {
+        args.push("--set".into());
+        args.push(s.into());
+    }
+    if resume {
+        args.push("--resume".into());
+    } else {
+        args.push("--run-dir".into());
+    }
+    args.push(run.display().to_string());
+    let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(&args).output().unwrap();
+    assert!(out.status.success(), "{args:?}\n{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn rows(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+#[test]
+fn ghostpoint_runs_resumes_bit_identically_and_exports_the_encoder() {
+    let root = common::small_world();
+    let base = common::scratch("pretrain-resume");
+    let (a, b) = (base.join("a"), base.join("b"));
+    pretrain(&root, &a, &["optim.max_steps=4", "checkpoint_every=2"], false);
+    let ra = rows(&a);
+    assert_eq!(ra.len(), 4);
+    for key in [
+        "loss.total",
+        "loss.sem_vis",
+        "loss.geo_vis",
+        "loss.sem_nvis",
+        "loss.geo_nvis",
+        "q.vis",
+        "q.mask",
+        "q.unobs",
+        "n_instances",
+        "sinkhorn_err",
+        "time.load_ms",
+        "time.teacher_ms",
+        "time.student_ms",
+        "time.cluster_ms",
+        "time.sample_ms",
+        "time.predictor_ms",
+        "time.backward_ms",
+        "lr",
+        "momentum",
+        "phase",
+    ] {
+        assert!(ra[3].get(key).is_some(), "metrics row lacks {key}");
+    }
+    let last = &ra[3];
+    assert!(
+        last["q.vis"].as_u64().unwrap() > 0 && last["q.mask"].as_u64().unwrap() > 0 && last["q.unobs"].as_u64().unwrap() > 0,
+        "{last}"
+    );
+    assert!(last["n_instances"].as_u64().unwrap() > 0);
+    assert!(a.join("encoder.safetensors").exists() && a.join("ckpt/step_4/state.json").exists());
+    // Resume: b starts from a's step-2 checkpoint and must reproduce a's steps 3 and 4 exactly.
+    std::fs::create_dir_all(b.join("ckpt")).unwrap();
+    let src = a.join("ckpt/step_2");
+    let dst = b.join("ckpt/step_2");
+    std::fs::create_dir_all(&dst).unwrap();
+    for f in ["model.safetensors", "teacher.safetensors", "optim.safetensors", "state.json"] {
+        std::fs::copy(src.join(f), dst.join(f)).unwrap();
+    }
+    pretrain(&root, &b, &["optim.max_steps=4", "checkpoint_every=2"], true);
+    let rb = rows(&b);
+    assert_eq!(rb.len(), 2);
+    for (x, y) in ra[2..].iter().zip(&rb) {
+        assert_eq!(x["step"], y["step"]);
+        assert_eq!(x["loss.total"], y["loss.total"], "resumed loss differs at step {}", x["step"]);
+        assert_eq!(x["loss.geo_nvis"], y["loss.geo_nvis"]);
+    }
+    // The exported encoder uses Pointcept's names.
+    let names = tch::Tensor::read_safetensors(a.join("encoder.safetensors")).unwrap();
+    assert!(
+        names.iter().any(|(n, _)| n.starts_with("embedding.stem")),
+        "{:?}",
+        names.iter().take(3).map(|x| &x.0).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn dos_and_pointins_train_their_terms_only() {
+    let root = common::small_world();
+    let base = common::scratch("pretrain-methods");
+    for (m, geo) in [("dos", false), ("pointins", true)] {
+        let run = base.join(m);
+        pretrain(&root, &run, &[&format!("ssl.method={m}"), "optim.max_steps=2", "checkpoint_every=0", "ssl.warmup=none"], false);
+        let r = rows(&run);
+        assert_eq!(r.len(), 2);
+        assert!(r[0]["loss.sem_vis"].as_f64().unwrap() > 0.0);
+        assert_eq!(r[1]["loss.geo_vis"].as_f64().unwrap() > 0.0, geo, "{m}: {}", r[1]);
+        assert_eq!(r[1]["loss.sem_nvis"].as_f64().unwrap(), 0.0);
+        assert_eq!(r[1]["q.unobs"].as_u64().unwrap(), 0);
+        assert_ne!(r[0]["loss.sem_vis"], r[1]["loss.sem_vis"]);
+    }
+}
