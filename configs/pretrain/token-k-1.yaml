@@ -1,0 +1,4 @@
+# Appendix Fig. sensitivity: token initialisation k = 1.
+# Every other value is the paper's default (PretrainConfig / SslConfig); point it at data with
+#   ghostpoint pretrain --config configs/pretrain/token-k-1.yaml --set data.dataroot=... 
+ssl: {token_init: {type: knn, k: 1}}

@@ -1,0 +1,18 @@
+//! Every shipped config parses and validates (a row file that drifted from the schema fails here).
+#[test]
+fn all_pretrain_and_model_configs_load() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut n = 0;
+    for e in std::fs::read_dir(dir.join("pretrain")).unwrap().flatten() {
+        let p = e.path();
+        if p.extension().map(|x| x == "yaml").unwrap_or(false) {
+            ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&p), &["device=cpu".into()])
+                .unwrap_or_else(|err| panic!("{}: {err}", p.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 25, "{n} pretrain configs");
+    for e in std::fs::read_dir(dir.join("model")).unwrap().flatten() {
+        ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(&e.path()), &[]).unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
+    }
+}
