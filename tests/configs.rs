@@ -13,6 +13,7 @@ fn all_pretrain_and_model_configs_load() {
     }
     assert!(n >= 25, "{n} pretrain configs");
     for e in std::fs::read_dir(dir.join("model")).unwrap().flatten() {
-        ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(&e.path()), &[]).unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
+        ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(&e.path()), &[])
+            .unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
     }
 }

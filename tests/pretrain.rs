@@ -118,3 +118,62 @@ fn dos_and_pointins_train_their_terms_only() {
         assert_ne!(r[0]["loss.sem_vis"], r[1]["loss.sem_vis"]);
     }
 }
+
+#[test]
+fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
+    use ghostpoint::data::source::ScanSource;
+    use ghostpoint::ssl::schedules::Phase;
+    let root = common::small_world();
+    let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(
+        Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml"))),
+        &["device=cpu".into(), "ssl.neighbourhood.max_q=1024".into()],
+    )
+    .unwrap();
+    let src = ghostpoint::data::nuscenes::source::NuScenesSource::open(ghostpoint::data::nuscenes::source::NuScenesView {
+        dataroot: root.clone(),
+        version: "v1.0-synth".into(),
+        split: "all".into(),
+        sweeps: 1,
+        point_labels: false,
+    })
+    .unwrap();
+    let scan = src.load(1).unwrap();
+    let mut rng = ghostpoint::util::rng::Rng::new(3);
+    let views = ghostpoint::tasks::pretrain::make_views(&scan, &cfg, &mut rng).unwrap();
+    tch::manual_seed(0);
+    let vs_s = tch::nn::VarStore::new(tch::Device::Cpu);
+    let student = ghostpoint::ssl::model::SslNet::new(&vs_s.root(), &cfg.model, &cfg.ssl, 0.0).unwrap();
+    let vs_t = tch::nn::VarStore::new(tch::Device::Cpu);
+    let teacher = ghostpoint::ssl::model::SslNet::new(&vs_t.root(), &cfg.model, &cfg.ssl, 0.0).unwrap();
+    ghostpoint::train::ema::copy_into(&vs_t, &vs_s);
+    let grad_norms = |prefix: &str| -> f64 {
+        vs_s.variables()
+            .iter()
+            .filter(|(n, v)| n.starts_with(prefix) && v.requires_grad())
+            .map(|(_, v)| {
+                let g = v.grad();
+                if g.defined() {
+                    g.abs().sum(tch::Kind::Double).double_value(&[])
+                } else {
+                    0.0
+                }
+            })
+            .sum()
+    };
+    for (phase, encoder_gets_grad) in [(Phase::Detached, false), (Phase::Joint, true)] {
+        for v in vs_s.trainable_variables() {
+            let mut g = v.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+        let (parts, st) =
+            ghostpoint::ssl::step::ssl_loss_parts(&student, &teacher, &cfg.ssl, &views, phase, &mut rng.clone()).unwrap();
+        assert!(st.q_mask + st.q_unobs > 0, "the test needs a neighbourhood: {st:?}");
+        // Only the offset and predictor terms: in phase 1 they must not reach the encoder.
+        let aux = &parts.geo_vis * parts.lambda + &parts.sem_nvis + &parts.geo_nvis * parts.lambda;
+        aux.backward();
+        assert!(grad_norms("predictor") > 0.0 && grad_norms("off") > 0.0, "{phase:?}: the branches learn");
+        assert_eq!(grad_norms("encoder") > 0.0, encoder_gets_grad, "{phase:?}: encoder gradient {}", grad_norms("encoder"));
+    }
+}

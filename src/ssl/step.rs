@@ -35,6 +35,39 @@ pub struct ViewInput {
     pub visible: Vec<bool>,
 }
 
+/// The four terms of Eq. total (zero tensors where a term is off).
+pub struct LossParts {
+    pub sem_vis: Tensor,
+    pub geo_vis: Tensor,
+    pub sem_nvis: Tensor,
+    pub geo_nvis: Tensor,
+    pub lambda: f64,
+}
+
+impl LossParts {
+    /// L = L_sem,vis + λ L_geo,vis + L_sem,¬vis + λ L_geo,¬vis.
+    pub fn total(&self) -> Tensor {
+        &self.sem_vis + &self.geo_vis * self.lambda + &self.sem_nvis + &self.geo_nvis * self.lambda
+    }
+}
+
+/// Identity overwrite (paper §3.2): the predictor's outputs are kept only on Q \ Q_vis; visible
+/// queries keep their encoder tokens.
+pub fn overwrite_visible(tokens: &Tensor, predicted: &Tensor, kind: &[QKind]) -> Tensor {
+    let vis =
+        Tensor::from_slice(&kind.iter().map(|k| *k == QKind::Vis).collect::<Vec<_>>()).to_device(tokens.device()).unsqueeze(1);
+    tokens.where_self(&vis, predicted)
+}
+
+/// Asymmetric teacher targets: encoder features on occupied queries (Q ∩ V^o), the teacher
+/// predictor's hallucinations on Q_unobs.
+pub fn teacher_targets(encoder_tokens: &Tensor, predicted: &Tensor, kind: &[QKind]) -> Tensor {
+    let occ = Tensor::from_slice(&kind.iter().map(|k| *k != QKind::Unobs).collect::<Vec<_>>())
+        .to_device(encoder_tokens.device())
+        .unsqueeze(1);
+    encoder_tokens.where_self(&occ, predicted)
+}
+
 /// The losses and counters of a step.
 #[derive(Debug, Default, Clone)]
 pub struct StepStats {
@@ -107,8 +140,23 @@ pub fn ssl_loss(
     phase: Phase,
     rng: &mut Rng,
 ) -> Result<(Tensor, StepStats)> {
+    let (parts, st) = ssl_loss_parts(student, teacher, cfg, views, phase, rng)?;
+    Ok((parts.total(), st))
+}
+
+/// The four terms separately (for tests and diagnostics).
+pub fn ssl_loss_parts(
+    student: &SslNet,
+    teacher: &SslNet,
+    cfg: &SslConfig,
+    views: &[ViewInput],
+    phase: Phase,
+    rng: &mut Rng,
+) -> Result<(LossParts, StepStats)> {
     let dev = student.encoder.device;
     let mut st = StepStats::default();
+    let zero = || Tensor::zeros([], (Kind::Float, dev));
+    let lambda = cfg.lambda();
     let (tb, sb) = batches(views, dev)?;
     // 3. Teacher encoder on the full views (no gradient; batch statistics like the student).
     let t0 = Instant::now();
@@ -147,7 +195,7 @@ pub fn ssl_loss(
     let l_sem_vis = softmap_kl(&sk.log_target, &log_softmap(&z, cfg.tau_student));
     st.sem_vis = l_sem_vis.double_value(&[]);
     if phase == Phase::SoftmapOnly || cfg.method == Method::Dos {
-        return Ok((l_sem_vis, st));
+        return Ok((LossParts { sem_vis: l_sem_vis, geo_vis: zero(), sem_nvis: zero(), geo_nvis: zero(), lambda }, st));
     }
     let detach = phase == Phase::Detached;
     let f_b = if detach { f.detach() } else { f.shallow_clone() };
@@ -186,10 +234,11 @@ pub fn ssl_loss(
         offset_loss(&o_s.index_select(0, &t_i64(&sel, dev)), &Tensor::from_slice(&tgt).to_device(dev).view([-1, 3]))
     };
     st.geo_vis = l_geo_vis.double_value(&[]);
-    let lambda = cfg.lambda();
-    let mut total = &l_sem_vis + &l_geo_vis * lambda;
+    let early = |st: StepStats, sem_vis: Tensor, geo_vis: Tensor| {
+        Ok((LossParts { sem_vis, geo_vis, sem_nvis: zero(), geo_nvis: zero(), lambda }, st))
+    };
     if cfg.method != Method::Ghostpoint {
-        return Ok((total, st));
+        return early(st, l_sem_vis, l_geo_vis);
     }
     // 9–10. Neighbourhood sampling per view.
     let t0 = Instant::now();
@@ -240,7 +289,7 @@ pub fn ssl_loss(
     st.q_unobs = q.kind.iter().filter(|k| **k == QKind::Unobs).count();
     if q.cells.is_empty() || st.q_mask + st.q_unobs == 0 {
         st.t_sample = t0.elapsed().as_secs_f64();
-        return Ok((total, st));
+        return early(st, l_sem_vis, l_geo_vis);
     }
     // 11. Student tokens: encoder features on Q_vis, k-NN interpolation (or the mask token) elsewhere.
     let s_batch = vec_i64(&su.batch);
@@ -301,14 +350,14 @@ pub fn ssl_loss(
         Some(p) => p.forward(&tokens, &q.cells, &q.centres, &q.offsets, rng, true)?,
         None => tokens.shallow_clone(),
     };
-    let h = tokens.where_self(&vis_mask, &h);
+    let h = overwrite_visible(&tokens, &h, &q.kind);
     // 13. Teacher targets: encoder on occupied, predictor on unobserved.
     let t_h = tch::no_grad(|| -> Result<Tensor> {
         let th = match &teacher.predictor {
             Some(p) => p.forward(&t_tokens, &q.cells, &q.centres, &q.offsets, &mut rng.clone(), true)?,
             None => t_tokens.shallow_clone(),
         };
-        Ok(t_tokens.where_self(&occ_mask, &th))
+        Ok(teacher_targets(&t_tokens, &th, &q.kind))
     })?;
     // The loss set: Q \ Q_vis, or Q_mask only (no hallucination), or |Q_mask| draws (swap).
     let nvis: Vec<usize> = (0..q.kind.len()).filter(|&i| q.kind[i] != QKind::Vis).collect();
@@ -325,7 +374,7 @@ pub fn ssl_loss(
     };
     if loss_rows.is_empty() {
         st.t_predictor = t0.elapsed().as_secs_f64();
-        return Ok((total, st));
+        return early(st, l_sem_vis, l_geo_vis);
     }
     let lr_t = t_i64(&loss_rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev);
     let pi = student.sem.forward(&h.index_select(0, &lr_t));
@@ -402,7 +451,24 @@ pub fn ssl_loss(
     st.sem_nvis = l_sem_nvis.double_value(&[]);
     st.geo_nvis = l_geo_nvis.double_value(&[]);
     st.t_predictor = t0.elapsed().as_secs_f64();
-    // 14. Eq. total.
-    total = total + l_sem_nvis + l_geo_nvis * lambda;
-    Ok((total, st))
+    // 14. Eq. total is LossParts::total.
+    Ok((LossParts { sem_vis: l_sem_vis, geo_vis: l_geo_vis, sem_nvis: l_sem_nvis, geo_nvis: l_geo_nvis, lambda }, st))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identity_overwrite_and_asymmetric_targets() {
+        let kind = [QKind::Vis, QKind::Mask, QKind::Unobs, QKind::Vis];
+        let enc = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).view([4, 1]);
+        let pred = Tensor::from_slice(&[10.0f32, 20.0, 30.0, 40.0]).view([4, 1]);
+        // Student: visible tokens unchanged, predictor output elsewhere.
+        let s: Vec<f32> = Vec::try_from(&overwrite_visible(&enc, &pred, &kind).view([-1])).unwrap();
+        assert_eq!(s, vec![1.0, 20.0, 30.0, 4.0]);
+        // Teacher: encoder on every occupied query (visible and masked), predictor only on Q_unobs.
+        let t: Vec<f32> = Vec::try_from(&teacher_targets(&enc, &pred, &kind).view([-1])).unwrap();
+        assert_eq!(t, vec![1.0, 2.0, 30.0, 4.0]);
+    }
 }

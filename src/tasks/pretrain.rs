@@ -162,7 +162,7 @@ pub struct TrainState {
 }
 
 /// Two augmented, grid-sampled, block-masked views of a scan.
-fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
+pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
     let cell = (cfg.ssl.mask_size / GRID as f64).round() as i32;
     (0..2)
         .map(|_| {
