@@ -125,6 +125,28 @@ pub fn box_velocity(db: &NuScenesDb, ai: usize) -> [f64; 3] {
     ]
 }
 
+/// Check a keyframe label file against the keyframe's row count, drop the rows the loader dropped
+/// (non-finite points), and pad with 0 (noise / no label) for the merged sweep points.
+fn align_labels<T: Copy + Default>(
+    labels: Vec<T>,
+    path: &std::path::Path,
+    what: &str,
+    key_rows: usize,
+    dropped: &[usize],
+    n_points: usize,
+    keyframe: &str,
+) -> Result<Vec<T>> {
+    if labels.len() != key_rows {
+        return Err(Error::data(
+            path,
+            format!("{} {what} labels for a keyframe of {key_rows} points ({keyframe})", labels.len()),
+        ));
+    }
+    let mut l = remove_rows(labels, dropped);
+    l.resize(n_points, T::default());
+    Ok(l)
+}
+
 fn remove_rows<T: Copy>(v: Vec<T>, dropped: &[usize]) -> Vec<T> {
     if dropped.is_empty() {
         return v;
@@ -181,29 +203,27 @@ impl ScanSource for NuScenesSource {
             let key_rows = st.key_points + dropped.len();
             if let Some(&li) = db.lidarseg_by_sd.get(&sd.token) {
                 let path = db.dataroot.join(&db.lidarseg[li].filename);
-                let labels = crate::util::fsx::read(&path)?;
-                if labels.len() != key_rows {
-                    return Err(Error::data(
-                        &path,
-                        format!("{} lidarseg labels for a keyframe of {key_rows} points ({})", labels.len(), sd.filename),
-                    ));
-                }
-                let mut l = remove_rows(labels, &dropped);
-                l.resize(points.len(), 0);
-                semantic = Some(l);
+                semantic = Some(align_labels(
+                    crate::util::fsx::read(&path)?,
+                    &path,
+                    "lidarseg",
+                    key_rows,
+                    &dropped,
+                    points.len(),
+                    &sd.filename,
+                )?);
             }
             if let Some(&pi) = db.panoptic_by_sd.get(&sd.token) {
                 let path = db.dataroot.join(&db.panoptic[pi].filename);
-                let labels = crate::util::npz::read_npz_u16(&path)?;
-                if labels.len() != key_rows {
-                    return Err(Error::data(
-                        &path,
-                        format!("{} panoptic labels for a keyframe of {key_rows} points ({})", labels.len(), sd.filename),
-                    ));
-                }
-                let mut l = remove_rows(labels, &dropped);
-                l.resize(points.len(), 0);
-                panoptic = Some(l);
+                panoptic = Some(align_labels(
+                    crate::util::npz::read_npz_u16(&path)?,
+                    &path,
+                    "panoptic",
+                    key_rows,
+                    &dropped,
+                    points.len(),
+                    &sd.filename,
+                )?);
             }
         }
         let lidar_to_ego = db.calib_of(sd);
