@@ -43,8 +43,17 @@ fn ghostpoint_runs_resumes_bit_identically_and_exports_the_encoder() {
     let root = common::small_world();
     let base = common::scratch("pretrain-resume");
     let (a, b) = (base.join("a"), base.join("b"));
-    pretrain(&root, &a, &["optim.max_steps=4", "checkpoint_every=2"], false);
+    pretrain(&root, &a, &["optim.max_steps=4", "checkpoint_every=2", "dump_every=2"], false);
     let ra = rows(&a);
+    // Hallucination quality against the synthetic ground truth, and the step dumps.
+    let f = ra[3]["halluc.unobs_in_box"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&f), "{}", ra[3]);
+    assert!(ra[3]["halluc.objects"].as_u64().is_some());
+    let dump = tch::Tensor::read_safetensors(a.join("dumps/step_2.safetensors")).unwrap();
+    let names: Vec<&str> = dump.iter().map(|(n, _)| n.as_str()).collect();
+    for k in ["view0/points", "view0/visible", "view0/instance", "view0/q_kind", "view0/q_pred_offset", "view0/teacher_feat"] {
+        assert!(names.contains(&k), "dump lacks {k}: {names:?}");
+    }
     assert_eq!(ra.len(), 4);
     for key in [
         "loss.total",
@@ -168,7 +177,7 @@ fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
             }
         }
         let (parts, st) =
-            ghostpoint::ssl::step::ssl_loss_parts(&student, &teacher, &cfg.ssl, &views, phase, &mut rng.clone()).unwrap();
+            ghostpoint::ssl::step::ssl_loss_parts(&student, &teacher, &cfg.ssl, &views, phase, &mut rng.clone(), false).unwrap();
         assert!(st.q_mask + st.q_unobs > 0, "the test needs a neighbourhood: {st:?}");
         // Only the offset and predictor terms: in phase 1 they must not reach the encoder.
         let aux = &parts.geo_vis * parts.lambda + &parts.sem_nvis + &parts.geo_nvis * parts.lambda;

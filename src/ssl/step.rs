@@ -33,6 +33,9 @@ pub struct ViewInput {
     pub origin: [i64; 3],
     /// Student keeps the point.
     pub visible: Vec<bool>,
+    /// Ground-truth boxes in the view frame, when the source has them (only for measuring
+    /// hallucination quality; never used by the losses).
+    pub boxes: Vec<crate::geom::boxes::Box3d>,
 }
 
 /// The four terms of Eq. total (zero tensors where a term is off).
@@ -69,7 +72,7 @@ pub fn teacher_targets(encoder_tokens: &Tensor, predicted: &Tensor, kind: &[QKin
 }
 
 /// The losses and counters of a step.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Default)]
 pub struct StepStats {
     pub sem_vis: f64,
     pub geo_vis: f64,
@@ -85,6 +88,24 @@ pub struct StepStats {
     pub t_cluster: f64,
     pub t_sample: f64,
     pub t_predictor: f64,
+    /// Hallucination quality against ground-truth boxes (None without boxes or without Q_unobs).
+    pub quality: Option<Quality>,
+    /// Internals of the step for `--dump-every` (filled when requested).
+    pub dump: Vec<(String, Tensor)>,
+}
+
+/// What the paper can only show in pictures (Fig. 1), measured against ground-truth boxes.
+#[derive(Debug, Clone, Default)]
+pub struct Quality {
+    /// Fraction of the sampled unobserved voxels (Q_unobs) whose centre lies in a ground-truth box.
+    pub unobs_in_box: f64,
+    /// Ground-truth objects compared (≥ 5 points and a pseudo-instance overlapping the box).
+    pub objects: usize,
+    /// Mean BEV distance (m) from the centroid of an object's points to its box centre.
+    pub visible_centroid_err: f64,
+    /// Mean BEV distance (m) from the centroid of the overlapping pseudo-instance plus its
+    /// hallucinated (Q_unobs) voxels to the box centre.
+    pub halluc_centroid_err: f64,
 }
 
 fn t_i64(v: &[i64], dev: tch::Device) -> Tensor {
@@ -140,11 +161,25 @@ pub fn ssl_loss(
     phase: Phase,
     rng: &mut Rng,
 ) -> Result<(Tensor, StepStats)> {
-    let (parts, st) = ssl_loss_parts(student, teacher, cfg, views, phase, rng)?;
+    let (parts, st) = ssl_loss_parts(student, teacher, cfg, views, phase, rng, false)?;
     Ok((parts.total(), st))
 }
 
-/// The four terms separately (for tests and diagnostics).
+/// As [`ssl_loss`], also returning the step's internals in `StepStats::dump` when `dump` is set.
+pub fn ssl_loss_dump(
+    student: &SslNet,
+    teacher: &SslNet,
+    cfg: &SslConfig,
+    views: &[ViewInput],
+    phase: Phase,
+    rng: &mut Rng,
+    dump: bool,
+) -> Result<(Tensor, StepStats)> {
+    let (parts, st) = ssl_loss_parts(student, teacher, cfg, views, phase, rng, dump)?;
+    Ok((parts.total(), st))
+}
+
+/// The four terms separately (for tests and diagnostics); `dump` fills `StepStats::dump`.
 pub fn ssl_loss_parts(
     student: &SslNet,
     teacher: &SslNet,
@@ -152,6 +187,7 @@ pub fn ssl_loss_parts(
     views: &[ViewInput],
     phase: Phase,
     rng: &mut Rng,
+    dump: bool,
 ) -> Result<(LossParts, StepStats)> {
     let dev = student.encoder.device;
     let mut st = StepStats::default();
@@ -451,8 +487,144 @@ pub fn ssl_loss_parts(
     st.sem_nvis = l_sem_nvis.double_value(&[]);
     st.geo_nvis = l_geo_nvis.double_value(&[]);
     st.t_predictor = t0.elapsed().as_secs_f64();
+    st.quality = measure_quality(views, &per_view, &t_xyz, &t_grid, &q.centres, &q.kind, &q.view, cfg.neighbourhood.ks);
+    if dump {
+        let dg_all = tch::no_grad(|| student.off.forward(&h));
+        for b in 0..views.len().min(2) {
+            let (rows, instances) = &per_view[b];
+            let mut inst = vec![-1i64; rows.len()];
+            for (j, ins) in instances.iter().enumerate() {
+                for &v in ins {
+                    inst[v] = j as i64;
+                }
+            }
+            let rows_t = t_i64(&rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev);
+            let qrows: Vec<i64> = (0..q.view.len()).filter(|&i| q.view[i] == b).map(|i| i as i64).collect();
+            let qr = t_i64(&qrows, dev);
+            let v = &views[b];
+            let pts: Vec<f32> = v.points.iter().flatten().copied().collect();
+            let vis: Vec<u8> = v.visible.iter().map(|&x| x as u8).collect();
+            let vvis: Vec<u8> = rows.iter().map(|i| o_to_vis.contains_key(i) as u8).collect();
+            let kinds: Vec<u8> = qrows.iter().map(|&i| q.kind[i as usize] as u8).collect();
+            let qc: Vec<f32> = qrows.iter().flat_map(|&i| q.centres[i as usize]).collect();
+            let tgt: Vec<f32> = rows.iter().flat_map(|&i| target[i]).collect();
+            let pre = format!("view{b}");
+            st.dump.extend([
+                (format!("{pre}/points"), Tensor::from_slice(&pts).view([-1, 5])),
+                (format!("{pre}/visible"), Tensor::from_slice(&vis)),
+                (format!("{pre}/voxel_xyz"), tu.coord.index_select(0, &rows_t).to_device(tch::Device::Cpu)),
+                (format!("{pre}/voxel_visible"), Tensor::from_slice(&vvis)),
+                (format!("{pre}/instance"), Tensor::from_slice(&inst)),
+                (format!("{pre}/teacher_offset"), ot.index_select(0, &rows_t).to_device(tch::Device::Cpu)),
+                (format!("{pre}/offset_target"), Tensor::from_slice(&tgt).view([-1, 3])),
+                (format!("{pre}/teacher_feat"), tu.feat.index_select(0, &rows_t).to_device(tch::Device::Cpu)),
+                (format!("{pre}/q_centres"), Tensor::from_slice(&qc).view([-1, 3])),
+                (format!("{pre}/q_kind"), Tensor::from_slice(&kinds)),
+                (format!("{pre}/q_pred_offset"), dg_all.index_select(0, &qr).to_device(tch::Device::Cpu)),
+            ]);
+        }
+    }
     // 14. Eq. total is LossParts::total.
     Ok((LossParts { sem_vis: l_sem_vis, geo_vis: l_geo_vis, sem_nvis: l_sem_nvis, geo_nvis: l_geo_nvis, lambda }, st))
+}
+
+/// Hallucination quality of one step (see [`Quality`]).
+#[allow(clippy::too_many_arguments)]
+fn measure_quality(
+    views: &[ViewInput],
+    per_view: &[(Vec<usize>, Vec<Vec<usize>>)],
+    t_xyz: &[[f32; 3]],
+    t_grid: &[[i64; 3]],
+    q_centres: &[[f32; 3]],
+    q_kind: &[QKind],
+    q_view: &[usize],
+    ks: usize,
+) -> Option<Quality> {
+    if views.iter().all(|v| v.boxes.is_empty()) {
+        return None;
+    }
+    let (mut inside, mut unobs) = (0usize, 0usize);
+    for (i, c) in q_centres.iter().enumerate() {
+        if q_kind[i] == QKind::Unobs {
+            unobs += 1;
+            let p = [c[0] as f64, c[1] as f64, c[2] as f64];
+            if views[q_view[i]].boxes.iter().any(|b| b.contains(p)) {
+                inside += 1;
+            }
+        }
+    }
+    if unobs == 0 {
+        return None;
+    }
+    let r = (ks / 2) as i64;
+    let (mut n, mut e_vis, mut e_hal) = (0usize, 0f64, 0f64);
+    for (b, v) in views.iter().enumerate() {
+        let (rows, instances) = &per_view[b];
+        for bx in &v.boxes {
+            // The object's observed returns (all of the view's points: the LiDAR's visible surface).
+            let pts: Vec<[f64; 3]> =
+                v.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).filter(|p| bx.contains(*p)).collect();
+            if pts.len() < 5 {
+                continue;
+            }
+            // The pseudo-instance with most voxels in the box.
+            let best = instances
+                .iter()
+                .map(|ins| {
+                    (
+                        ins.iter()
+                            .filter(|&&j| {
+                                let x = t_xyz[rows[j]];
+                                bx.contains([x[0] as f64, x[1] as f64, x[2] as f64])
+                            })
+                            .count(),
+                        ins,
+                    )
+                })
+                .max_by_key(|(c, _)| *c);
+            let Some((hits, ins)) = best else { continue };
+            if hits == 0 {
+                continue;
+            }
+            let cells: crate::geom::hash::FxHashSet<[i64; 3]> = ins.iter().map(|&j| t_grid[rows[j]]).collect();
+            let near = |c: &[f32; 3]| -> bool {
+                // Q_unobs cell of this view within the dilation of the instance.
+                let g = [
+                    ((c[0] / GRID).floor() as i64 - v.origin[0]).div_euclid(LOSS_STRIDE as i64),
+                    ((c[1] / GRID).floor() as i64 - v.origin[1]).div_euclid(LOSS_STRIDE as i64),
+                    ((c[2] / GRID).floor() as i64 - v.origin[2]).div_euclid(LOSS_STRIDE as i64),
+                ];
+                (-r..=r).any(|dx| (-r..=r).any(|dy| (-r..=r).any(|dz| cells.contains(&[g[0] + dx, g[1] + dy, g[2] + dz]))))
+            };
+            let mut acc = [0f64; 2];
+            let mut m = 0usize;
+            for &j in ins {
+                let x = t_xyz[rows[j]];
+                acc[0] += x[0] as f64;
+                acc[1] += x[1] as f64;
+                m += 1;
+            }
+            for (i, c) in q_centres.iter().enumerate() {
+                if q_view[i] == b && q_kind[i] == QKind::Unobs && near(c) {
+                    acc[0] += c[0] as f64;
+                    acc[1] += c[1] as f64;
+                    m += 1;
+                }
+            }
+            let vc = pts.iter().fold([0f64; 2], |a, p| [a[0] + p[0], a[1] + p[1]]);
+            let vc = [vc[0] / pts.len() as f64, vc[1] / pts.len() as f64];
+            let hc = [acc[0] / m as f64, acc[1] / m as f64];
+            e_vis += ((vc[0] - bx.center[0]).powi(2) + (vc[1] - bx.center[1]).powi(2)).sqrt();
+            e_hal += ((hc[0] - bx.center[0]).powi(2) + (hc[1] - bx.center[1]).powi(2)).sqrt();
+            n += 1;
+        }
+    }
+    Some(Quality {
+        unobs_in_box: inside as f64 / unobs as f64,
+        objects: n,
+        visible_centroid_err: if n > 0 { e_vis / n as f64 } else { f64::NAN },
+        halluc_centroid_err: if n > 0 { e_hal / n as f64 } else { f64::NAN },
+    })
 }
 
 #[cfg(test)]

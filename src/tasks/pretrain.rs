@@ -15,7 +15,7 @@ use crate::ssl::config::SslConfig;
 use crate::ssl::masking::block_mask;
 use crate::ssl::model::SslNet;
 use crate::ssl::schedules::{ema_momentum, phase, warmup_cosine, Phase};
-use crate::ssl::step::{ssl_loss, ViewInput, GRID, LOSS_STRIDE};
+use crate::ssl::step::{ssl_loss_dump, ViewInput, GRID, LOSS_STRIDE};
 use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
 use crate::train::ema::{copy_into, ema_update};
 use crate::util::rng::Rng;
@@ -111,6 +111,11 @@ pub struct PretrainConfig {
     pub checkpoint_every: u64,
     /// libtorch intra-op threads (0 = libtorch's default). Fix it for bit-identical resumes.
     pub threads: i32,
+    /// Measure hallucination quality against ground-truth boxes when the source has them (logged as
+    /// `halluc.*`; the boxes never reach the losses).
+    pub measure_hallucination: bool,
+    /// Write the internals of the first two views every N steps to `dumps/step_N.safetensors` (0 = off).
+    pub dump_every: u64,
 }
 
 impl Default for PretrainConfig {
@@ -126,6 +131,8 @@ impl Default for PretrainConfig {
             optim: OptimConfig::default(),
             checkpoint_every: 1000,
             threads: 0,
+            measure_hallucination: true,
+            dump_every: 0,
         }
     }
 }
@@ -178,6 +185,11 @@ pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mu
                 grid: gs.grid_coord,
                 origin: gs.origin,
                 visible: mask.visible,
+                boxes: if cfg.measure_hallucination {
+                    s.boxes.iter().filter(|a| a.label.is_some()).map(|a| a.bbox).collect()
+                } else {
+                    Vec::new()
+                },
             })
         })
         .collect()
@@ -286,7 +298,17 @@ fn train_loop(
             let lr = warmup_cosine(step, total, warmup_steps, cfg.optim.lr / 10.0, cfg.optim.lr, cfg.optim.lr * 1e-4);
             let m = ema_momentum(step, total, cfg.ssl.ema_base);
             let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, micro]);
-            let (loss, st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, ph, &mut rng)?;
+            let want_dump = cfg.dump_every > 0 && (step + 1) % cfg.dump_every == 0 && micro % accum == 0;
+            let (loss, mut st) = ssl_loss_dump(&student, &teacher, &cfg.ssl, &views, ph, &mut rng, want_dump)?;
+            if !st.dump.is_empty() {
+                let dump = std::mem::take(&mut st.dump);
+                let path = run.join(format!("dumps/step_{}.safetensors", step + 1));
+                std::fs::create_dir_all(run.join("dumps")).map_err(|e| Error::io(run.join("dumps"), e))?;
+                let refs: Vec<(&str, &tch::Tensor)> = dump.iter().map(|(k, t)| (k.as_str(), t)).collect();
+                let tmp = path.with_extension("safetensors.tmp");
+                tch::Tensor::write_safetensors(&refs, &tmp)?;
+                std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))?;
+            }
             let lv = loss.double_value(&[]);
             if !lv.is_finite() {
                 return Err(Error::runtime(format!(
@@ -325,6 +347,10 @@ fn train_loop(
                 "loss.total": lv, "loss.sem_vis": st.sem_vis, "loss.geo_vis": st.geo_vis, "loss.sem_nvis": st.sem_nvis, "loss.geo_nvis": st.geo_nvis,
                 "q.vis": st.q_vis, "q.mask": st.q_mask, "q.unobs": st.q_unobs, "n_instances": st.n_instances, "sinkhorn_err": st.sinkhorn_err,
                 "grad_norm": grad_norm,
+                "halluc.unobs_in_box": st.quality.as_ref().map(|q| q.unobs_in_box),
+                "halluc.objects": st.quality.as_ref().map(|q| q.objects),
+                "halluc.visible_centroid_err": st.quality.as_ref().map(|q| q.visible_centroid_err).filter(|v| v.is_finite()),
+                "halluc.halluc_centroid_err": st.quality.as_ref().map(|q| q.halluc_centroid_err).filter(|v| v.is_finite()),
                 "time.load_ms": load_ms, "time.teacher_ms": st.t_teacher * 1e3, "time.student_ms": st.t_student * 1e3,
                 "time.cluster_ms": st.t_cluster * 1e3, "time.sample_ms": st.t_sample * 1e3, "time.predictor_ms": st.t_predictor * 1e3,
                 "time.backward_ms": backward_ms,
