@@ -134,9 +134,15 @@ mod tests {
     #[test]
     fn converges_and_resumes_bit_identically() {
         let run = |steps: u64, resume_at: Option<u64>| -> Vec<f32> {
-            tch::manual_seed(0);
+            // Fixed initial weights (the global libtorch RNG is shared with tests running in parallel).
             let vs = VarStore::new(tch::Device::Cpu);
-            let lin = nn::linear(vs.root() / "lin", 3, 1, Default::default());
+            let mut lin = nn::linear(vs.root() / "lin", 3, 1, Default::default());
+            tch::no_grad(|| {
+                lin.ws.copy_(&Tensor::from_slice(&[0.3f32, -0.2, 0.1]).view([1, 3]));
+                if let Some(b) = lin.bs.as_mut() {
+                    let _ = b.zero_();
+                }
+            });
             let x = Tensor::from_slice(&[1.0f32, 2.0, 3.0, -1.0, 0.5, 2.0]).view([2, 3]);
             let y = Tensor::from_slice(&[1.0f32, -1.0]).view([2, 1]);
             let mut opt = AdamW::new(AdamWConfig { weight_decay: 0.01, ..Default::default() });
