@@ -122,8 +122,12 @@ pub fn sample_neighbourhood(
     let keys: Vec<u64> = (0..cand.len()).map(|_| rng.next_u64()).collect();
     let mut ci: Vec<usize> = (0..cand.len()).collect();
     match cfg.sampling {
-        UnobsSampling::RingPriority => ci.sort_by_key(|&i| (dil[&cand[i]], keys[i])),
-        UnobsSampling::Uniform => ci.sort_by_key(|&i| keys[i]),
+        UnobsSampling::RingPriority => {
+            // One hash lookup per candidate, not one per comparison.
+            let ring: Vec<u8> = cand.iter().map(|c| dil[c]).collect();
+            ci.sort_unstable_by_key(|&i| (ring[i], keys[i]));
+        }
+        UnobsSampling::Uniform => ci.sort_unstable_by_key(|&i| keys[i]),
     }
     let mut cells: Vec<[i32; 3]> = occupied;
     cells.extend(ci[..n_unobs].iter().map(|&i| cand[i]));
