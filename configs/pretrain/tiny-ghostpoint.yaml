@@ -16,6 +16,8 @@ ssl:
   head_embed: 64
   offset_hidden: 64
   predictor: {depth: 2, channels: 64, heads: 4, patch: 64}
+  # CPU demo: |Q| ≤ 8192 a view (the paper-scale cap of 32768 makes a CPU step ~3x slower).
+  neighbourhood: {max_q: 8192}
   drop_path_student: 0.1
 data:
   type: nuscenes
