@@ -152,21 +152,9 @@ pub fn batches(views: &[ViewInput], dev: tch::Device) -> Result<(PointBatch, Poi
     Ok((PointBatch::from_parts(&tp, &tg, &to, dev)?, PointBatch::from_parts(&sp, &sg, &so, dev)?))
 }
 
-/// The full loss of one step. `phase` decides which terms are on; `rng` is the step's generator.
+/// The full loss of one step. `phase` decides which terms are on; `rng` is the step's generator;
+/// with `dump`, the step's internals are returned in `StepStats::dump`.
 pub fn ssl_loss(
-    student: &SslNet,
-    teacher: &SslNet,
-    cfg: &SslConfig,
-    views: &[ViewInput],
-    phase: Phase,
-    rng: &mut Rng,
-) -> Result<(Tensor, StepStats)> {
-    let (parts, st) = ssl_loss_parts(student, teacher, cfg, views, phase, rng, false)?;
-    Ok((parts.total(), st))
-}
-
-/// As [`ssl_loss`], also returning the step's internals in `StepStats::dump` when `dump` is set.
-pub fn ssl_loss_dump(
     student: &SslNet,
     teacher: &SslNet,
     cfg: &SslConfig,

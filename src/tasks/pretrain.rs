@@ -15,7 +15,7 @@ use crate::ssl::config::SslConfig;
 use crate::ssl::masking::block_mask;
 use crate::ssl::model::SslNet;
 use crate::ssl::schedules::{ema_momentum, phase, warmup_cosine, Phase};
-use crate::ssl::step::{ssl_loss_dump, ViewInput, GRID, LOSS_STRIDE};
+use crate::ssl::step::{ssl_loss, ViewInput, GRID, LOSS_STRIDE};
 use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
 use crate::train::ema::{copy_into, ema_update};
 use crate::util::rng::Rng;
@@ -299,7 +299,7 @@ fn train_loop(
             let m = ema_momentum(step, total, cfg.ssl.ema_base);
             let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, micro]);
             let want_dump = cfg.dump_every > 0 && (step + 1) % cfg.dump_every == 0 && micro % accum == 0;
-            let (loss, mut st) = ssl_loss_dump(&student, &teacher, &cfg.ssl, &views, ph, &mut rng, want_dump)?;
+            let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, ph, &mut rng, want_dump)?;
             if !st.dump.is_empty() {
                 let dump = std::mem::take(&mut st.dump);
                 let path = run.join(format!("dumps/step_{}.safetensors", step + 1));
