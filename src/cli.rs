@@ -21,6 +21,12 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Self-supervised pretraining (DOS, PointINS, GhostPoint) from a YAML config.
     Pretrain(PretrainArgs),
+    /// Train a CenterPoint detector on a frozen encoder (decoder probing; no --encoder = random-encoder control).
+    Probe(DetectArgs),
+    /// Train a CenterPoint detector end to end (from --encoder weights, or from scratch without them).
+    Finetune(DetectArgs),
+    /// Run a trained detector on a nuScenes tree, Waymo segments or MCAP logs and write the boxes.
+    Predict(PredictArgs),
     /// Print the parameter counts of a PTv3 config per module, encoder-only and with the decoder.
     Model(ModelArgs),
     /// Official detection metrics: `eval nuscenes` (mAP, NDS, TP errors) or `eval waymo` (AP/APH L1/L2).
@@ -89,6 +95,62 @@ pub struct PretrainArgs {
     /// Continue the run in DIR from its latest checkpoint.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct DetectArgs {
+    /// YAML config (keys of DetectConfig: model, train, val, loader, augments, gt_sampling, cbgs, optim, ...).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Pretrained encoder (`encoder.safetensors` of a pretrain run, Pointcept names).
+    #[arg(long)]
+    pub encoder: Option<PathBuf>,
+    /// Labelled fraction of the training keyframes (0.001 | 0.01 | 0.1 | 1.0 in the paper's tables).
+    #[arg(long)]
+    pub label_fraction: Option<f64>,
+    /// Seed (overrides the config's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override a key: --set optim.max_steps=100 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Run directory (default runs/<probe|finetune>-<UTC stamp>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in DIR from ckpt/last.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct PredictArgs {
+    /// A probe/finetune run directory (config.yaml + ckpt/).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Which checkpoint of the run: best (by validation) or last.
+    #[arg(long, default_value = "last")]
+    pub which: String,
+    /// Input: a nuScenes dataroot, a folder of Waymo .tfrecord segments (or one), or .mcap log(s).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output by extension: .json (nuScenes results), .bin (Waymo Objects), .mcap (points + foxglove.SceneUpdate boxes).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// nuScenes input: table version folder (default: the only v1.0-* folder).
+    #[arg(long)]
+    pub version: Option<String>,
+    /// nuScenes input: split (default all).
+    #[arg(long, default_value = "all")]
+    pub split: String,
+    /// Sweeps a scan (default: as in training).
+    #[arg(long)]
+    pub sweeps: Option<usize>,
+    /// MCAP input: point-cloud topic (default: the only one).
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// Device (auto | cpu | cuda:N).
+    #[arg(long, default_value = "auto")]
+    pub device: String,
 }
 
 #[derive(Args, Debug)]

@@ -43,6 +43,22 @@ fn synth_config(a: &SynthArgs) -> Result<SynthConfig> {
     ghostpoint::config::load::<SynthConfig>(a.config.as_deref(), &ov)
 }
 
+/// `probe` / `finetune`: config (+ --seed, --label-fraction) → train → print where the run is.
+fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) -> Result<()> {
+    let mut overrides = a.overrides.clone();
+    if let Some(s) = a.seed {
+        overrides.push(format!("seed={s}"));
+    }
+    if let Some(f) = a.label_fraction {
+        overrides.push(format!("label_fraction={f}"));
+    }
+    let cfg: tasks::detect::DetectConfig = ghostpoint::config::load(Some(&a.config), &overrides)?;
+    let args = tasks::detect::DetectArgs { protocol, encoder: a.encoder.clone() };
+    let dir = tasks::detect::run(cfg, args, a.run_dir.as_deref(), a.resume.as_deref())?;
+    println!("{} finished: {} (eval/, ckpt/, metrics.jsonl, val.jsonl, label_subset.json)", protocol.name(), dir.display());
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Synth(a) if a.format == SynthFormat::Waymo => {
@@ -94,6 +110,22 @@ fn run(cli: Cli) -> Result<()> {
             let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &a.overrides)?;
             let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref())?;
             println!("pretraining finished: {} (encoder.safetensors, metrics.jsonl, ckpt/)", dir.display());
+        }
+        Command::Probe(a) => detect(&a, tasks::detect::Protocol::Probe)?,
+        Command::Finetune(a) => detect(&a, tasks::detect::Protocol::Finetune)?,
+        Command::Predict(a) => {
+            let n = tasks::predict::run(&tasks::predict::PredictOptions {
+                run_dir: a.checkpoint.clone(),
+                which: a.which.clone(),
+                input: a.input.clone(),
+                out: a.out.clone(),
+                version: a.version.clone(),
+                split: a.split.clone(),
+                sweeps: a.sweeps,
+                topic: a.topic.clone(),
+                device: a.device.clone(),
+            })?;
+            println!("{} boxes on {} scans → {}", n.boxes, n.scans, a.out.display());
         }
         Command::Model(a) => {
             let cfg = if std::path::Path::new(&a.config).exists() {

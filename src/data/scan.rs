@@ -34,7 +34,7 @@ pub struct Scan {
 }
 
 /// Which label vocabulary a box carries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum BoxLabel {
     NuScenes(DetClass),
     Waymo(WaymoType),

@@ -1,3 +1,9 @@
-//! Detection beyond the network: CenterPoint's task groups, Gaussian heatmap targets, and (with the
-//! evaluators) decoding and result export.
+//! Detection beyond the 3D encoder: the CenterPoint detector on PTv3 (BEV projection, SECOND 2D
+//! backbone, multi-group CenterHead), its targets and losses, decoding with NMS, and training-set
+//! sampling (GT sampling, CBGS, label fractions).
+pub mod config;
+pub mod decode;
+pub mod loss;
+pub mod model;
+pub mod sampling;
 pub mod targets;

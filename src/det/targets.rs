@@ -2,15 +2,57 @@
 //! centre (CornerNet radius with min overlap 0.1, radius ≥ 2) and, at each object's centre cell, the
 //! regression target [Δx, Δy, z, log l, log w, log h, sin θ, cos θ, vx, vy] (CenterPoint's order:
 //! sin before cos, angle wrapped to [−π, π); velocity only for nuScenes).
-use crate::data::classes::DetClass;
+use crate::data::classes::{DetClass, WaymoType};
+use crate::data::scan::BoxLabel;
 use crate::geom::boxes::Box3d;
 use crate::geom::transform::wrap_angle;
 use serde::{Deserialize, Serialize};
 
+/// A detection label written as one string in configs: a nuScenes class name (`car`,
+/// `traffic_cone`, ...) or a Waymo type (`TYPE_VEHICLE`, `TYPE_PEDESTRIAN`, `TYPE_CYCLIST`, `TYPE_SIGN`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Label(pub BoxLabel);
+
+impl Label {
+    pub fn name(self) -> &'static str {
+        match self.0 {
+            BoxLabel::NuScenes(c) => c.name(),
+            BoxLabel::Waymo(t) => t.proto_name(),
+        }
+    }
+    pub fn parse(s: &str) -> Option<Label> {
+        if let Some(c) = DetClass::from_name(s) {
+            return Some(Label(BoxLabel::NuScenes(c)));
+        }
+        [WaymoType::Vehicle, WaymoType::Pedestrian, WaymoType::Sign, WaymoType::Cyclist]
+            .into_iter()
+            .find(|t| t.proto_name() == s)
+            .map(|t| Label(BoxLabel::Waymo(t)))
+    }
+}
+
+impl Serialize for Label {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Label {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Label, D::Error> {
+        let s = String::deserialize(d)?;
+        Label::parse(&s).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "unknown detection label {s:?} (expected a nuScenes class such as car, or TYPE_VEHICLE | TYPE_PEDESTRIAN | TYPE_CYCLIST | TYPE_SIGN)"
+            ))
+        })
+    }
+}
+
 /// A task group: the classes one head predicts.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct TaskGroup {
-    pub classes: Vec<DetClass>,
+    pub classes: Vec<Label>,
 }
 
 /// nuScenes' six groups: [car], [truck, construction_vehicle], [bus, trailer], [barrier],
@@ -26,8 +68,15 @@ pub fn nuscenes_groups() -> Vec<TaskGroup> {
         vec![Pedestrian, TrafficCone],
     ]
     .into_iter()
-    .map(|classes| TaskGroup { classes })
+    .map(|classes| TaskGroup { classes: classes.into_iter().map(|c| Label(BoxLabel::NuScenes(c))).collect() })
     .collect()
+}
+
+/// Waymo's one group: [Vehicle, Pedestrian, Cyclist].
+pub fn waymo_groups() -> Vec<TaskGroup> {
+    vec![TaskGroup {
+        classes: [WaymoType::Vehicle, WaymoType::Pedestrian, WaymoType::Cyclist].map(|t| Label(BoxLabel::Waymo(t))).to_vec(),
+    }]
 }
 
 /// The BEV grid the head predicts on.
@@ -88,7 +137,7 @@ pub const CODE_SIZE: usize = 10;
 
 /// Build the targets of `boxes` (LiDAR/view frame, class per box) for every group.
 pub fn assign(
-    boxes: &[(Box3d, DetClass)],
+    boxes: &[(Box3d, BoxLabel)],
     groups: &[TaskGroup],
     grid: &BevGrid,
     min_overlap: f64,
@@ -102,7 +151,7 @@ pub fn assign(
             let nc = g.classes.len();
             let mut t = GroupTargets { heatmap: vec![0.0; nc * w * h], index: vec![], regression: vec![], class: vec![] };
             for (b, c) in boxes {
-                let Some(ci) = g.classes.iter().position(|x| x == c) else { continue };
+                let Some(ci) = g.classes.iter().position(|x| x.0 == *c) else { continue };
                 if t.index.len() >= max_objs {
                     break;
                 }
@@ -119,7 +168,8 @@ pub fn assign(
                 let r = (gaussian_radius(wc, lc, min_overlap) as i64).max(min_radius);
                 draw_gaussian(&mut t.heatmap[ci * w * h..(ci + 1) * w * h], w, h, ix, iy, r);
                 let yaw = wrap_angle(b.yaw);
-                let v = if b.velocity[0].is_finite() && b.velocity[1].is_finite() { b.velocity } else { [0.0, 0.0] };
+                // Unknown velocities stay NaN: the L1 loss masks non-finite targets (as OpenPCDet).
+                let v = b.velocity;
                 t.index.push(iy * w as i64 + ix);
                 t.class.push(ci);
                 t.regression.push([
@@ -153,7 +203,7 @@ mod tests {
         let grid = BevGrid { min: [-51.2, -51.2], cell: 0.8, width: 128, height: 128 };
         let mut b = Box3d::new([10.3, -4.1, -0.5], [4.6, 1.9, 1.7], 3.5);
         b.velocity = [1.0, -2.0];
-        let t = assign(&[(b, DetClass::Car), (b, DetClass::Pedestrian)], &nuscenes_groups(), &grid, 0.1, 2, 500);
+        let t = assign(&[(b, BoxLabel::NuScenes(DetClass::Car)), (b, BoxLabel::NuScenes(DetClass::Pedestrian))], &nuscenes_groups(), &grid, 0.1, 2, 500);
         assert_eq!(t[0].index.len(), 1);
         assert_eq!(t[5].index.len(), 1);
         assert_eq!(t[5].class[0], 0);
@@ -167,6 +217,6 @@ mod tests {
         assert_eq!((r[8], r[9]), (1.0, -2.0));
         // Outside the grid: skipped.
         let far = Box3d::new([100.0, 0.0, 0.0], [4.0, 2.0, 1.5], 0.0);
-        assert!(assign(&[(far, DetClass::Car)], &nuscenes_groups(), &grid, 0.1, 2, 500)[0].index.is_empty());
+        assert!(assign(&[(far, BoxLabel::NuScenes(DetClass::Car))], &nuscenes_groups(), &grid, 0.1, 2, 500)[0].index.is_empty());
     }
 }

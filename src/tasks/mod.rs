@@ -1,6 +1,8 @@
 //! The jobs behind the subcommands. Each reads top to bottom: resolve config, build, loop, write.
 pub mod bench;
+pub mod detect;
 pub mod eval;
 pub mod inspect;
+pub mod predict;
 pub mod pretrain;
 pub mod synth;

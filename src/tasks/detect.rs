@@ -1,0 +1,740 @@
+//! `ghostpoint probe | finetune`: train a CenterPoint detector on a (pretrained) PTv3 encoder and
+//! validate it with the official metrics.
+//!
+//! Reads top to bottom: resolve config → training subset (label fraction) → one pass over it for the
+//! GT database and CBGS → detector (+ encoder weights) → (resume) → loop {lr, batch, loss, backward,
+//! clip, AdamW, log, validate, checkpoint} → final validation written to `eval/`.
+//!
+//! Protocols (paper §4): `probe` freezes the encoder (eval mode, no gradients) and trains everything
+//! after it from scratch; `finetune` trains end to end from the encoder weights (an optional lower
+//! encoder lr); `finetune` without weights is the supervised-from-scratch row and `probe` without
+//! weights the frozen-random-encoder control.
+use crate::config::{check_positive, check_range, Validate};
+use crate::data::loader::{Loader, LoaderConfig, Prepare};
+use crate::data::nuscenes::source::NuScenesSource;
+use crate::data::scan::{BoxLabel, Point, Scan};
+use crate::data::source::ScanSource;
+use crate::data::transforms::{augment, Augment};
+use crate::det::config::{DetectorConfig, POINT_GRID};
+use crate::det::decode::{decode, Detection};
+use crate::det::loss::{collate_targets, detection_loss};
+use crate::det::model::Detector;
+use crate::det::sampling::{cbgs_resample, label_subset, GtDatabase, GtSamplingConfig};
+use crate::det::targets::{assign, GroupTargets, Label};
+use crate::error::{Error, Result};
+use crate::eval::nuscenes::{self as nus, DetectionConfig, GroundTruth, ResultsMeta, Submission};
+use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox};
+use crate::geom::voxel::grid_sample;
+use crate::nn::ptv3::PointBatch;
+use crate::ssl::schedules::warmup_cosine;
+use crate::tasks::pretrain::DataSource;
+use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
+use crate::util::rng::Rng;
+use crate::util::rundir::{RunDir, RunInfo};
+use crate::util::{fsx, progress};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+use tch::nn::VarStore;
+use tch::Device;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Frozen encoder, detector trained from scratch after it.
+    Probe,
+    /// End to end from the encoder weights (or from scratch without them).
+    Finetune,
+}
+
+impl Protocol {
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Probe => "probe",
+            Protocol::Finetune => "finetune",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetOptimConfig {
+    /// Peak learning rate (CenterPoint: 1e-3 with Adam one-cycle).
+    pub lr: f64,
+    /// Warm-up fraction: linear from lr/10 to lr, then cosine to lr·1e-4. CenterPoint's one-cycle
+    /// rises over 40 % of the steps (its momentum cycling is not reproduced: AdamW β1 stays 0.9).
+    pub warmup: f64,
+    /// AdamW (CenterPoint: weight decay 0.01).
+    pub adamw: AdamWConfig,
+    /// Gradient-norm clip (OpenPCDet 10, CenterPoint 35).
+    pub grad_clip: f64,
+    /// Epochs (CenterPoint nuScenes 20).
+    pub epochs: u64,
+    /// Optimizer steps at most (overrides epochs when smaller).
+    pub max_steps: Option<u64>,
+    /// Micro-batches per optimizer step.
+    pub accum_steps: u64,
+    /// Encoder lr = lr × this in `finetune` (1 = same lr).
+    pub encoder_lr_scale: f64,
+}
+
+impl Default for DetOptimConfig {
+    fn default() -> Self {
+        DetOptimConfig {
+            lr: 1e-3,
+            warmup: 0.4,
+            adamw: AdamWConfig { weight_decay: 0.01, ..Default::default() },
+            grad_clip: 10.0,
+            epochs: 20,
+            max_steps: None,
+            accum_steps: 1,
+            encoder_lr_scale: 1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectConfig {
+    pub seed: u64,
+    /// auto | cpu | cuda:N
+    pub device: String,
+    /// libtorch intra-op threads (0 = default).
+    pub threads: i32,
+    pub model: DetectorConfig,
+    /// Labelled training scans (nuScenes tree or Waymo folder).
+    pub train: DataSource,
+    /// Validation scans with labels (None: no validation).
+    pub val: Option<DataSource>,
+    pub loader: LoaderConfig,
+    /// Training augmentations (validation only clips to the range).
+    pub augments: Vec<Augment>,
+    /// Ground-truth sampling (copy-paste); None = off.
+    pub gt_sampling: Option<GtSamplingConfig>,
+    /// CBGS class-balanced resampling of the training scans.
+    pub cbgs: bool,
+    pub optim: DetOptimConfig,
+    /// Fraction of training keyframes with labels: max(1, round(f·N)), chosen with the seed.
+    pub label_fraction: f64,
+    /// Validate every N optimizer steps (0 = only at the end).
+    pub val_every: u64,
+    /// Save `ckpt/last` every N steps (0 = only at the end).
+    pub checkpoint_every: u64,
+    /// nuScenes detection config (None = detection_cvpr_2019).
+    pub nuscenes_eval: Option<PathBuf>,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        let r = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0];
+        DetectConfig {
+            seed: 0,
+            device: "auto".into(),
+            threads: 0,
+            model: DetectorConfig::default(),
+            train: DataSource::Nuscenes(Default::default()),
+            val: None,
+            loader: LoaderConfig { batch_size: 4, ..Default::default() },
+            augments: vec![
+                Augment::Flip { p: 0.5 },
+                Augment::RotateZ { max_angle: std::f64::consts::FRAC_PI_4, p: 1.0 },
+                Augment::Scale { min: 0.9, max: 1.1 },
+                Augment::RangeFilter { min: [r[0], r[1], r[2]], max: [r[3], r[4], r[5]] },
+            ],
+            gt_sampling: None,
+            cbgs: false,
+            optim: DetOptimConfig::default(),
+            label_fraction: 1.0,
+            val_every: 0,
+            checkpoint_every: 500,
+            nuscenes_eval: None,
+        }
+    }
+}
+
+impl Validate for DetectConfig {
+    fn validate(&self) -> Result<()> {
+        self.model.validate()?;
+        self.loader.validate("loader")?;
+        for (i, a) in self.augments.iter().enumerate() {
+            a.validate(&format!("augments[{i}]"))?;
+        }
+        check_positive("optim.lr", self.optim.lr)?;
+        check_range("optim.warmup", self.optim.warmup, 0.0, 1.0, true, false)?;
+        check_range("optim.encoder_lr_scale", self.optim.encoder_lr_scale, 0.0, 100.0, true, true)?;
+        check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
+        if self.optim.accum_steps == 0 {
+            return Err(Error::config("optim.accum_steps", "must be at least 1"));
+        }
+        for (key, src) in [("train", Some(&self.train)), ("val", self.val.as_ref())] {
+            if let Some(DataSource::Mcap { .. }) = src {
+                return Err(Error::config(key, "MCAP logs carry no box labels; train and validate on a nuScenes tree or Waymo segments (use `ghostpoint predict` for MCAP)"));
+            }
+        }
+        if let Some(g) = &self.gt_sampling {
+            check_range("gt_sampling.p", g.p, 0.0, 1.0, true, true)?;
+        }
+        crate::util::device::parse_device(&self.device).map(|_| ())
+    }
+}
+
+/// What a checkpoint's `state.json` records.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DetState {
+    pub step: u64,
+    pub epoch: u64,
+    pub batch_in_epoch: usize,
+    pub total_steps: u64,
+    pub seed: u64,
+    /// Best validation score so far (NDS on nuScenes, L2 mAPH on Waymo) and its step.
+    pub best_score: Option<f64>,
+    pub best_step: Option<u64>,
+}
+
+/// One prepared scan: grid-sampled points with absolute grid cells and its targets.
+#[derive(Debug)]
+pub struct DetSample {
+    pub scan: ScanMeta,
+    pub points: Vec<Point>,
+    /// `floor(p / 0.05)` in the scan frame.
+    pub grid: Vec<[i32; 3]>,
+    pub targets: Vec<GroupTargets>,
+    pub pasted: usize,
+}
+
+/// What validation and export need of a scan besides its points.
+#[derive(Debug, Clone)]
+pub struct ScanMeta {
+    pub id: String,
+    pub scene: String,
+    pub timestamp_us: i64,
+    pub lidar_to_global: crate::geom::transform::Pose,
+    pub lidar_to_ego: crate::geom::transform::Pose,
+    pub boxes: Vec<crate::data::scan::Annotation>,
+}
+
+/// Grid-sample `scan` (already augmented) at 0.05 m with absolute cells; None if too few points.
+pub fn sample_points(scan: &Scan, rng: &mut Rng) -> Option<(Vec<Point>, Vec<[i32; 3]>)> {
+    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), POINT_GRID as f32, Some(rng));
+    if gs.kept.len() < 16 {
+        return None;
+    }
+    let o = gs.origin;
+    let grid = gs.grid_coord.iter().map(|g| [g[0] + o[0] as i32, g[1] + o[1] as i32, g[2] + o[2] as i32]).collect();
+    Some((gs.kept.iter().map(|&i| scan.points[i]).collect(), grid))
+}
+
+fn range_only(model: &DetectorConfig) -> Vec<Augment> {
+    let r = model.range;
+    vec![Augment::RangeFilter { min: [r[0], r[1], r[2]], max: [r[3], r[4], r[5]] }]
+}
+
+/// The per-scan preparation: (GT sampling) → augment → grid sample → targets.
+pub fn prepare_sample(
+    mut scan: Scan,
+    cfg: &DetectorConfig,
+    augs: &[Augment],
+    db: Option<(&GtDatabase, &GtSamplingConfig)>,
+    rng: &mut Rng,
+) -> Result<Option<DetSample>> {
+    let pasted = match db {
+        Some((db, gcfg)) => db.paste(&mut scan, gcfg, rng),
+        None => 0,
+    };
+    augment(&mut scan, augs, rng);
+    let Some((points, grid)) = sample_points(&scan, rng) else { return Ok(None) };
+    let labelled: Vec<(crate::geom::boxes::Box3d, BoxLabel)> =
+        scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(|l| (a.bbox, l))).collect();
+    let h = &cfg.head;
+    let targets = assign(&labelled, &h.groups, &cfg.grid(), h.gaussian_overlap, h.min_radius, h.max_objs);
+    Ok(Some(DetSample {
+        scan: ScanMeta {
+            id: scan.id,
+            scene: scan.scene,
+            timestamp_us: scan.timestamp_us,
+            lidar_to_global: scan.lidar_to_global,
+            lidar_to_ego: scan.lidar_to_ego,
+            boxes: scan.boxes,
+        },
+        points,
+        grid,
+        targets,
+        pasted,
+    }))
+}
+
+/// Concatenate samples into a PTv3 batch.
+pub fn point_batch(samples: &[&DetSample], device: Device) -> Result<PointBatch> {
+    let mut points = Vec::new();
+    let mut grid = Vec::new();
+    let mut offsets = Vec::new();
+    for s in samples {
+        points.extend_from_slice(&s.points);
+        grid.extend_from_slice(&s.grid);
+        offsets.push(points.len());
+    }
+    PointBatch::from_parts(&points, &grid, &offsets, device)
+}
+
+/// Validation data: the source and (nuScenes) its ground truth.
+pub struct ValSet {
+    pub source: Arc<dyn ScanSource>,
+    pub nuscenes_gt: Option<GroundTruth>,
+    pub kind: ValKind,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ValKind {
+    Nuscenes,
+    Waymo,
+}
+
+impl ValSet {
+    pub fn open(src: &DataSource) -> Result<ValSet> {
+        match src {
+            DataSource::Nuscenes(view) => {
+                let s = NuScenesSource::open(view.clone())?;
+                let gt = crate::tasks::eval::nuscenes_ground_truth(&s.db, &view.split)?;
+                Ok(ValSet { source: Arc::new(s), nuscenes_gt: Some(gt), kind: ValKind::Nuscenes })
+            }
+            DataSource::Waymo { .. } => Ok(ValSet { source: src.open()?, nuscenes_gt: None, kind: ValKind::Waymo }),
+            DataSource::Mcap { .. } => Err(Error::config("val", "MCAP logs have no labels to validate against")),
+        }
+    }
+}
+
+/// The result of one validation pass.
+#[derive(Debug)]
+pub struct Validation {
+    /// NDS (nuScenes) or LEVEL_2 mAPH (Waymo): the model-selection score.
+    pub score: f64,
+    pub row: serde_json::Value,
+    pub nuscenes: Option<(Submission, nus::Evaluation)>,
+    pub waymo: Option<(Vec<WaymoEvalBox>, waymo::WaymoMetrics)>,
+}
+
+/// A nuScenes prediction from a LiDAR-frame detection.
+pub fn nuscenes_box(meta: &ScanMeta, d: &Detection) -> Result<nus::EvalBox> {
+    let BoxLabel::NuScenes(class) = d.label else {
+        return Err(Error::config("model.head.groups", format!("{:?} is not a nuScenes class", d.label)));
+    };
+    let ego_to_global = meta.lidar_to_global.compose(&meta.lidar_to_ego.inverse());
+    Ok(nus::prediction_from_lidar(&meta.id, &d.bbox, class, d.score as f64, &meta.lidar_to_ego, &ego_to_global))
+}
+
+/// A Waymo prediction (vehicle frame) from a detection.
+pub fn waymo_box(meta: &ScanMeta, d: &Detection) -> Result<WaymoEvalBox> {
+    let BoxLabel::Waymo(t) = d.label else {
+        return Err(Error::config("model.head.groups", format!("{:?} is not a Waymo type", d.label)));
+    };
+    Ok(WaymoEvalBox {
+        context_name: meta.scene.clone(),
+        timestamp_micros: meta.timestamp_us,
+        object_type: t,
+        bbox: d.bbox,
+        score: d.score,
+        num_lidar_points_in_box: 0,
+        detection_difficulty_level: 0,
+    })
+}
+
+/// Run the detector over every scan of `source` (range filter only) and return the detections.
+pub fn predict_source(
+    det: &Detector,
+    source: Arc<dyn ScanSource>,
+    batch_size: usize,
+    workers: usize,
+    device: Device,
+) -> Result<Vec<(ScanMeta, Vec<Detection>)>> {
+    let cfg = det.cfg.clone();
+    let augs = range_only(&cfg);
+    let prepare: Prepare<Option<DetSample>> = Arc::new(move |scan, rng: &mut Rng| prepare_sample(scan, &cfg, &augs, None, rng));
+    let loader = Loader::new(
+        source.clone(),
+        LoaderConfig { batch_size, workers, prefetch: 2, shuffle: false, drop_last: false },
+        0,
+        prepare,
+    );
+    let mut out = Vec::with_capacity(source.len());
+    let bar = progress::bar(source.len() as u64, "predict");
+    let mut rng = Rng::new(0);
+    for batch in loader.epoch(0, 0) {
+        let batch = batch?;
+        let mut empty = Vec::new();
+        let samples: Vec<&DetSample> = batch.iter().flatten().collect();
+        for (i, s) in batch.iter().enumerate() {
+            if s.is_none() {
+                empty.push(i);
+            }
+        }
+        if !empty.is_empty() {
+            tracing::warn!("{} scan(s) of the batch have (almost) no points in range: no detections for them", empty.len());
+        }
+        if !samples.is_empty() {
+            let pb = point_batch(&samples, device)?;
+            let dets = tch::no_grad(|| -> Result<Vec<Vec<Detection>>> {
+                let o = det.forward(&pb, &mut rng, false, true)?;
+                decode(&o, &det.cfg)
+            })?;
+            for (s, d) in samples.iter().zip(dets) {
+                out.push((s.scan.clone(), d));
+            }
+        }
+        bar.inc(batch.len() as u64);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// Validate: predict every val scan and compute the official metrics.
+pub fn validate(det: &Detector, val: &ValSet, cfg: &DetectConfig, device: Device) -> Result<Validation> {
+    let t0 = Instant::now();
+    let preds = predict_source(det, val.source.clone(), cfg.loader.batch_size, cfg.loader.workers, device)?;
+    match val.kind {
+        ValKind::Nuscenes => {
+            let gt = val.nuscenes_gt.as_ref().ok_or_else(|| Error::runtime("nuScenes validation without ground truth"))?;
+            let dcfg = match &cfg.nuscenes_eval {
+                Some(p) => DetectionConfig::from_json_file(p)?,
+                None => DetectionConfig::default(),
+            };
+            let mut boxes: nus::EvalBoxes = gt.samples.keys().map(|k| (k.clone(), Vec::new())).collect();
+            for (meta, dets) in &preds {
+                let v = boxes.entry(meta.id.clone()).or_default();
+                for d in dets.iter().take(dcfg.max_boxes_per_sample) {
+                    v.push(nuscenes_box(meta, d)?);
+                }
+            }
+            let sub = Submission::new(ResultsMeta::lidar_only(), boxes);
+            let ev = nus::evaluate(gt, &sub, &dcfg)?;
+            let m = &ev.metrics;
+            let car = m.label_aps.get(&crate::data::classes::DetClass::Car).and_then(|aps| {
+                dcfg.dist_ths.iter().position(|t| (*t - 2.0).abs() < 1e-9).map(|i| aps[i])
+            });
+            let per_class: serde_json::Map<String, serde_json::Value> =
+                m.mean_dist_aps().into_iter().map(|(c, ap)| (c.name().to_string(), json!(ap))).collect();
+            let row = json!({"mAP": m.mean_ap(), "NDS": m.nd_score(), "car_ap_2m": car, "class_ap": per_class,
+                             "scans": preds.len(), "time_s": t0.elapsed().as_secs_f64()});
+            Ok(Validation { score: m.nd_score(), row, nuscenes: Some((sub, ev)), waymo: None })
+        }
+        ValKind::Waymo => {
+            let mut gt = Vec::new();
+            let mut pr = Vec::new();
+            for (meta, dets) in &preds {
+                for a in &meta.boxes {
+                    if let Some(BoxLabel::Waymo(t)) = a.label {
+                        gt.push(WaymoEvalBox {
+                            context_name: meta.scene.clone(),
+                            timestamp_micros: meta.timestamp_us,
+                            object_type: t,
+                            bbox: a.bbox,
+                            score: 1.0,
+                            num_lidar_points_in_box: a.num_lidar_pts.clamp(0, i32::MAX as i64) as i32,
+                            detection_difficulty_level: a.difficulty,
+                        });
+                    }
+                }
+                for d in dets {
+                    pr.push(waymo_box(meta, d)?);
+                }
+            }
+            let metrics = waymo::evaluate(&gt, &pr, &WaymoConfig::default())?;
+            let (l1, l2) = (metrics.all_ns(waymo::Level::L1), metrics.all_ns(waymo::Level::L2));
+            let row = json!({"mAP_L1": l1.map(|v| v.0), "mAPH_L1": l1.map(|v| v.1), "mAP_L2": l2.map(|v| v.0), "mAPH_L2": l2.map(|v| v.1),
+                             "scans": preds.len(), "time_s": t0.elapsed().as_secs_f64()});
+            Ok(Validation { score: l2.map(|v| v.1).unwrap_or(0.0), row, nuscenes: None, waymo: Some((pr, metrics)) })
+        }
+    }
+}
+
+/// Write a validation's official outputs into `dir`: nuScenes `results_nusc.json`,
+/// `metrics_summary.json`, `metrics_details.json`; Waymo `pred.bin` (Objects) and `waymo_metrics.json`.
+pub fn write_validation(dir: &Path, v: &Validation) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    if let Some((sub, ev)) = &v.nuscenes {
+        nus::write_submission(dir.join("results_nusc.json"), sub)?;
+        nus::write_outputs(dir, ev)?;
+    }
+    if let Some((preds, metrics)) = &v.waymo {
+        crate::data::waymo::objects::write_objects(dir.join("pred.bin"), &waymo_objects(preds))?;
+        metrics.write_json(dir.join("waymo_metrics.json"))?;
+    }
+    Ok(())
+}
+
+/// Predictions as a Waymo `Objects` message.
+pub fn waymo_objects(preds: &[WaymoEvalBox]) -> crate::data::waymo::proto::Objects {
+    use crate::data::scan::Annotation;
+    let objects = preds
+        .iter()
+        .map(|p| {
+            let ann = Annotation {
+                bbox: p.bbox,
+                label: Some(BoxLabel::Waymo(p.object_type)),
+                category: p.object_type.proto_name().into(),
+                instance: String::new(),
+                num_lidar_pts: -1,
+                attribute: String::new(),
+                difficulty: 0,
+            };
+            crate::data::waymo::objects::object_from_annotation(&p.context_name, p.timestamp_micros, &ann, p.score)
+        })
+        .collect();
+    crate::data::waymo::proto::Objects { objects, ..Default::default() }
+}
+
+/// How the encoder is initialised and trained.
+#[derive(Debug, Clone)]
+pub struct DetectArgs {
+    pub protocol: Protocol,
+    pub encoder: Option<PathBuf>,
+}
+
+/// The pretraining method recorded beside an encoder (its run's `run.json`), for reports.
+fn encoder_method(encoder: Option<&Path>, protocol: Protocol) -> (String, Option<String>) {
+    match encoder {
+        None => (if protocol == Protocol::Probe { "random" } else { "scratch" }.into(), None),
+        Some(p) => {
+            let run = p.parent().map(|d| d.to_path_buf()).unwrap_or_default();
+            let method = fsx::read_json::<RunInfo>(run.join("run.json")).ok().and_then(|i| i.method).unwrap_or_else(|| "pretrained".into());
+            (method, Some(run.display().to_string()))
+        }
+    }
+}
+
+fn save_checkpoint(dir: &Path, vs: &VarStore, opt: Option<&AdamW>, state: &DetState) -> Result<()> {
+    fsx::write_dir_atomic(dir, |d| {
+        vs.save(d.join("model.safetensors"))?;
+        if let Some(o) = opt {
+            o.save(&d.join("optim.safetensors"))?;
+        }
+        fsx::write_json_atomic(d.join("state.json"), state)
+    })
+}
+
+/// Train a detector; returns the run directory.
+pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: Option<&Path>) -> Result<PathBuf> {
+    cfg.validate()?;
+    if cfg.threads > 0 {
+        tch::set_num_threads(cfg.threads);
+    }
+    let device = crate::util::device::parse_device(&cfg.device)?;
+    let run = RunDir::create(args.protocol.name(), resume.or(run_dir))?;
+    run.write_config(&cfg)?;
+    let train_src = cfg.train.open()?;
+    let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol);
+    let mut info = RunInfo::new(args.protocol.name());
+    info.method = Some(method.clone());
+    info.protocol = Some(args.protocol.name().into());
+    info.label_fraction = Some(cfg.label_fraction);
+    info.dataset = Some(train_src.describe());
+    info.parent_run = parent;
+    run.write_info(&info)?;
+
+    // Labelled subset (label efficiency), recorded by scan id.
+    let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
+    let ids: Vec<String> = subset.iter().map(|&i| train_src.id(i)).collect();
+    fsx::write_json_atomic(
+        run.join("label_subset.json"),
+        &json!({"fraction": cfg.label_fraction, "seed": cfg.seed, "of": train_src.len(), "count": ids.len(), "sample_tokens": ids}),
+    )?;
+    tracing::info!("{} on {} labelled scans of {} ({method} encoder)", args.protocol.name(), subset.len(), train_src.describe());
+
+    // One pass over the labelled scans: GT database and per-scan classes (CBGS).
+    let mut db = GtDatabase::default();
+    let mut order = subset.clone();
+    if cfg.gt_sampling.is_some() || cfg.cbgs {
+        let all: Vec<Label> = cfg.model.head.groups.iter().flat_map(|g| g.classes.iter().copied()).collect();
+        let mut classes = Vec::with_capacity(subset.len());
+        let bar = progress::bar(subset.len() as u64, "gt database");
+        for &i in &subset {
+            let scan = train_src.load(i)?;
+            if let Some(g) = &cfg.gt_sampling {
+                db.add_scan(&scan, g);
+            }
+            classes.push(scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(Label)).collect::<Vec<_>>());
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        if cfg.cbgs {
+            order = cbgs_resample(&subset, &classes, &all, cfg.seed);
+            tracing::info!("CBGS: {} → {} scans an epoch", subset.len(), order.len());
+        }
+        if cfg.gt_sampling.is_some() {
+            tracing::info!("GT database: {} objects", db.len());
+        }
+    }
+    let db = Arc::new(db);
+
+    let (mcfg, augs, gcfg) = (cfg.model.clone(), cfg.augments.clone(), cfg.gt_sampling.clone());
+    let db2 = db.clone();
+    let prepare: Prepare<Option<DetSample>> = Arc::new(move |scan, rng: &mut Rng| {
+        prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng)
+    });
+    let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare).with_subset(order);
+    let per_epoch = (loader.batches_per_epoch() as u64 / cfg.optim.accum_steps).max(1);
+    let total = cfg.optim.max_steps.map(|m| m.min(per_epoch * cfg.optim.epochs)).unwrap_or(per_epoch * cfg.optim.epochs).max(1);
+    let val = cfg.val.as_ref().map(ValSet::open).transpose()?;
+
+    tch::manual_seed(cfg.seed as i64);
+    let mut vs = VarStore::new(device);
+    let det = Detector::new(&vs.root(), &cfg.model)?;
+    if let Some(enc) = &args.encoder {
+        let rep = det.encoder.load_pointcept(enc)?;
+        if !rep.missing.is_empty() {
+            return Err(Error::data(
+                enc,
+                format!(
+                    "{} encoder weights missing (first: {}); is model.encoder the config the encoder was pretrained with?",
+                    rep.missing.len(),
+                    rep.missing[0]
+                ),
+            ));
+        }
+        tracing::info!("encoder weights from {} ({} unused entries)", enc.display(), rep.unexpected.len());
+    }
+    let mut opt = AdamW::new(cfg.optim.adamw);
+    let mut state = DetState { step: 0, epoch: 0, batch_in_epoch: 0, total_steps: total, seed: cfg.seed, best_score: None, best_step: None };
+    if let Some(r) = resume {
+        let ck = r.join("ckpt/last");
+        vs.load(ck.join("model.safetensors")).map_err(|e| Error::data(ck.join("model.safetensors"), e.to_string()))?;
+        opt.load(&ck.join("optim.safetensors"), device)?;
+        state = fsx::read_json(ck.join("state.json"))?;
+        tracing::info!("resumed from {} at step {}", ck.display(), state.step);
+    }
+    let frozen = args.protocol == Protocol::Probe;
+    let lr_scale: Vec<(&str, f64)> = if frozen { vec![] } else { vec![("encoder.", cfg.optim.encoder_lr_scale)] };
+    let (grid, accum) = (cfg.model.grid(), cfg.optim.accum_steps);
+    let warmup_steps = (cfg.optim.warmup * total as f64).round() as u64;
+    let mut run = run;
+    let bar = progress::bar(total, args.protocol.name());
+    bar.set_position(state.step);
+    let mut micro = state.step * accum;
+    let mut skipped = 0usize;
+    let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir, vs: &VarStore| -> Result<Option<Validation>> {
+        let Some(val) = &val else { return Ok(None) };
+        let v = validate(det, val, &cfg, device)?;
+        let mut row = v.row.clone();
+        row["step"] = json!(state.step);
+        append_jsonl(&run.join("val.jsonl"), &row)?;
+        if state.best_score.is_none_or(|b| v.score > b) {
+            state.best_score = Some(v.score);
+            state.best_step = Some(state.step);
+            save_checkpoint(&run.join("ckpt/best"), vs, None, state)?;
+        }
+        tracing::info!("validation at step {}: {}", state.step, v.row);
+        Ok(Some(v))
+    };
+    'outer: while state.step < total {
+        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
+        loop {
+            let t_load = Instant::now();
+            let Some(batch) = it.next() else { break };
+            let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+            let batch = batch?;
+            state.batch_in_epoch = it.position();
+            let samples: Vec<&DetSample> = batch.iter().flatten().collect();
+            skipped += batch.len() - samples.len();
+            let step = state.step;
+            let lr = warmup_cosine(step, total, warmup_steps, cfg.optim.lr / 10.0, cfg.optim.lr, cfg.optim.lr * 1e-4);
+            let mut rng = Rng::derived(cfg.seed, &[0x4445_5443, step, micro]);
+            let t_fw = Instant::now();
+            let (mut t_enc, mut t_head, mut t_bw) = (0.0, 0.0, 0.0);
+            let (lv, hm, bx) = if samples.is_empty() {
+                (0.0, 0.0, 0.0)
+            } else {
+                let pb = point_batch(&samples, device)?;
+                let out = det.forward(&pb, &mut rng, true, frozen)?;
+                let targets: Vec<Vec<GroupTargets>> = samples.iter().map(|s| s.targets.clone()).collect();
+                let tb = collate_targets(&targets, &cfg.model.head, grid.height, grid.width, device)?;
+                let loss = detection_loss(&out, &tb, &cfg.model.head)?;
+                let lv = loss.total.double_value(&[]);
+                if !lv.is_finite() {
+                    return Err(Error::runtime(format!(
+                        "loss is {lv} at step {step} (heatmap {} bbox {}); stopping — the last good checkpoint in {} is kept",
+                        loss.heatmap,
+                        loss.bbox,
+                        run.join("ckpt").display()
+                    )));
+                }
+                t_enc = out.t_encoder;
+                t_head = out.t_bev_head;
+                let tb = Instant::now();
+                (loss.total / accum as f64).backward();
+                t_bw = tb.elapsed().as_secs_f64();
+                (lv, loss.heatmap, loss.bbox)
+            };
+            let fwbw_ms = t_fw.elapsed().as_secs_f64() * 1e3;
+            micro += 1;
+            if micro % accum != 0 {
+                continue;
+            }
+            let grad_norm = clip_grad_norm(&vs, cfg.optim.grad_clip);
+            opt.step(&vs, lr, &lr_scale);
+            for v in vs.trainable_variables() {
+                let mut g = v.grad();
+                if g.defined() {
+                    let _ = g.zero_();
+                }
+            }
+            state.step += 1;
+            let pasted: usize = samples.iter().map(|s| s.pasted).sum();
+            run.log_metrics(&json!({
+                "step": state.step, "epoch": state.epoch, "lr": lr, "loss.total": lv, "loss.heatmap": hm, "loss.bbox": bx,
+                "grad_norm": grad_norm, "scans": samples.len(), "gt_pasted": pasted, "skipped_scans": skipped,
+                "time.load_ms": load_ms, "time.step_ms": fwbw_ms,
+                "time.encoder_ms": t_enc * 1e3, "time.bev_head_ms": t_head * 1e3, "time.backward_ms": t_bw * 1e3,
+            }))?;
+            bar.set_message(format!("loss {lv:.3} hm {hm:.3} box {bx:.3}"));
+            bar.inc(1);
+            if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
+                save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+            }
+            if cfg.val_every > 0 && state.step % cfg.val_every == 0 && state.step < total {
+                bar.suspend(|| do_validate(&det, &mut state, &run, &vs))?;
+                save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+            }
+            if state.step >= total {
+                break 'outer;
+            }
+        }
+        state.epoch += 1;
+        state.batch_in_epoch = 0;
+    }
+    bar.finish_and_clear();
+    if skipped > 0 {
+        tracing::warn!("{skipped} training scan(s) had fewer than 16 voxels in range and were skipped");
+    }
+    let final_val = do_validate(&det, &mut state, &run, &vs)?;
+    save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+    if let Some(v) = &final_val {
+        write_validation(&run.join("eval"), v)?;
+        if let Some((_, ev)) = &v.nuscenes {
+            println!("{}", nus::render_summary(&ev.metrics));
+        }
+        if let Some((_, m)) = &v.waymo {
+            println!("{}", m.render());
+        }
+    }
+    Ok(run.path.clone())
+}
+
+fn append_jsonl(path: &Path, row: &serde_json::Value) -> Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| Error::io(path, e))?;
+    writeln!(f, "{row}").map_err(|e| Error::io(path, e))
+}
+
+/// Load a trained detector from a run directory (`config.yaml` + `ckpt/<which>/model.safetensors`).
+pub fn load_detector(run_dir: &Path, which: &str, device: Device) -> Result<(DetectConfig, VarStore, Detector)> {
+    let cfg: DetectConfig = crate::config::load(Some(&run_dir.join("config.yaml")), &[])?;
+    let mut vs = VarStore::new(device);
+    let det = Detector::new(&vs.root(), &cfg.model)?;
+    let path = run_dir.join("ckpt").join(which).join("model.safetensors");
+    if !path.exists() {
+        return Err(Error::data(&path, format!("no {which} checkpoint (expected ckpt/{which}/model.safetensors in the run directory)")));
+    }
+    vs.load(&path).map_err(|e| Error::data(&path, e.to_string()))?;
+    Ok((cfg, vs, det))
+}
