@@ -13,11 +13,14 @@ model:
   bev_cell: 0.8
   bev_channels: 64
   backbone:
-    layer_nums: [2, 2]
+    layer_nums: [1, 1]
     layer_strides: [1, 2]
     num_filters: [64, 128]
     upsample_strides: [1, 2]
     num_upsample_filters: [64, 64]
+  # One conv per head branch (CenterPoint: a hidden 3×3 conv + the output conv): the 36 hidden convs
+  # at 128 × 128 cost 3× the rest of the BEV network on a CPU.
+  head: {share_conv: 64, head_conv: 32, num_conv: 1}
 train:
   type: nuscenes
   dataroot: data/synth-mini
@@ -32,6 +35,7 @@ val:
   split: mini_val
   sweeps: 1
   point_labels: false
+gt_sampling: {}
 loader: {batch_size: 2, workers: 2, prefetch: 2}
 optim:
   lr: 2.0e-3

@@ -124,6 +124,9 @@ pub struct DetectConfig {
     pub checkpoint_every: u64,
     /// nuScenes detection config (None = detection_cvpr_2019).
     pub nuscenes_eval: Option<PathBuf>,
+    /// Stop this invocation after N optimizer steps with `ckpt/last` saved (time-sliced or preemptible
+    /// jobs: continue with `--resume`). The schedule still spans the whole run.
+    pub stop_after: Option<u64>,
 }
 
 impl Default for DetectConfig {
@@ -150,6 +153,7 @@ impl Default for DetectConfig {
             val_every: 0,
             checkpoint_every: 500,
             nuscenes_eval: None,
+            stop_after: None,
         }
     }
 }
@@ -612,6 +616,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     bar.set_position(state.step);
     let mut micro = state.step * accum;
     let mut skipped = 0usize;
+    let start_step = state.step;
     let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir, vs: &VarStore| -> Result<Option<Validation>> {
         let Some(val) = &val else { return Ok(None) };
         let v = validate(det, val, &cfg, device)?;
@@ -697,6 +702,12 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             }
             if state.step >= total {
                 break 'outer;
+            }
+            if cfg.stop_after.is_some_and(|n| state.step - start_step >= n) {
+                bar.finish_and_clear();
+                save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+                println!("stopped after {} steps at step {} of {total} (stop_after); continue with --resume {}", state.step - start_step, state.step, run.path.display());
+                return Ok(run.path.clone());
             }
         }
         state.epoch += 1;

@@ -1,0 +1,226 @@
+//! Detection end to end on the shared small world (3 scenes: 8 train, 4 val keyframes) with the tiny
+//! detector: training writes metrics, validation, the official result and metric files, the label
+//! subset and both checkpoints; a time-sliced run resumes bit-identically; `probe` leaves the encoder
+//! untouched and `finetune` changes it; `predict` writes nuScenes JSON and an MCAP our reader opens.
+mod common;
+use ghostpoint::det::model::Detector;
+use ghostpoint::tasks::detect::DetectConfig;
+use std::path::Path;
+use std::process::Command;
+
+fn sets(root: &Path) -> Vec<String> {
+    vec![
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=1".into(),
+        "loader.workers=1".into(),
+    ]
+}
+
+fn gp(args: &[String]) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(args).output().unwrap();
+    assert!(out.status.success(), "{args:?}\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn detect(cmd: &str, root: &Path, run: &Path, extra: &[&str], resume: bool, encoder: Option<&Path>) {
+    let mut args: Vec<String> =
+        vec![cmd.into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml").into()];
+    for s in sets(root).iter().map(|s| s.as_str()).chain(extra.iter().copied()) {
+        args.push("--set".into());
+        args.push(s.into());
+    }
+    if let Some(e) = encoder {
+        args.push("--encoder".into());
+        args.push(e.display().to_string());
+    }
+    args.push(if resume { "--resume" } else { "--run-dir" }.into());
+    args.push(run.display().to_string());
+    gp(&args);
+}
+
+fn rows(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+#[test]
+fn finetune_validates_writes_official_files_resumes_and_predicts() {
+    let root = common::small_world();
+    let base = common::scratch("detect-finetune");
+    let (a, b) = (base.join("a"), base.join("b"));
+    detect("finetune", &root, &a, &["optim.max_steps=4", "val_every=2", "label_fraction=0.5"], false, None);
+    let ra = rows(&a.join("metrics.jsonl"));
+    assert_eq!(ra.len(), 4);
+    for r in &ra {
+        for k in ["loss.total", "loss.heatmap", "loss.bbox", "lr", "grad_norm", "time.encoder_ms", "time.backward_ms"] {
+            assert!(r[k].as_f64().is_some_and(f64::is_finite), "{k} in {r}");
+        }
+    }
+    // Validation at step 2 and at the end, with the official metric names.
+    let va = rows(&a.join("val.jsonl"));
+    assert_eq!(va.iter().map(|r| r["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![2, 4]);
+    for k in ["mAP", "NDS", "car_ap_2m"] {
+        assert!(va[1][k].as_f64().is_some_and(|v| (0.0..=1.0).contains(&v)), "{k}: {}", va[1]);
+    }
+    let summary = json(&a.join("eval/metrics_summary.json"));
+    for k in ["mean_ap", "nd_score", "tp_errors", "label_aps", "mean_dist_aps"] {
+        assert!(summary.get(k).is_some(), "metrics_summary.json lacks {k}");
+    }
+    assert!(summary["label_aps"]["car"]["2.0"].is_number());
+    assert!(a.join("eval/metrics_details.json").exists());
+    let results = json(&a.join("eval/results_nusc.json"));
+    assert_eq!(results["results"].as_object().unwrap().len(), 4, "every val sample has an entry");
+    assert_eq!(results["meta"]["use_lidar"], true);
+    // Label efficiency: round(0.5 · 8) = 4 training keyframes, recorded by token.
+    let subset = json(&a.join("label_subset.json"));
+    assert_eq!((subset["of"].as_u64(), subset["count"].as_u64()), (Some(8), Some(4)));
+    assert_eq!(subset["sample_tokens"].as_array().unwrap().len(), 4);
+    let info = json(&a.join("run.json"));
+    assert_eq!((info["method"].as_str(), info["protocol"].as_str()), (Some("scratch"), Some("finetune")));
+    for f in ["ckpt/last/model.safetensors", "ckpt/last/optim.safetensors", "ckpt/best/model.safetensors"] {
+        assert!(a.join(f).exists(), "{f}");
+    }
+
+    // Time-sliced: stop after 2 steps, resume to 4: the same losses as the straight run.
+    detect("finetune", &root, &b, &["optim.max_steps=4", "val=null", "label_fraction=0.5", "stop_after=2"], false, None);
+    assert_eq!(rows(&b.join("metrics.jsonl")).len(), 2);
+    detect("finetune", &root, &b, &["optim.max_steps=4", "val=null", "label_fraction=0.5"], true, None);
+    let rb = rows(&b.join("metrics.jsonl"));
+    assert_eq!(rb.len(), 4);
+    for (x, y) in ra.iter().zip(&rb) {
+        assert_eq!(x["step"], y["step"]);
+        assert_eq!(x["loss.total"], y["loss.total"], "resumed loss differs at step {}", x["step"]);
+    }
+
+    // predict: nuScenes results for the val split and an MCAP with points and boxes.
+    let out_json = base.join("pred.json");
+    gp(&[
+        "predict".into(),
+        "--checkpoint".into(),
+        a.display().to_string(),
+        "--input".into(),
+        root.display().to_string(),
+        "--split".into(),
+        "val".into(),
+        "--out".into(),
+        out_json.display().to_string(),
+        "--device".into(),
+        "cpu".into(),
+    ]);
+    assert_eq!(json(&out_json)["results"].as_object().unwrap().len(), 4);
+    let out_mcap = base.join("pred.mcap");
+    gp(&[
+        "predict".into(),
+        "--checkpoint".into(),
+        a.display().to_string(),
+        "--which".into(),
+        "best".into(),
+        "--input".into(),
+        root.display().to_string(),
+        "--split".into(),
+        "val".into(),
+        "--out".into(),
+        out_mcap.display().to_string(),
+        "--device".into(),
+        "cpu".into(),
+    ]);
+    let f = ghostpoint::data::mcap::read::McapFile::open(&out_mcap).unwrap();
+    let topics = f.topics();
+    let find = |t: &str| topics.iter().find(|x| x.topic == t).unwrap_or_else(|| panic!("no {t} in {topics:?}"));
+    assert_eq!((find("/lidar/points").schema.as_str(), find("/lidar/points").messages), ("foxglove.PointCloud", 4));
+    assert_eq!((find("/detections").schema.as_str(), find("/detections").messages), ("foxglove.SceneUpdate", 4));
+    // An unknown output type is refused with a message naming it.
+    let bad = Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+        .args(["predict", "--checkpoint", &a.display().to_string(), "--input", &root.display().to_string(), "--out", "x.txt"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("x.txt"), "{}", String::from_utf8_lossy(&bad.stderr));
+}
+
+/// The encoder tensors of a run's `ckpt/last`, and of a fresh detector loaded with `encoder`.
+fn encoder_tensors(run: &Path, encoder: Option<&Path>) -> (Vec<(String, tch::Tensor)>, Vec<(String, tch::Tensor)>) {
+    let cfg: DetectConfig = ghostpoint::config::load(Some(&run.join("config.yaml")), &[]).unwrap();
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let det = Detector::new(&vs.root(), &cfg.model).unwrap();
+    if let Some(e) = encoder {
+        det.encoder.load_pointcept(e).unwrap();
+    }
+    let mut init: Vec<(String, tch::Tensor)> =
+        vs.variables().into_iter().filter(|(n, _)| n.starts_with("encoder.")).collect();
+    init.sort_by(|x, y| x.0.cmp(&y.0));
+    let mut trained: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(run.join("ckpt/last/model.safetensors"))
+        .unwrap()
+        .into_iter()
+        .filter(|(n, _)| n.starts_with("encoder."))
+        .collect();
+    trained.sort_by(|x, y| x.0.cmp(&y.0));
+    (init, trained)
+}
+
+#[test]
+fn probe_freezes_the_encoder_and_finetune_trains_it() {
+    let root = common::small_world();
+    let base = common::scratch("detect-probe");
+    // A "pretrained" encoder: the tiny encoder with seed-7 weights in Pointcept's layout.
+    let cfg: DetectConfig =
+        ghostpoint::config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml"))), &[]).unwrap();
+    tch::manual_seed(7);
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let enc = ghostpoint::nn::ptv3::Ptv3::new(&(vs.root() / "encoder"), &cfg.model.encoder).unwrap();
+    let enc_path = base.join("encoder.safetensors");
+    enc.save_pointcept(&enc_path).unwrap();
+
+    let (p, f) = (base.join("probe"), base.join("finetune"));
+    detect("probe", &root, &p, &["optim.max_steps=2", "val=null"], false, Some(&enc_path));
+    detect("finetune", &root, &f, &["optim.max_steps=2", "val=null"], false, Some(&enc_path));
+    let info = json(&p.join("run.json"));
+    assert_eq!(info["protocol"], "probe");
+    assert_eq!(info["method"], "pretrained", "no run.json beside the encoder: generic name");
+    let (init, trained) = encoder_tensors(&p, Some(&enc_path));
+    assert_eq!(init.len(), trained.len());
+    assert!(!init.is_empty());
+    for ((n, a), (m, b)) in init.iter().zip(&trained) {
+        assert_eq!(n, m);
+        assert!(a.equal(b), "probe changed encoder tensor {n}");
+    }
+    let (init, trained) = encoder_tensors(&f, Some(&enc_path));
+    let changed = init.iter().zip(&trained).filter(|((_, a), (_, b))| !a.equal(b)).count();
+    assert!(changed > init.len() / 2, "finetune changed only {changed} of {} encoder tensors", init.len());
+    // An encoder of another architecture is refused with a message naming the file.
+    let wrong = Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+        .args([
+            "probe",
+            "--config",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml"),
+            "--set",
+            "model.encoder.enc_channels=[32,64,128,256,512]",
+            "--set",
+            &format!("train.dataroot={}", root.display()),
+            "--set",
+            "train.version=v1.0-synth",
+            "--set",
+            "train.split=train",
+            "--set",
+            "val=null",
+            "--encoder",
+            &enc_path.display().to_string(),
+            "--run-dir",
+            &base.join("wrong").display().to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!wrong.status.success());
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(err.contains("encoder.safetensors") && err.contains("shape"), "{err}");
+}
