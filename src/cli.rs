@@ -29,6 +29,140 @@ pub enum Command {
     /// Benchmarks: `loader` streams a dataset through the loader and reports throughput.
     #[command(subcommand)]
     Bench(BenchCommand),
+    // --- viz / export / report (docs/ARCHITECTURE.md, viz stage) ---
+    /// PNG renderings: `bev` (scan + boxes), `dump` (pretraining internals), `curves` (metrics.jsonl), `pr` (PR curves).
+    #[command(subcommand)]
+    Viz(VizCommand),
+    /// Export a scan (or a pretraining dump's view) for Foxglove (--mcap) and CloudCompare / Open3D (--ply).
+    Export(ExportArgs),
+    /// Gather finished runs into Markdown tables laid out like the paper's (main results, ablation, label efficiency).
+    Report(ReportArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum VizCommand {
+    /// Bird's-eye view of one scan: points coloured by height, ground-truth boxes (green) and
+    /// predictions from a results JSON (red, dashed), scale bar and legend.
+    Bev(VizBevArgs),
+    /// Pictures of a `pretrain --set dump_every=N` dump: pseudo-instances (with and without their
+    /// hallucinated voxels), PCA of teacher features, the neighbourhood set Q by part, centroid-bias arrows.
+    Dump(VizDumpArgs),
+    /// Training curves of a run's metrics.jsonl (and val.jsonl): losses, lr, momentum, Q composition, ...
+    Curves(VizCurvesArgs),
+    /// Precision-recall curves per class and distance threshold from `eval nuscenes`'s metrics_details.json.
+    Pr(VizPrArgs),
+}
+
+/// Which scan of a nuScenes tree (shared by `viz bev` and `export`).
+#[derive(Args, Debug, Clone)]
+pub struct ScanArgs {
+    #[arg(long, default_value = "data/synth-mini")]
+    pub dataroot: PathBuf,
+    #[arg(long, default_value = "v1.0-mini")]
+    pub version: String,
+    #[arg(long, default_value = "all")]
+    pub split: String,
+    /// Sample token (default: the --index-th sample of the split).
+    #[arg(long)]
+    pub sample: Option<String>,
+    #[arg(long, default_value_t = 0)]
+    pub index: usize,
+    /// Sweeps merged into the scan, keyframe included.
+    #[arg(long, default_value_t = 1)]
+    pub sweeps: usize,
+    /// nuScenes results JSON whose boxes for this sample are drawn / exported as predictions.
+    #[arg(long)]
+    pub results: Option<PathBuf>,
+    /// Predictions below this score are left out.
+    #[arg(long, default_value_t = 0.3)]
+    pub score_threshold: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct VizBevArgs {
+    #[command(flatten)]
+    pub scan: ScanArgs,
+    /// Half-extent of the view around the sensor, metres.
+    #[arg(long, default_value_t = 50.0)]
+    pub range: f64,
+    /// Image side in pixels.
+    #[arg(long, default_value_t = 1024)]
+    pub size: u32,
+    #[arg(long, default_value = "bev.png")]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct VizDumpArgs {
+    /// A dump (dumps/step_N.safetensors) or a pretraining run directory (its latest dump).
+    pub dump: PathBuf,
+    /// Which view of the dump (0 or 1).
+    #[arg(long, default_value_t = 0)]
+    pub view: usize,
+    /// Output folder (default: <run>/viz/step_N).
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// Half-extent of the view around the sensor in metres (default: fitted to the pseudo-instances).
+    #[arg(long)]
+    pub range: Option<f64>,
+    /// Image side in pixels.
+    #[arg(long, default_value_t = 900)]
+    pub size: u32,
+    /// Dilation kernel size used to attach Q_unobs voxels to instances (default: the run's ssl.neighbourhood.ks, else 5).
+    #[arg(long)]
+    pub ks: Option<usize>,
+}
+
+#[derive(Args, Debug)]
+pub struct VizCurvesArgs {
+    /// Run directory with metrics.jsonl (val.jsonl too for detection runs), or a metrics.jsonl file.
+    pub run: PathBuf,
+    /// Output PNG (default: <run>/viz/curves.png).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct VizPrArgs {
+    /// metrics_details.json, or a run directory holding eval/metrics_details.json.
+    pub details: PathBuf,
+    /// Output PNG (default: pr.png beside the details file).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Only these classes (comma-separated nuScenes detection names).
+    #[arg(long, value_delimiter = ',')]
+    pub classes: Vec<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// Write an MCAP (foxglove.PointCloud + foxglove.SceneUpdate) here.
+    #[arg(long)]
+    pub mcap: Option<PathBuf>,
+    /// Write a binary little-endian PLY (x, y, z, intensity, red, green, blue, label) here.
+    #[arg(long)]
+    pub ply: Option<PathBuf>,
+    /// Export a view of a pretraining dump (points, pseudo-instances, ghost voxels, boxes) instead of a scan.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
+    /// View of the dump.
+    #[arg(long, default_value_t = 0)]
+    pub view: usize,
+    /// Dilation kernel size for attaching ghost voxels to instances (default: the run's, else 5).
+    #[arg(long)]
+    pub ks: Option<usize>,
+    #[command(flatten)]
+    pub scan: ScanArgs,
+}
+
+#[derive(Args, Debug)]
+pub struct ReportArgs {
+    /// Run directories (pretrain, probe, finetune); a folder without run.json is searched one level down.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Markdown output; images go to <stem>_files/ beside it.
+    #[arg(long, default_value = "report.md")]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]

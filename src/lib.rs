@@ -14,5 +14,6 @@ pub mod ssl;
 pub mod tasks;
 pub mod train;
 pub mod util;
+pub mod viz;
 
 pub use error::{Error, Result};

@@ -1,5 +1,5 @@
 use clap::Parser;
-use ghostpoint::cli::{BenchCommand, Cli, Command, EvalCommand, OcclusionArg, SynthArgs, SynthFormat};
+use ghostpoint::cli::{BenchCommand, Cli, Command, EvalCommand, OcclusionArg, SynthArgs, SynthFormat, VizCommand};
 use ghostpoint::data::loader::LoaderConfig;
 use ghostpoint::data::nuscenes::source::NuScenesView;
 use ghostpoint::data::nuscenes::write::TreeSpec;
@@ -159,6 +159,31 @@ fn run(cli: Cli) -> Result<()> {
                     println!("  {w}");
                 }
             }
+        }
+        // --- viz / export / report ---
+        Command::Viz(VizCommand::Bev(a)) => {
+            tasks::viz::bev(&a)?;
+            println!("wrote {}", a.out.display());
+        }
+        Command::Viz(VizCommand::Dump(a)) => {
+            let r = tasks::viz::dump(&a)?;
+            println!("{} pseudo-instances, {} centroid arrows; wrote:", r.instances, r.arrows);
+            for f in &r.files {
+                println!("  {}", f.display());
+            }
+        }
+        Command::Viz(VizCommand::Curves(a)) => println!("wrote {}", tasks::viz::curves(&a)?.display()),
+        Command::Viz(VizCommand::Pr(a)) => println!("wrote {}", tasks::viz::pr(&a)?.display()),
+        Command::Export(a) => {
+            let s = tasks::export::run(&a)?;
+            let clouds: Vec<String> = s.clouds.iter().map(|(t, n)| format!("{t} {n}")).collect();
+            for p in a.mcap.iter().chain(a.ply.iter()) {
+                println!("wrote {}: {} points ({}), {} boxes", p.display(), s.points, clouds.join(", "), s.boxes);
+            }
+        }
+        Command::Report(a) => {
+            let (out, n) = tasks::report::run(&a.runs, &a.out)?;
+            println!("wrote {} ({n} runs)", out.display());
         }
     }
     Ok(())

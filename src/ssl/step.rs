@@ -496,6 +496,11 @@ pub fn ssl_loss_parts(
             let kinds: Vec<u8> = qrows.iter().map(|&i| q.kind[i as usize] as u8).collect();
             let qc: Vec<f32> = qrows.iter().flat_map(|&i| q.centres[i as usize]).collect();
             let tgt: Vec<f32> = rows.iter().flat_map(|&i| target[i]).collect();
+            let boxes: Vec<f32> = v
+                .boxes
+                .iter()
+                .flat_map(|x| [x.center[0], x.center[1], x.center[2], x.size[0], x.size[1], x.size[2], x.yaw].map(|a| a as f32))
+                .collect();
             let pre = format!("view{b}");
             st.dump.extend([
                 (format!("{pre}/points"), Tensor::from_slice(&pts).view([-1, 5])),
@@ -509,6 +514,10 @@ pub fn ssl_loss_parts(
                 (format!("{pre}/q_centres"), Tensor::from_slice(&qc).view([-1, 3])),
                 (format!("{pre}/q_kind"), Tensor::from_slice(&kinds)),
                 (format!("{pre}/q_pred_offset"), dg_all.index_select(0, &qr).to_device(tch::Device::Cpu)),
+                // The teacher's targets on Q (encoder features on occupied, hallucinations on Q_unobs) and the
+                // view's ground-truth boxes [cx, cy, cz, l, w, h, yaw] (for `ghostpoint viz dump`; never a loss input).
+                (format!("{pre}/q_teacher_feat"), t_h.index_select(0, &qr).to_device(tch::Device::Cpu)),
+                (format!("{pre}/boxes"), Tensor::from_slice(&boxes).view([-1, 7])),
             ]);
         }
     }

@@ -1,6 +1,9 @@
 //! The jobs behind the subcommands. Each reads top to bottom: resolve config, build, loop, write.
 pub mod bench;
 pub mod eval;
+pub mod export;
 pub mod inspect;
 pub mod pretrain;
+pub mod report;
 pub mod synth;
+pub mod viz;

@@ -93,6 +93,12 @@ impl McapSceneWriter {
         self.write(id, log_time_ns, &msg.encode_to_vec())
     }
 
+    /// Write a prepared `foxglove.PointCloud` (any field layout, e.g. with `red/green/blue/alpha` colours).
+    pub fn write_point_cloud_message(&mut self, topic: &str, log_time_ns: u64, msg: &PointCloud) -> Result<()> {
+        let id = self.channel(topic, POINT_CLOUD_SCHEMA)?;
+        self.write(id, log_time_ns, &msg.encode_to_vec())
+    }
+
     /// Write boxes as a scene update (one cube entity per box, labelled when `labels` is set).
     pub fn write_boxes(
         &mut self,

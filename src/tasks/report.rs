@@ -1,0 +1,604 @@
+//! `ghostpoint report RUN_DIR... --out report.md`: finished runs gathered into Markdown tables laid out
+//! like the paper's, with images linked.
+//!
+//! * **Main results** (Tab. 1): one row per pretraining method and protocol ("(prob.)" / "(ft.)", the
+//!   supervised / scratch baseline first), nuScenes mAP and NDS, Waymo L2 mAP per class and overall;
+//!   runs with label fraction 1 (or none) only.
+//! * **Ablation** (Tab. 3 / 4): decoder-probing runs by the pretraining config of their parent run
+//!   (`configs/pretrain/<name>.yaml` as recorded in its `run.json`), in the paper's row order.
+//! * **Label efficiency** (Tab. 6): fine-tuning runs, one column pair (mAP, NDS) per label fraction.
+//! * Every cell is the mean ± sample sd over the seeds of a group (method, protocol, label fraction,
+//!   dataset), with the number of seeds when it is not 3; the best mean of a column is bold.
+//! * Per-run tables list every pretraining and detection run with its numbers, its training curves
+//!   (rendered into `<out stem>_files/`), its PR curves (from `eval/metrics_details.json`) and any PNG
+//!   already under `<run>/viz/`.
+//!
+//! Missing files are tolerated: a run without metrics shows "–" and a note lists what was skipped.
+use crate::error::{Error, Result};
+use crate::tasks::viz::{read_jsonl, render_curves, render_pr};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+/// What the report knows about one run directory.
+#[derive(Debug, Clone, Default)]
+pub struct Run {
+    pub dir: PathBuf,
+    pub name: String,
+    pub command: String,
+    pub method: String,
+    pub protocol: Option<String>,
+    pub label_fraction: Option<f64>,
+    pub dataset: String,
+    pub seed: Option<u64>,
+    /// Pretraining config name (file stem of `--config`, plus `--set` overrides) of this run or its parent.
+    pub config: String,
+    /// Metrics by name (mAP and NDS in 0–1; Waymo L2 mAP per class).
+    pub metrics: BTreeMap<String, f64>,
+    /// The last metrics.jsonl row.
+    pub last: serde_json::Map<String, Value>,
+    /// Means over metrics.jsonl rows of selected keys.
+    pub means: BTreeMap<String, f64>,
+    pub steps: u64,
+    pub notes: Vec<String>,
+}
+
+/// The paper's rows of the ablation tables, by pretraining config name.
+const ABLATION_ROWS: [(&str, &str); 12] = [
+    ("pointins", "Baseline (PointINS)"),
+    ("ablation-knn-neighbourhood", "+ *Neighbourhood sampling"),
+    ("ablation-predictor-no-warmup", "+ Predictor (no warmup)"),
+    ("ablation-predictor-one-stage", "+ Predictor (one-stage warmup)"),
+    ("ablation-predictor-two-stage", "+ Predictor (two-stage warmup)"),
+    ("disentangle-no-hallucination", "+ No hallucination"),
+    ("disentangle-zero-targets", "+ Zero targets"),
+    ("disentangle-swap", "+ Swap masked → hallucinated"),
+    ("ghostpoint", "GhostPoint"),
+    ("tiny-ghostpoint", "GhostPoint (tiny)"),
+    ("dos", "DOS"),
+    ("scratch", "scratch"),
+];
+
+fn method_rank(m: &str) -> (usize, String) {
+    let r = match m {
+        "scratch" | "supervised" => 0,
+        "random" => 1,
+        "dos" => 2,
+        "pointins" => 3,
+        "ghostpoint" => 4,
+        _ => 5,
+    };
+    (r, m.to_string())
+}
+
+fn method_name(m: &str) -> String {
+    match m {
+        "scratch" | "supervised" => "PTv3 (sup.)".into(),
+        "random" => "random init".into(),
+        "dos" => "DOS".into(),
+        "pointins" => "PointINS".into(),
+        "ghostpoint" => "GhostPoint".into(),
+        o => o.into(),
+    }
+}
+
+/// Config name from a run.json `argv`: the `--config` file stem, plus `--set` overrides that are not
+/// about data, devices or run length.
+fn config_name(argv: &[String]) -> Option<String> {
+    let i = argv.iter().position(|a| a == "--config")?;
+    let stem = Path::new(argv.get(i + 1)?).file_stem()?.to_string_lossy().into_owned();
+    let mut extra = Vec::new();
+    for w in argv.windows(2) {
+        if w[0] == "--set" {
+            let k = w[1].split('=').next().unwrap_or("");
+            let boring = ["data.", "device", "threads", "loader.", "optim.max_steps", "optim.epochs", "dump_every", "checkpoint_every"];
+            if !boring.iter().any(|b| k.starts_with(b)) {
+                extra.push(w[1].clone());
+            }
+        }
+    }
+    Some(if extra.is_empty() { stem } else { format!("{stem} [{}]", extra.join(", ")) })
+}
+
+fn read_value(p: &Path) -> Option<Value> {
+    let bytes = std::fs::read(p).ok()?;
+    let bytes = crate::eval::pyjson::sanitize_python_json(&bytes).ok()?;
+    serde_json::from_slice(&bytes).ok()
+}
+
+fn argv_of(v: &Value) -> Vec<String> {
+    v.get("argv").and_then(|a| a.as_array()).map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect()).unwrap_or_default()
+}
+
+/// Read one run directory (it must hold run.json).
+pub fn read_run(dir: &Path) -> Result<Run> {
+    let info_path = dir.join("run.json");
+    let info: Value = crate::util::fsx::read_json(&info_path)?;
+    let s = |k: &str| info.get(k).and_then(|v| v.as_str()).map(String::from);
+    let command = s("command").ok_or_else(|| Error::data(&info_path, "key `command`: expected a string"))?;
+    let mut run = Run {
+        dir: dir.to_path_buf(),
+        name: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string()),
+        method: s("method").unwrap_or_else(|| "?".into()),
+        protocol: s("protocol"),
+        label_fraction: info.get("label_fraction").and_then(|v| v.as_f64()),
+        dataset: s("dataset").unwrap_or_default(),
+        command,
+        ..Default::default()
+    };
+    if let Ok(text) = std::fs::read_to_string(dir.join("config.yaml")) {
+        if let Ok(y) = serde_yaml::from_str::<serde_yaml::Value>(&text) {
+            run.seed = y.get("seed").and_then(|v| v.as_u64());
+        }
+    }
+    // The pretraining config: this run's own for pretraining, the parent's for detection.
+    run.config = if run.command == "pretrain" {
+        config_name(&argv_of(&info)).unwrap_or_else(|| run.method.clone())
+    } else {
+        let parent = s("parent_run").map(PathBuf::from);
+        let pinfo = parent.as_ref().and_then(|p| {
+            let p = if p.is_absolute() || p.exists() { p.clone() } else { dir.join(p) };
+            read_value(&p.join("run.json"))
+        });
+        match (parent, pinfo) {
+            (Some(_), Some(pi)) => config_name(&argv_of(&pi)).unwrap_or_else(|| run.method.clone()),
+            (Some(p), None) => {
+                run.notes.push(format!("parent run {} unreadable", p.display()));
+                run.method.clone()
+            }
+            (None, _) => run.method.clone(),
+        }
+    };
+    // Training rows.
+    let mj = dir.join("metrics.jsonl");
+    if mj.exists() {
+        let rows = read_jsonl(&mj)?;
+        run.steps = rows.iter().filter_map(|r| r.get("step").and_then(|v| v.as_u64())).max().unwrap_or(0);
+        run.last = rows.last().cloned().unwrap_or_default();
+        let mean = |k: &str| -> Option<f64> {
+            let v: Vec<f64> = rows.iter().filter_map(|r| r.get(k).and_then(|x| x.as_f64())).filter(|x| x.is_finite()).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        for k in ["halluc.visible_centroid_err", "halluc.halluc_centroid_err", "halluc.unobs_in_box"] {
+            if let Some(m) = mean(k) {
+                run.means.insert(k.into(), m);
+            }
+        }
+        let step_ms: Vec<f64> = rows
+            .iter()
+            .map(|r| r.iter().filter(|(k, _)| k.starts_with("time.")).filter_map(|(_, v)| v.as_f64()).sum::<f64>())
+            .filter(|v| *v > 0.0)
+            .collect();
+        if !step_ms.is_empty() {
+            run.means.insert("step_s".into(), step_ms.iter().sum::<f64>() / step_ms.len() as f64 / 1e3);
+        }
+    } else {
+        run.notes.push("no metrics.jsonl".into());
+    }
+    // Detection metrics: the evaluator's summary, else the last validation row.
+    if let Some(sum) = read_value(&dir.join("eval/metrics_summary.json")) {
+        if let Some(v) = sum.get("mean_ap").and_then(|v| v.as_f64()) {
+            run.metrics.insert("mAP".into(), v);
+        }
+        if let Some(v) = sum.get("nd_score").and_then(|v| v.as_f64()) {
+            run.metrics.insert("NDS".into(), v);
+        }
+        if let Some(v) = sum.pointer("/label_aps/car/2.0").and_then(|v| v.as_f64()) {
+            run.metrics.insert("car_ap_2m".into(), v);
+        }
+    } else if dir.join("val.jsonl").exists() {
+        if let Some(last) = read_jsonl(&dir.join("val.jsonl"))?.last() {
+            for k in ["mAP", "NDS", "car_ap_2m"] {
+                if let Some(v) = last.get(k).and_then(|v| v.as_f64()) {
+                    run.metrics.insert(k.into(), v);
+                }
+            }
+        }
+    } else if run.command != "pretrain" {
+        run.notes.push("no eval/metrics_summary.json or val.jsonl".into());
+    }
+    if let Some(w) = read_value(&dir.join("eval/waymo_metrics.json")) {
+        for (k, key) in [("waymo.vehicle", "VEHICLE"), ("waymo.pedestrian", "PEDESTRIAN"), ("waymo.cyclist", "CYCLIST")] {
+            if let Some(v) = w.pointer(&format!("/breakdowns/OBJECT_TYPE_TYPE_{key}_LEVEL_2/mAP")).and_then(|v| v.as_f64()) {
+                run.metrics.insert(k.into(), v);
+            }
+        }
+        if let Some(v) = w.pointer("/ALL_NS_LEVEL_2/mAP").and_then(|v| v.as_f64()) {
+            run.metrics.insert("waymo.mAP".into(), v);
+        }
+    }
+    Ok(run)
+}
+
+/// Run directories among `paths`: each path with run.json, else its sub-folders that have one.
+pub fn collect(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.join("run.json").exists() {
+            out.push(p.clone());
+            continue;
+        }
+        let rd = std::fs::read_dir(p).map_err(|e| Error::io(p, e))?;
+        let mut subs: Vec<PathBuf> = rd.flatten().map(|e| e.path()).filter(|s| s.join("run.json").exists()).collect();
+        if subs.is_empty() {
+            return Err(Error::data(p, "no run.json here or in its sub-folders"));
+        }
+        subs.sort();
+        out.extend(subs);
+    }
+    Ok(out)
+}
+
+/// Mean and sample sd.
+pub fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let sd = if v.len() > 1 { (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
+    (m, sd)
+}
+
+/// A table cell: values in 0–1 shown ×100 with one decimal; "mean ± sd" for several seeds.
+fn cell(v: &[f64], best: bool) -> String {
+    if v.is_empty() {
+        return "–".into();
+    }
+    let (m, sd) = mean_sd(v);
+    let mut s = format!("{:.1}", 100.0 * m);
+    if v.len() > 1 {
+        s += &format!(" ± {:.1}", 100.0 * sd);
+    }
+    if v.len() != 3 {
+        s += &format!(" (n={})", v.len());
+    }
+    if best {
+        format!("**{s}**")
+    } else {
+        s
+    }
+}
+
+/// Rows × columns of value lists → Markdown rows with the best mean of each column in bold.
+fn table_rows(rows: &[(String, Vec<Vec<f64>>)]) -> String {
+    let ncol = rows.first().map(|r| r.1.len()).unwrap_or(0);
+    let best: Vec<Option<f64>> = (0..ncol)
+        .map(|c| rows.iter().filter(|r| !r.1[c].is_empty()).map(|r| mean_sd(&r.1[c]).0).fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b)))))
+        .collect();
+    let multi = |c: usize| rows.iter().filter(|r| !r.1[c].is_empty()).count() > 1;
+    let mut s = String::new();
+    for (name, cols) in rows {
+        let cells: Vec<String> = cols
+            .iter()
+            .enumerate()
+            .map(|(c, v)| cell(v, multi(c) && !v.is_empty() && Some(mean_sd(v).0) == best[c]))
+            .collect();
+        let _ = writeln!(s, "| {name} | {} |", cells.join(" | "));
+    }
+    s
+}
+
+fn is_waymo(r: &Run) -> bool {
+    r.dataset.to_lowercase().contains("waymo") || r.metrics.contains_key("waymo.mAP")
+}
+
+fn full_labels(r: &Run) -> bool {
+    r.label_fraction.map(|f| (f - 1.0).abs() < 1e-9).unwrap_or(true)
+}
+
+/// Render the report; returns the Markdown.
+pub fn render(runs: &[Run], files_dir: &Path, files_rel: &str, report_dir: &Path) -> Result<String> {
+    let det: Vec<&Run> = runs.iter().filter(|r| r.command != "pretrain" && r.command != "bench loader").collect();
+    let pre: Vec<&Run> = runs.iter().filter(|r| r.command == "pretrain").collect();
+    let mut md = String::new();
+    let _ = writeln!(md, "# ghostpoint report\n");
+    let _ = writeln!(
+        md,
+        "{} run(s): {} pretraining, {} detection. Cells: mean ± sd over seeds (×100); n = number of seeds when not 3; best mean per column in bold.\n",
+        runs.len(),
+        pre.len(),
+        det.len()
+    );
+    // Main results.
+    let _ = writeln!(md, "## Main results\n");
+    let main: Vec<&&Run> = det.iter().filter(|r| full_labels(r)).collect();
+    if main.is_empty() {
+        let _ = writeln!(md, "_No detection runs with full labels yet._\n");
+    } else {
+        let _ = writeln!(md, "| Method | nuScenes mAP | nuScenes NDS | Waymo L2 Vehicle | Pedestrian | Cyclist | Waymo L2 mAP |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+        for proto in ["probe", "finetune"] {
+            let mut groups: BTreeMap<(usize, String), Vec<&Run>> = BTreeMap::new();
+            for r in main.iter().filter(|r| r.protocol.as_deref().unwrap_or(&r.command) == proto) {
+                groups.entry(method_rank(&r.method)).or_default().push(r);
+            }
+            let rows: Vec<(String, Vec<Vec<f64>>)> = groups
+                .iter()
+                .map(|((_, m), rs)| {
+                    let get = |k: &str, waymo: bool| -> Vec<f64> {
+                        rs.iter().filter(|r| is_waymo(r) == waymo).filter_map(|r| r.metrics.get(k).copied()).collect()
+                    };
+                    let suffix = if m == "scratch" || m == "supervised" { "" } else if proto == "probe" { " (prob.)" } else { " (ft.)" };
+                    (
+                        format!("{}{suffix}", method_name(m)),
+                        vec![
+                            get("mAP", false),
+                            get("NDS", false),
+                            get("waymo.vehicle", true),
+                            get("waymo.pedestrian", true),
+                            get("waymo.cyclist", true),
+                            get("waymo.mAP", true),
+                        ],
+                    )
+                })
+                .collect();
+            md += &table_rows(&rows);
+        }
+        md.push('\n');
+    }
+    // Ablation.
+    let probes: Vec<&&Run> = det.iter().filter(|r| r.protocol.as_deref() == Some("probe") && full_labels(r) && !is_waymo(r)).collect();
+    if !probes.is_empty() {
+        let _ = writeln!(md, "## Ablation (nuScenes, decoder probing)\n");
+        let _ = writeln!(md, "| Model (pretraining config) | mAP | NDS |\n|---|---|---|");
+        let mut groups: BTreeMap<(usize, String), Vec<&Run>> = BTreeMap::new();
+        for r in &probes {
+            let stem = r.config.split(' ').next().unwrap_or("");
+            let rank = ABLATION_ROWS.iter().position(|(k, _)| *k == stem).unwrap_or(ABLATION_ROWS.len());
+            groups.entry((rank, r.config.clone())).or_default().push(r);
+        }
+        let rows: Vec<(String, Vec<Vec<f64>>)> = groups
+            .iter()
+            .map(|((rank, cfg), rs)| {
+                let label = ABLATION_ROWS.get(*rank).map(|(_, l)| format!("{l} (`{cfg}`)")).unwrap_or_else(|| format!("`{cfg}`"));
+                let get = |k: &str| rs.iter().filter_map(|r| r.metrics.get(k).copied()).collect::<Vec<_>>();
+                (label, vec![get("mAP"), get("NDS")])
+            })
+            .collect();
+        md += &table_rows(&rows);
+        md.push('\n');
+    }
+    // Label efficiency.
+    let fracs: Vec<f64> = {
+        let mut f: Vec<f64> = det.iter().filter_map(|r| r.label_fraction).filter(|f| *f < 1.0 - 1e-9).collect();
+        f.sort_by(|a, b| a.total_cmp(b));
+        f.dedup_by(|a, b| (*a - *b).abs() < 1e-12);
+        f
+    };
+    if !fracs.is_empty() {
+        let _ = writeln!(md, "## Label efficiency (nuScenes, fine-tuning)\n");
+        let head: Vec<String> = fracs.iter().map(|f| format!("{}% mAP | {}% NDS", fmt_pct(*f), fmt_pct(*f))).collect();
+        let _ = writeln!(md, "| Method | {} |", head.join(" | "));
+        let _ = writeln!(md, "|---|{}", "---|".repeat(2 * fracs.len()));
+        let ft: Vec<&&Run> = det.iter().filter(|r| r.protocol.as_deref().unwrap_or(&r.command) == "finetune" && !is_waymo(r)).collect();
+        let mut groups: BTreeMap<(usize, String), Vec<&Run>> = BTreeMap::new();
+        for r in &ft {
+            groups.entry(method_rank(&r.method)).or_default().push(r);
+        }
+        let rows: Vec<(String, Vec<Vec<f64>>)> = groups
+            .iter()
+            .map(|((_, m), rs)| {
+                let mut cols = Vec::new();
+                for f in &fracs {
+                    for k in ["mAP", "NDS"] {
+                        cols.push(
+                            rs.iter()
+                                .filter(|r| r.label_fraction.map(|x| (x - f).abs() < 1e-12).unwrap_or(false))
+                                .filter_map(|r| r.metrics.get(k).copied())
+                                .collect(),
+                        );
+                    }
+                }
+                (method_name(m), cols)
+            })
+            .collect();
+        md += &table_rows(&rows);
+        md.push('\n');
+    }
+    // Per-run tables with images.
+    let rel = |p: &Path| -> String {
+        pathdiff(p, report_dir).map(|p| p.display().to_string()).unwrap_or_else(|| p.display().to_string())
+    };
+    let mut notes = Vec::new();
+    let curves_img = |r: &Run, notes: &mut Vec<String>| -> Option<String> {
+        if !r.dir.join("metrics.jsonl").exists() {
+            return None;
+        }
+        let name = format!("{}-curves.png", sanitize(&r.name));
+        match render_curves(&r.dir.join("metrics.jsonl"), &r.dir.join("val.jsonl"), &files_dir.join(&name)) {
+            Ok(_) => Some(format!("[curves]({files_rel}/{name})")),
+            Err(e) => {
+                notes.push(format!("{}: curves not rendered ({e})", r.name));
+                None
+            }
+        }
+    };
+    if !pre.is_empty() {
+        let _ = writeln!(md, "## Pretraining runs\n");
+        let _ = writeln!(
+            md,
+            "| run | method | config | seed | steps | loss.total | sem_vis | geo_vis | sem_nvis | geo_nvis | Q vis / mask / unobs | centroid err visible → halluc. (m) | Q_unobs in boxes | s / step | images |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        for r in &pre {
+            let f = |k: &str| r.last.get(k).and_then(|v| v.as_f64()).map(|v| format!("{v:.4}")).unwrap_or_else(|| "–".into());
+            let u = |k: &str| r.last.get(k).and_then(|v| v.as_u64()).map(|v| v.to_string()).unwrap_or_else(|| "–".into());
+            let m = |k: &str, d: usize| r.means.get(k).map(|v| format!("{v:.d$}")).unwrap_or_else(|| "–".into());
+            let mut imgs: Vec<String> = curves_img(r, &mut notes).into_iter().collect();
+            imgs.extend(existing_pngs(&r.dir).iter().map(|p| format!("[{}]({})", short_name(p, &r.dir), rel(p))));
+            let _ = writeln!(
+                md,
+                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} / {} / {} | {} → {} | {} | {} | {} |",
+                r.name,
+                method_name(&r.method),
+                r.config,
+                r.seed.map(|s| s.to_string()).unwrap_or_else(|| "–".into()),
+                r.steps,
+                f("loss.total"),
+                f("loss.sem_vis"),
+                f("loss.geo_vis"),
+                f("loss.sem_nvis"),
+                f("loss.geo_nvis"),
+                u("q.vis"),
+                u("q.mask"),
+                u("q.unobs"),
+                m("halluc.visible_centroid_err", 2),
+                m("halluc.halluc_centroid_err", 2),
+                m("halluc.unobs_in_box", 2),
+                m("step_s", 1),
+                imgs.join(" · ")
+            );
+        }
+        md.push('\n');
+        // The first pretraining run's figures inline, so the report shows pictures at a glance.
+        if let Some(r) = pre.iter().find(|r| !existing_pngs(&r.dir).is_empty()) {
+            for p in existing_pngs(&r.dir).iter().filter(|p| {
+                let n = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                n == "fig5.png" || n == "centroids.png" || n == "q.png"
+            }) {
+                let _ = writeln!(md, "![{}]({})\n", short_name(p, &r.dir), rel(p));
+            }
+        }
+    }
+    if !det.is_empty() {
+        let _ = writeln!(md, "## Detection runs\n");
+        let _ = writeln!(md, "| run | method | protocol | labels | dataset | seed | pretraining config | mAP | NDS | car AP@2m | images |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+        for r in &det {
+            let g = |k: &str| r.metrics.get(k).map(|v| format!("{:.1}", 100.0 * v)).unwrap_or_else(|| "–".into());
+            let mut imgs: Vec<String> = curves_img(r, &mut notes).into_iter().collect();
+            let details = r.dir.join("eval/metrics_details.json");
+            if details.exists() {
+                let name = format!("{}-pr.png", sanitize(&r.name));
+                match render_pr(&details, &[], &files_dir.join(&name)) {
+                    Ok(_) => imgs.push(format!("[PR]({files_rel}/{name})")),
+                    Err(e) => notes.push(format!("{}: PR curves not rendered ({e})", r.name)),
+                }
+            }
+            imgs.extend(existing_pngs(&r.dir).iter().map(|p| format!("[{}]({})", short_name(p, &r.dir), rel(p))));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {} | `{}` | {} | {} | {} | {} |",
+                r.name,
+                method_name(&r.method),
+                r.protocol.as_deref().unwrap_or("–"),
+                r.label_fraction.map(|f| format!("{}%", fmt_pct(f))).unwrap_or_else(|| "–".into()),
+                if r.dataset.is_empty() { "–" } else { &r.dataset },
+                r.seed.map(|s| s.to_string()).unwrap_or_else(|| "–".into()),
+                r.config,
+                g("mAP"),
+                g("NDS"),
+                g("car_ap_2m"),
+                imgs.join(" · ")
+            );
+        }
+        md.push('\n');
+    }
+    for r in runs {
+        notes.extend(r.notes.iter().map(|n| format!("{}: {n}", r.name)));
+    }
+    if !notes.is_empty() {
+        let _ = writeln!(md, "## Notes\n");
+        for n in notes {
+            let _ = writeln!(md, "- {n}");
+        }
+    }
+    Ok(md)
+}
+
+fn fmt_pct(f: f64) -> String {
+    let p = 100.0 * f;
+    if (p - p.round()).abs() < 1e-9 {
+        format!("{}", p.round())
+    } else {
+        format!("{p}")
+    }
+}
+
+fn sanitize(s: &str) -> String {
+    s.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' }).collect()
+}
+
+/// PNGs under `<run>/viz/` (two levels deep), sorted.
+fn existing_pngs(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![(dir.join("viz"), 0)];
+    while let Some((d, depth)) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&d) else { continue };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() && depth < 1 {
+                stack.push((p, depth + 1));
+            } else if p.extension().map(|x| x == "png").unwrap_or(false) {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn short_name(p: &Path, run: &Path) -> String {
+    p.strip_prefix(run.join("viz")).map(|s| s.display().to_string()).unwrap_or_else(|_| p.display().to_string())
+}
+
+/// `path` relative to `base` (both made absolute against the working directory).
+fn pathdiff(path: &Path, base: &Path) -> Option<PathBuf> {
+    let cwd = std::env::current_dir().ok()?;
+    let abs = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { cwd.join(p) };
+    let norm = |p: PathBuf| -> Vec<std::ffi::OsString> {
+        let mut v: Vec<std::ffi::OsString> = Vec::new();
+        for c in p.components() {
+            match c {
+                std::path::Component::ParentDir => {
+                    v.pop();
+                }
+                std::path::Component::CurDir => {}
+                c => v.push(c.as_os_str().to_os_string()),
+            }
+        }
+        v
+    };
+    let (p, b) = (norm(abs(path)), norm(abs(base)));
+    let common = p.iter().zip(&b).take_while(|(a, b)| a == b).count();
+    let mut out = PathBuf::new();
+    for _ in common..b.len() {
+        out.push("..");
+    }
+    for c in &p[common..] {
+        out.push(c);
+    }
+    Some(out)
+}
+
+/// `ghostpoint report`: read the runs, render images and tables, write the Markdown atomically.
+pub fn run(paths: &[PathBuf], out: &Path) -> Result<(PathBuf, usize)> {
+    let dirs = collect(paths)?;
+    let runs: Vec<Run> = dirs.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
+    let report_dir = out.parent().filter(|p| !p.as_os_str().is_empty()).map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "report".into());
+    let files_rel = format!("{stem}_files");
+    let files_dir = report_dir.join(&files_rel);
+    let md = render(&runs, &files_dir, &files_rel, &report_dir)?;
+    crate::util::fsx::write_atomic(out, md.as_bytes())?;
+    Ok((out.to_path_buf(), runs.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_and_config_names() {
+        assert_eq!(cell(&[0.5, 0.6, 0.7], false), "60.0 ± 10.0");
+        assert_eq!(cell(&[0.5], true), "**50.0 (n=1)**");
+        assert_eq!(cell(&[], false), "–");
+        let argv: Vec<String> = ["gp", "pretrain", "--config", "configs/pretrain/ks-7.yaml", "--set", "data.dataroot=x", "--set", "ssl.k=3"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        assert_eq!(config_name(&argv).unwrap(), "ks-7 [ssl.k=3]");
+        assert_eq!(pathdiff(Path::new("/a/b/c.png"), Path::new("/a/d")).unwrap(), PathBuf::from("../b/c.png"));
+        assert_eq!(fmt_pct(0.001), "0.1");
+        assert_eq!(fmt_pct(0.1), "10");
+    }
+}
