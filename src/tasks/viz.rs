@@ -146,8 +146,9 @@ pub fn render_bev(s: &LoadedScan, range: f64, size: u32) -> Result<Canvas> {
     b.title(&format!("{}  ·  sample {}", s.scan.scene, short(&s.token)));
     let mut legend = vec![
         LegendItem::new(format!("ground truth ({})", gt.len()), color::GT, Swatch::Box(Line::Solid)),
-        LegendItem::new("points: height −2.5 m", height_color(-2.5), Swatch::Dot),
-        LegendItem::new("points: height +2.5 m", height_color(2.5), Swatch::Dot),
+        LegendItem::new("point, z ≤ −2.5 m", height_color(-2.5), Swatch::Dot),
+        LegendItem::new("point, z = 0 m", height_color(0.0), Swatch::Dot),
+        LegendItem::new("point, z ≥ +2.5 m", height_color(2.5), Swatch::Dot),
     ];
     if !s.predictions.is_empty() {
         legend.insert(1, LegendItem::new(format!("prediction ({})", s.predictions.len()), color::PRED, Swatch::Box(Line::Dashed)));
@@ -492,7 +493,7 @@ pub fn curve_plots(metrics: &[serde_json::Map<String, Value>], val: &[serde_json
             metrics,
         ),
         ("Q_unobs inside GT boxes", "fraction", vec!["halluc.unobs_in_box".into()], metrics),
-        ("Gradient norm", "‖g‖", vec!["grad_norm".into()], metrics),
+        ("Gradient norm", "norm", vec!["grad_norm".into()], metrics),
         ("Time per step", "ms", with("time."), metrics),
     ];
     let vkeys: std::collections::BTreeSet<String> = val.iter().flat_map(|r| r.keys().cloned()).collect();
@@ -612,10 +613,16 @@ pub fn render_pr(details: &Path, classes: &[String], out: &Path) -> Result<Canva
         .map(|(c, curves)| {
             let mean_ap = curves.iter().map(|x| x.3).sum::<f64>() / curves.len().max(1) as f64;
             let mut p = Plot::new(format!("{}  (AP {:.3})", c.name(), mean_ap), "recall", "precision");
-            p.x_range = Some((0.0, 1.0));
-            p.y_range = Some((0.0, 1.0));
+            p.x_range = Some((-0.02, 1.02));
+            p.y_range = Some((-0.02, 1.05));
+            // Curves often coincide (every threshold at precision 1): earlier thresholds are drawn wider
+            // underneath the later ones, so each stays visible.
+            let n = curves.len();
             for (i, (t, r, pr, ap)) in curves.iter().enumerate() {
                 p.add(format!("{t} m: AP {ap:.3}"), r.iter().copied().zip(pr.iter().copied()).collect(), color::categorical(i), Line::Solid);
+                if let Some(s) = p.series.last_mut() {
+                    s.width = 2.0 + 2.5 * (n - 1 - i) as f32;
+                }
             }
             p
         })

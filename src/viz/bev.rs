@@ -11,6 +11,7 @@ use crate::viz::color::{self, Rgb};
 pub enum Swatch {
     Dot,
     Box(Line),
+    Line(Line),
     Arrow,
     Cross,
 }
@@ -203,6 +204,7 @@ pub fn legend_at(canvas: &mut Canvas, items: &[LegendItem], right: f32, top: f32
                 style,
                 None,
             ),
+            Swatch::Line(style) => canvas.polyline(&[[sx, cy], [sx + 22.0, cy]], it.color, 2.5, style),
             Swatch::Arrow => canvas.arrow([sx, cy], [sx + 22.0, cy], it.color, 2.0, 8.0),
             Swatch::Cross => canvas.cross(sx + 10.0, cy, 5.0, it.color, 2.0),
         }

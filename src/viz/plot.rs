@@ -11,6 +11,8 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     pub color: Rgb,
     pub style: Line,
+    /// Stroke width in pixels.
+    pub width: f32,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -45,7 +47,9 @@ pub fn tick_label(v: f64, step: f64) -> String {
     }
     let a = v.abs();
     if !(1e-3..1e5).contains(&a) {
-        return format!("{v:.0e}");
+        // Enough mantissa digits to tell neighbouring ticks apart.
+        let digits = ((a.log10().floor() - step.log10().floor()).max(0.0) as usize).min(4);
+        return format!("{v:.digits$e}");
     }
     let decimals = if step >= 1.0 { 0 } else { (-step.log10().floor()) as usize };
     format!("{v:.decimals$}")
@@ -57,7 +61,7 @@ impl Plot {
     }
 
     pub fn add(&mut self, name: impl Into<String>, points: Vec<(f64, f64)>, color: Rgb, style: Line) {
-        self.series.push(Series { name: name.into(), points, color, style });
+        self.series.push(Series { name: name.into(), points, color, style, width: 2.0 });
     }
 
     fn ty(&self, y: f64) -> f64 {
@@ -156,7 +160,7 @@ impl Plot {
                 if run.len() == 1 {
                     canvas.dot(run[0][0], run[0][1], 2.5, s.color, 1.0);
                 } else if run.len() > 1 {
-                    canvas.polyline(run, s.color, 2.0, s.style);
+                    canvas.polyline(run, s.color, s.width, s.style);
                 }
                 run.clear();
             };
@@ -176,7 +180,7 @@ impl Plot {
             .series
             .iter()
             .filter(|s| !s.name.is_empty())
-            .map(|s| LegendItem::new(s.name.clone(), s.color, Swatch::Box(s.style)))
+            .map(|s| LegendItem::new(s.name.clone(), s.color, Swatch::Line(s.style)))
             .collect();
         legend_at(canvas, &items, px0 + pw - 6.0, py0 + 6.0, false);
     }
