@@ -66,12 +66,12 @@ fn bev_draws_ground_truth_and_predictions_where_the_boxes_are() {
     let out = base.join("bev.png");
     let r = root.display().to_string();
     ok(&["viz", "bev", "--dataroot", &r, "--version", "v1.0-test", "--split", "train", "--sample", "s0", "--results",
-        results.to_str().unwrap(), "--range", "20", "--size", "400", "--out", out.to_str().unwrap()]);
+        results.to_str().unwrap(), "--range", "30", "--size", "600", "--out", out.to_str().unwrap()]);
     let img = png(&out);
-    assert_eq!((img.0, img.1), (400, 400));
+    assert_eq!((img.0, img.1), (600, 600));
     // LiDAR frame: ego at the global origin, sensor 0.9 m ahead → car centre at x = 9.1, y = 0; the
-    // prediction sits 6 m to the left (y = 6). Pixel: u = 200 − 10·y, v = 200 − 10·x (10 px/m).
-    let px = |x: f64, y: f64| (200.0 - 10.0 * y, 200.0 - 10.0 * x);
+    // prediction sits 6 m to the left (y = 6). Pixel: u = 300 − 10·y, v = 300 − 10·x (10 px/m).
+    let px = |x: f64, y: f64| (300.0 - 10.0 * y, 300.0 - 10.0 * x);
     // Side edges of the GT box (y = ±0.95) at its centre line, and the front edge's middle.
     for (x, y) in [(9.1, 0.95), (9.1, -0.95), (9.1 + 2.25, 0.0)] {
         let (u, v) = px(x, y);
@@ -83,7 +83,7 @@ fn bev_draws_ground_truth_and_predictions_where_the_boxes_are() {
     let (u, v) = px(-10.0, -10.0);
     assert!(!has_color_near(&img, u, v, 5, color::GT));
     // Legend: light text on the dark panel in the top-right corner.
-    let legend_light = (250..392).flat_map(|x| (8..60).map(move |y| (x, y))).filter(|&(x, y)| img.2[y * 400 + x][0] > 200).count();
+    let legend_light = (420..592).flat_map(|x| (8..60).map(move |y| (x, y))).filter(|&(x, y)| img.2[y * 600 + x][0] > 200).count();
     assert!(legend_light > 60, "legend text pixels: {legend_light}");
     // A sample that does not exist is a clear error.
     let bad = gp(&["viz", "bev", "--dataroot", &r, "--version", "v1.0-test", "--split", "train", "--sample", "nope", "--out", out.to_str().unwrap()]);

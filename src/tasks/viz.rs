@@ -146,9 +146,7 @@ pub fn render_bev(s: &LoadedScan, range: f64, size: u32) -> Result<Canvas> {
     b.title(&format!("{}  ·  sample {}", s.scan.scene, short(&s.token)));
     let mut legend = vec![
         LegendItem::new(format!("ground truth ({})", gt.len()), color::GT, Swatch::Box(Line::Solid)),
-        LegendItem::new("point, z = −2 m (sensor frame)", height_color(-2.0), Swatch::Dot),
-        LegendItem::new("point, z = 0 m", height_color(0.0), Swatch::Dot),
-        LegendItem::new("point, z = +2 m", height_color(2.0), Swatch::Dot),
+        LegendItem::new("point, blue → red: z −2 → +2 m", height_color(0.0), Swatch::Dot),
     ];
     if !s.predictions.is_empty() {
         legend.insert(1, LegendItem::new(format!("prediction ({})", s.predictions.len()), color::PRED, Swatch::Box(Line::Dashed)));

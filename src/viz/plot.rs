@@ -34,7 +34,14 @@ pub fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     }
     let raw = (hi - lo) / n.max(1) as f64;
     let p = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * p).find(|s| *s >= raw).unwrap_or(10.0 * p);
+    // The 1-2-5 step whose tick count is closest to n (at least two ticks when possible).
+    let count = |s: f64| (hi / s).floor() as i64 - (lo / s).ceil() as i64 + 1;
+    let step = [0.5, 1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * p)
+        .filter(|s| count(*s) >= 2)
+        .min_by_key(|s| (count(*s) - n as i64).abs())
+        .unwrap_or(10.0 * p);
     let start = (lo / step).ceil() as i64;
     let end = (hi / step).floor() as i64;
     (start..=end).map(|i| i as f64 * step).collect()
