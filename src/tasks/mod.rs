@@ -2,7 +2,10 @@
 pub mod bench;
 pub mod detect;
 pub mod eval;
+pub mod export;
 pub mod inspect;
 pub mod predict;
 pub mod pretrain;
+pub mod report;
 pub mod synth;
+pub mod viz;
