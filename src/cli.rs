@@ -26,7 +26,8 @@ pub enum Command {
     /// Official detection metrics: `eval nuscenes` (mAP, NDS, TP errors) or `eval waymo` (AP/APH L1/L2).
     #[command(subcommand)]
     Eval(EvalCommand),
-    /// Benchmarks: `loader` streams a dataset through the loader and reports throughput.
+    /// Benchmarks: `loader` streams a dataset through the loader and reports throughput; `pretrain` times
+    /// the three methods' training steps.
     #[command(subcommand)]
     Bench(BenchCommand),
 }
@@ -157,6 +158,31 @@ pub struct EvalWaymoArgs {
 pub enum BenchCommand {
     /// Stream a nuScenes tree through the loader (augment + 0.05 m grid sampling) and report scans/s.
     Loader(BenchLoaderArgs),
+    /// Training steps of DOS, PointINS and GhostPoint on the same scans, round-robin in one process:
+    /// median step time, its split, and the method ratios.
+    Pretrain(BenchPretrainArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchPretrainArgs {
+    /// Pretraining YAML (model, ssl, data; `loader.batch_size` scans are used).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Override a config key: --set loader.batch_size=1 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Measured steps per method.
+    #[arg(long, default_value_t = 3)]
+    pub steps: usize,
+    /// Unmeasured steps per method first.
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    /// Comma-separated methods.
+    #[arg(long, default_value = "dos,pointins,ghostpoint")]
+    pub methods: String,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]

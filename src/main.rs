@@ -127,6 +127,22 @@ fn run(cli: Cli) -> Result<()> {
             }
             print!("{}", m.render());
         }
+        Command::Bench(BenchCommand::Pretrain(a)) => {
+            let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &a.overrides)?;
+            let methods = a
+                .methods
+                .split(',')
+                .map(|m| serde_yaml::from_str::<ghostpoint::ssl::config::Method>(m.trim()))
+                .collect::<std::result::Result<Vec<_>, _>>()
+                .map_err(|e| ghostpoint::Error::config("--methods", e.to_string()))?;
+            let r = tasks::bench_pretrain::bench_pretrain(&cfg, &methods, a.steps, a.warmup)?;
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+            } else {
+                print!("{}", tasks::bench_pretrain::render(&r));
+                println!("{}", serde_json::to_string(&r).unwrap_or_default());
+            }
+        }
         Command::Bench(BenchCommand::Loader(a)) => {
             let view =
                 NuScenesView { dataroot: a.dataroot, version: a.version, split: a.split, sweeps: a.sweeps, point_labels: true };

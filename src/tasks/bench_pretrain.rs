@@ -1,0 +1,229 @@
+//! `ghostpoint bench pretrain --config X.yaml`: training steps of DOS, PointINS and GhostPoint on the
+//! same scans in one process, round-robin (step i of every method before step i+1 of any), so the
+//! method ratios are measured under the same machine load. Reports the median step time per method,
+//! the split (teacher / student / cluster / sample / predictor / other loss / backward / optimizer+EMA)
+//! and the GhostPoint : PointINS : DOS ratios. Warm-up stages are off (every term on from step 0).
+use crate::error::{Error, Result};
+use crate::ssl::config::Method;
+use crate::ssl::model::SslNet;
+use crate::ssl::schedules::{Phase, Warmup};
+use crate::ssl::step::{ssl_loss, ViewInput};
+use crate::tasks::pretrain::{make_views, PretrainConfig};
+use crate::train::adamw::{clip_grad_norm, AdamW};
+use crate::train::ema::{copy_into, ema_update};
+use crate::util::rng::Rng;
+use serde_json::{json, Value};
+use std::time::Instant;
+use tch::nn::VarStore;
+
+/// Seconds of one step, by part.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepSplit {
+    pub teacher: f64,
+    pub student: f64,
+    pub cluster: f64,
+    pub sample: f64,
+    pub predictor: f64,
+    /// The rest of the loss (joins, Sinkhorn, heads, host transfers).
+    pub other: f64,
+    pub backward: f64,
+    /// Gradient clip, AdamW and EMA.
+    pub optim: f64,
+    pub total: f64,
+}
+
+impl StepSplit {
+    fn json(&self) -> Value {
+        json!({
+            "teacher_s": self.teacher, "student_s": self.student, "cluster_s": self.cluster, "sample_s": self.sample,
+            "predictor_s": self.predictor, "other_s": self.other, "backward_s": self.backward, "optim_s": self.optim,
+            "total_s": self.total,
+        })
+    }
+}
+
+struct Runner {
+    method: Method,
+    cfg: PretrainConfig,
+    vs_s: VarStore,
+    vs_t: VarStore,
+    student: SslNet,
+    teacher: SslNet,
+    opt: AdamW,
+    splits: Vec<StepSplit>,
+    q: (usize, usize, usize),
+}
+
+impl Runner {
+    fn new(base: &PretrainConfig, method: Method, device: tch::Device) -> Result<Runner> {
+        let mut cfg = base.clone();
+        cfg.ssl.method = method;
+        cfg.ssl.warmup = Warmup::None;
+        tch::manual_seed(cfg.seed as i64);
+        let vs_s = VarStore::new(device);
+        let student = SslNet::new(&vs_s.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_student)?;
+        let mut vs_t = VarStore::new(device);
+        let teacher = SslNet::new(&vs_t.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_teacher)?;
+        copy_into(&vs_t, &vs_s);
+        vs_t.freeze();
+        let opt = AdamW::new(cfg.optim.adamw);
+        Ok(Runner { method, cfg, vs_s, vs_t, student, teacher, opt, splits: Vec::new(), q: (0, 0, 0) })
+    }
+
+    fn step(&mut self, views: &[ViewInput], step: u64) -> Result<StepSplit> {
+        let t_all = Instant::now();
+        let mut rng = Rng::derived(self.cfg.seed, &[0x4245_4e43, step]);
+        let (loss, st) = ssl_loss(&self.student, &self.teacher, &self.cfg.ssl, views, Phase::Joint, &mut rng, false)?;
+        let lv = loss.double_value(&[]);
+        let t_loss = t_all.elapsed().as_secs_f64();
+        if !lv.is_finite() {
+            return Err(Error::runtime(format!("{:?}: loss is {lv} at bench step {step}", self.method)));
+        }
+        let t0 = Instant::now();
+        loss.backward();
+        let backward = t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        clip_grad_norm(&self.vs_s, self.cfg.optim.grad_clip);
+        self.opt.step(&self.vs_s, self.cfg.optim.lr, &[]);
+        for v in self.vs_s.trainable_variables() {
+            let mut g = v.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+        ema_update(&self.vs_t, &self.vs_s, self.cfg.ssl.ema_base);
+        let optim = t0.elapsed().as_secs_f64();
+        self.q = (st.q_vis, st.q_mask, st.q_unobs);
+        let parts = st.t_teacher + st.t_student + st.t_cluster + st.t_sample + st.t_predictor;
+        Ok(StepSplit {
+            teacher: st.t_teacher,
+            student: st.t_student,
+            cluster: st.t_cluster,
+            sample: st.t_sample,
+            predictor: st.t_predictor,
+            other: (t_loss - parts).max(0.0),
+            backward,
+            optim,
+            total: t_all.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+/// The median of each part over the measured steps (the total is the median total, not the sum).
+fn median_split(s: &[StepSplit]) -> StepSplit {
+    let med = |f: &dyn Fn(&StepSplit) -> f64| {
+        let mut v: Vec<f64> = s.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        if v.is_empty() {
+            f64::NAN
+        } else if v.len() % 2 == 1 {
+            v[v.len() / 2]
+        } else {
+            0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+        }
+    };
+    StepSplit {
+        teacher: med(&|x| x.teacher),
+        student: med(&|x| x.student),
+        cluster: med(&|x| x.cluster),
+        sample: med(&|x| x.sample),
+        predictor: med(&|x| x.predictor),
+        other: med(&|x| x.other),
+        backward: med(&|x| x.backward),
+        optim: med(&|x| x.optim),
+        total: med(&|x| x.total),
+    }
+}
+
+/// Run `warmup + steps` steps of each method on the first `loader.batch_size` scans of the config's
+/// source (the same two views of each scan every step) and return the report.
+pub fn bench_pretrain(cfg: &PretrainConfig, methods: &[Method], steps: usize, warmup: usize) -> Result<Value> {
+    if cfg.threads > 0 {
+        tch::set_num_threads(cfg.threads);
+    }
+    let device = crate::util::device::parse_device(&cfg.device)?;
+    let source = cfg.data.open()?;
+    let n = cfg.loader.batch_size.min(source.len());
+    if n == 0 {
+        return Err(Error::data(source.describe(), "no scans to benchmark"));
+    }
+    let mut views = Vec::new();
+    for i in 0..n {
+        let scan = source.load(i)?;
+        views.extend(make_views(&scan, cfg, &mut Rng::derived(cfg.seed, &[0x5649_4557, i as u64]))?);
+    }
+    let points: usize = views.iter().map(|v| v.points.len()).sum();
+    let mut runners = methods.iter().map(|&m| Runner::new(cfg, m, device)).collect::<Result<Vec<_>>>()?;
+    for step in 0..(warmup + steps) as u64 {
+        for r in runners.iter_mut() {
+            let s = r.step(&views, step)?;
+            tracing::info!("{:?} step {step}: {:.3} s", r.method, s.total);
+            if step as usize >= warmup {
+                r.splits.push(s);
+            }
+        }
+    }
+    let name = |m: Method| format!("{m:?}").to_lowercase();
+    let med: Vec<(Method, StepSplit, (usize, usize, usize))> =
+        runners.iter().map(|r| (r.method, median_split(&r.splits), r.q)).collect();
+    let total_of = |m: Method| med.iter().find(|x| x.0 == m).map(|x| x.1.total);
+    let mut ratios = serde_json::Map::new();
+    for (a, b) in [(Method::Ghostpoint, Method::Pointins), (Method::Ghostpoint, Method::Dos), (Method::Pointins, Method::Dos)] {
+        if let (Some(x), Some(y)) = (total_of(a), total_of(b)) {
+            ratios.insert(format!("{}/{}", name(a), name(b)), json!(x / y));
+        }
+    }
+    Ok(json!({
+        "source": source.describe(),
+        "scans": n,
+        "views": views.len(),
+        "points": points,
+        "threads": tch::get_num_threads(),
+        "device": cfg.device,
+        "steps": steps,
+        "warmup": warmup,
+        "methods": med.iter().map(|(m, s, q)| {
+            let mut v = s.json();
+            v["method"] = json!(name(*m));
+            v["q"] = json!([q.0, q.1, q.2]);
+            v
+        }).collect::<Vec<_>>(),
+        "ratios": ratios,
+    }))
+}
+
+/// The report as a table.
+pub fn render(r: &Value) -> String {
+    let mut s = format!(
+        "{}: {} scans ({} views, {} points), {} threads, {} measured steps after {} warm-up, median seconds\n",
+        r["source"].as_str().unwrap_or(""),
+        r["scans"],
+        r["views"],
+        r["points"],
+        r["threads"],
+        r["steps"],
+        r["warmup"]
+    );
+    s += "method      teacher student cluster  sample predict   other  backwd   optim |   total  Q vis/mask/unobs\n";
+    let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    for m in r["methods"].as_array().into_iter().flatten() {
+        s += &format!(
+            "{:<10} {:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3} |{:>8.3}  {}\n",
+            m["method"].as_str().unwrap_or(""),
+            f(m, "teacher_s"),
+            f(m, "student_s"),
+            f(m, "cluster_s"),
+            f(m, "sample_s"),
+            f(m, "predictor_s"),
+            f(m, "other_s"),
+            f(m, "backward_s"),
+            f(m, "optim_s"),
+            f(m, "total_s"),
+            m["q"]
+        );
+    }
+    for (k, v) in r["ratios"].as_object().into_iter().flatten() {
+        s += &format!("{k}: {:.3}\n", v.as_f64().unwrap_or(f64::NAN));
+    }
+    s
+}
