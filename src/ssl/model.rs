@@ -74,11 +74,24 @@ impl Predictor {
         rng: &mut Rng,
         train: bool,
     ) -> Result<Tensor> {
+        self.forward_embedded(&self.proj_in.forward(tokens), cells, centres, offsets, rng, train)
+    }
+
+    /// G on tokens already projected to the predictor width (`x0 [M, C_G]` = `proj_in(tokens)`).
+    pub fn forward_embedded(
+        &self,
+        x0: &Tensor,
+        cells: &[[i32; 3]],
+        centres: &[[f32; 3]],
+        offsets: &[usize],
+        rng: &mut Rng,
+        train: bool,
+    ) -> Result<Tensor> {
         let dummy = vec![0f32; cells.len()];
-        let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, tokens.device())?;
+        let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, x0.device())?;
         let h = Hierarchy::build(&pb, 1, &self.orders, true, KmapBackend::Auto, rng)?;
         let level = &h.levels[0];
-        let mut x = self.proj_in.forward(tokens);
+        let mut x = x0.shallow_clone();
         for b in &self.blocks {
             x = b.forward(&x, &x, level, train, rng)?;
         }
@@ -123,4 +136,32 @@ pub fn interpolate(feat: &Tensor, idx: &[u32], w: &[f32], k: usize) -> Tensor {
     let w_t = Tensor::from_slice(w).to_device(dev).view([m, k as i64, 1]);
     let g = feat.index_select(0, &idx_t).view([m, k as i64, -1]); // [M, k, C]
     (g * w_t).sum_dim_intlist([1].as_slice(), false, Kind::Float)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::knn::knn_idw;
+
+    /// The step interpolates tokens after the predictor's input projection; that equals projecting
+    /// interpolated features because the projection is affine and the IDW weights sum to 1.
+    #[test]
+    fn interpolating_projections_equals_projecting_interpolations() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let ssl = SslConfig {
+            predictor: crate::ssl::config::PredictorConfig { depth: 1, channels: 8, heads: 2, patch: 16 },
+            ..Default::default()
+        };
+        let p = Predictor::new(&vs.root(), 12, &ssl, &[Curve::Z]).unwrap();
+        let mut rng = Rng::new(1);
+        let src: Vec<[f32; 3]> = (0..40).map(|_| [rng.range(0.0, 5.0) as f32, rng.range(0.0, 5.0) as f32, 0.0]).collect();
+        let q: Vec<[f32; 3]> = (0..25).map(|_| [rng.range(0.0, 5.0) as f32, rng.range(0.0, 5.0) as f32, 0.3]).collect();
+        let (idx, w) = knn_idw(&src, &q, 3);
+        let feat = Tensor::randn([40, 12], (Kind::Float, tch::Device::Cpu));
+        let a = p.proj_in.forward(&interpolate(&feat, &idx, &w, 3));
+        let b = interpolate(&p.proj_in.forward(&feat), &idx, &w, 3);
+        let err = (&a - &b).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "{err}");
+    }
 }

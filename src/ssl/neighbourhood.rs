@@ -70,6 +70,80 @@ impl Neighbourhood {
     }
 }
 
+/// Largest bounding volume (cells) dilated on a dense ring grid; larger scenes use a hash map.
+const DENSE_MAX_CELLS: usize = 1 << 25;
+
+/// The ks-dilation of `seeds` (cells) as `(cell, ring)` sorted by cell, `ring` the Chebyshev
+/// distance to the nearest seed (≤ r). Dense: a u8 grid over the seeds' bounding box, written with
+/// contiguous z runs and read in index order (which is the cells' lexicographic order, so no sort);
+/// the hash path is the reference and the fallback for very large boxes.
+pub fn dilate(seeds: &[[i32; 3]], r: i32) -> Vec<([i32; 3], u8)> {
+    if seeds.is_empty() {
+        return Vec::new();
+    }
+    let (mut lo, mut hi) = ([i32::MAX; 3], [i32::MIN; 3]);
+    for c in seeds {
+        for a in 0..3 {
+            lo[a] = lo[a].min(c[a] - r);
+            hi[a] = hi[a].max(c[a] + r);
+        }
+    }
+    let dims = [(hi[0] - lo[0] + 1) as usize, (hi[1] - lo[1] + 1) as usize, (hi[2] - lo[2] + 1) as usize];
+    match dims[0].checked_mul(dims[1]).and_then(|v| v.checked_mul(dims[2])) {
+        Some(vol) if vol <= DENSE_MAX_CELLS => dilate_dense(seeds, r, lo, dims),
+        _ => dilate_hash(seeds, r),
+    }
+}
+
+fn dilate_dense(seeds: &[[i32; 3]], r: i32, lo: [i32; 3], dims: [usize; 3]) -> Vec<([i32; 3], u8)> {
+    let (ny, nz) = (dims[1], dims[2]);
+    let mut ring = vec![u8::MAX; dims[0] * ny * nz];
+    // Ring of each z offset inside a (dx, dy) column: max(|dx|, |dy|, |dz|).
+    for c in seeds {
+        let base = [(c[0] - lo[0]) as usize, (c[1] - lo[1]) as usize, (c[2] - lo[2]) as usize];
+        for dx in -r..=r {
+            for dy in -r..=r {
+                let col = dx.abs().max(dy.abs());
+                let row = ((base[0] as i32 + dx) as usize * ny + (base[1] as i32 + dy) as usize) * nz;
+                let z0 = base[2] - r as usize;
+                for (k, e) in ring[row + z0..row + z0 + (2 * r as usize + 1)].iter_mut().enumerate() {
+                    let v = col.max((k as i32 - r).abs()) as u8;
+                    if v < *e {
+                        *e = v;
+                    }
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (i, &v) in ring.iter().enumerate() {
+        if v != u8::MAX {
+            let (x, rest) = (i / (ny * nz), i % (ny * nz));
+            out.push(([lo[0] + x as i32, lo[1] + (rest / nz) as i32, lo[2] + (rest % nz) as i32], v));
+        }
+    }
+    out
+}
+
+/// Hash-map dilation (the reference for [`dilate`]).
+pub fn dilate_hash(seeds: &[[i32; 3]], r: i32) -> Vec<([i32; 3], u8)> {
+    let mut dil: FxHashMap<[i32; 3], u8> = map_with_capacity(seeds.len() * 8);
+    for c in seeds {
+        for dx in -r..=r {
+            for dy in -r..=r {
+                for dz in -r..=r {
+                    let ring = dx.abs().max(dy.abs()).max(dz.abs()) as u8;
+                    let e = dil.entry([c[0] + dx, c[1] + dy, c[2] + dz]).or_insert(ring);
+                    *e = (*e).min(ring);
+                }
+            }
+        }
+    }
+    let mut out: Vec<([i32; 3], u8)> = dil.into_iter().collect();
+    out.sort_unstable();
+    out
+}
+
 /// `v_o`: cells of the teacher's occupied voxels V^o; `visible[i]`: voxel i is in V^vis;
 /// `instances`: pseudo-instances as lists of V^o indices.
 pub fn sample_neighbourhood(
@@ -82,55 +156,37 @@ pub fn sample_neighbourhood(
     let kept_instances: Vec<usize> = (0..instances.len()).filter(|&j| instances[j].iter().any(|&v| visible[v])).collect();
     let occ_index: FxHashMap<[i32; 3], u32> = v_o.iter().enumerate().map(|(i, c)| (*c, i as u32)).collect();
     let r = (cfg.ks / 2) as i32;
-    // Dilation: cell → min Chebyshev ring.
-    let mut dil: FxHashMap<[i32; 3], u8> =
-        map_with_capacity(kept_instances.iter().map(|&j| instances[j].len()).sum::<usize>() * 8);
-    let mut order: Vec<[i32; 3]> = Vec::new();
-    for &j in &kept_instances {
-        for &v in &instances[j] {
-            let c = v_o[v];
-            for dx in -r..=r {
-                for dy in -r..=r {
-                    for dz in -r..=r {
-                        let ring = dx.abs().max(dy.abs()).max(dz.abs()) as u8;
-                        let q = [c[0] + dx, c[1] + dy, c[2] + dz];
-                        match dil.get_mut(&q) {
-                            Some(e) => *e = (*e).min(ring),
-                            None => {
-                                dil.insert(q, ring);
-                                order.push(q);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
-    let dilated = order.len();
-    // Deterministic order: sort cells (the hash map order is not part of the result).
-    order.sort_unstable();
-    let mut occupied = Vec::new();
-    let mut cand = Vec::new();
-    for q in &order {
-        if occ_index.contains_key(q) {
-            occupied.push(*q);
-        } else {
-            cand.push(*q);
+    // Dilation: (cell, min Chebyshev ring), in cell order (the hash map order is not part of the result).
+    let seeds: Vec<[i32; 3]> = kept_instances.iter().flat_map(|&j| instances[j].iter().map(|&v| v_o[v])).collect();
+    let dil = dilate(&seeds, r);
+    let dilated = dil.len();
+    // (cell, ring, V^o index) of the occupied cells, then the never-occupied candidates.
+    let mut occupied: Vec<([i32; 3], u8, u32)> = Vec::new();
+    let mut cand: Vec<([i32; 3], u8)> = Vec::new();
+    for &(q, ring) in &dil {
+        match occ_index.get(&q) {
+            Some(&i) => occupied.push((q, ring, i)),
+            None => cand.push((q, ring)),
         }
     }
     let n_unobs = (cfg.unobs_ratio * cand.len() as f64).floor() as usize;
     let keys: Vec<u64> = (0..cand.len()).map(|_| rng.next_u64()).collect();
     let mut ci: Vec<usize> = (0..cand.len()).collect();
-    match cfg.sampling {
-        UnobsSampling::RingPriority => {
-            // One hash lookup per candidate, not one per comparison.
-            let ring: Vec<u8> = cand.iter().map(|c| dil[c]).collect();
-            ci.sort_unstable_by_key(|&i| (ring[i], keys[i]));
+    // Only the first n_unobs of the (ring, key) order are kept: select them, then sort that prefix
+    // (the same prefix, in the same order, as sorting everything; keys are distinct 64-bit draws).
+    let mut order_prefix = |key: &dyn Fn(usize) -> (u8, u64)| {
+        if n_unobs > 0 && n_unobs < ci.len() {
+            ci.select_nth_unstable_by_key(n_unobs - 1, |&i| key(i));
         }
-        UnobsSampling::Uniform => ci.sort_unstable_by_key(|&i| keys[i]),
+        ci.truncate(n_unobs);
+        ci.sort_unstable_by_key(|&i| key(i));
+    };
+    match cfg.sampling {
+        UnobsSampling::RingPriority => order_prefix(&|i| (cand[i].1, keys[i])),
+        UnobsSampling::Uniform => order_prefix(&|i| (0, keys[i])),
     }
-    let mut cells: Vec<[i32; 3]> = occupied;
-    cells.extend(ci[..n_unobs].iter().map(|&i| cand[i]));
+    let mut cells: Vec<([i32; 3], u8, u32)> = occupied;
+    cells.extend(ci.iter().map(|&i| (cand[i].0, cand[i].1, u32::MAX)));
     if cells.len() > cfg.max_q {
         // Uniform subsample of the whole set keeps the proportions of the three parts.
         let mut p = rng.permutation(cells.len());
@@ -139,16 +195,16 @@ pub fn sample_neighbourhood(
         cells = p.into_iter().map(|i| cells[i]).collect();
     }
     let mut out = Neighbourhood { kept_instances, dilated, ..Default::default() };
-    for c in cells {
-        let (kind, occ) = match occ_index.get(&c) {
-            Some(&i) if visible[i as usize] => (QKind::Vis, i),
-            Some(&i) => (QKind::Mask, i),
-            None => (QKind::Unobs, u32::MAX),
+    for (c, ring, i) in cells {
+        let kind = match i {
+            u32::MAX => QKind::Unobs,
+            i if visible[i as usize] => QKind::Vis,
+            _ => QKind::Mask,
         };
         out.cells.push(c);
         out.kind.push(kind);
-        out.occ.push(occ);
-        out.ring.push(dil[&c]);
+        out.occ.push(i);
+        out.ring.push(ring);
     }
     out
 }
@@ -187,5 +243,18 @@ mod tests {
         let cfg = NeighbourhoodConfig { unobs_ratio: 1.0, max_q: 50, ..Default::default() };
         let n = sample_neighbourhood(&v_o, &[true], &[vec![0]], &cfg, &mut Rng::new(1));
         assert_eq!(n.cells.len(), 50);
+    }
+
+    #[test]
+    fn dense_dilation_equals_the_hash_reference() {
+        let mut rng = Rng::new(5);
+        for r in [1, 2, 3] {
+            let seeds: Vec<[i32; 3]> = (0..300)
+                .map(|_| [rng.below(60) as i32 - 30, rng.below(40) as i32 - 200, rng.below(12) as i32 - 3])
+                .chain([[5, 5, 5], [5, 5, 5]])
+                .collect();
+            assert_eq!(dilate(&seeds, r), dilate_hash(&seeds, r), "r = {r}");
+        }
+        assert_eq!(dilate(&[[0, 0, 0]], 2).len(), 125);
     }
 }

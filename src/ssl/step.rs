@@ -55,20 +55,62 @@ impl LossParts {
 }
 
 /// Identity overwrite (paper §3.2): the predictor's outputs are kept only on Q \ Q_vis; visible
-/// queries keep their encoder tokens.
-pub fn overwrite_visible(tokens: &Tensor, predicted: &Tensor, kind: &[QKind]) -> Tensor {
-    let vis =
-        Tensor::from_slice(&kind.iter().map(|k| *k == QKind::Vis).collect::<Vec<_>>()).to_device(tokens.device()).unsqueeze(1);
-    tokens.where_self(&vis, predicted)
+/// queries keep their encoder tokens. `encoder_vis` holds the Q_vis rows' encoder tokens in Q order.
+pub fn overwrite_visible(encoder_vis: &Tensor, predicted: &Tensor, kind: &[QKind]) -> Tensor {
+    merge_rows(&kind.iter().map(|k| *k == QKind::Vis).collect::<Vec<_>>(), encoder_vis, predicted, true)
 }
 
-/// Asymmetric teacher targets: encoder features on occupied queries (Q ∩ V^o), the teacher
-/// predictor's hallucinations on Q_unobs.
-pub fn teacher_targets(encoder_tokens: &Tensor, predicted: &Tensor, kind: &[QKind]) -> Tensor {
-    let occ = Tensor::from_slice(&kind.iter().map(|k| *k != QKind::Unobs).collect::<Vec<_>>())
-        .to_device(encoder_tokens.device())
-        .unsqueeze(1);
-    encoder_tokens.where_self(&occ, predicted)
+/// Asymmetric teacher targets: encoder features (or what the heads made of them) on occupied
+/// queries (Q ∩ V^o, rows of `encoder_occ` in Q order), the teacher predictor's hallucinations
+/// on Q_unobs (rows of `predicted_unobs` in Q order).
+pub fn teacher_targets(encoder_occ: &Tensor, predicted_unobs: &Tensor, kind: &[QKind]) -> Tensor {
+    merge_rows(&kind.iter().map(|k| *k != QKind::Unobs).collect::<Vec<_>>(), encoder_occ, predicted_unobs, false)
+}
+
+/// Rows where `take_a` holds come from `a` in order, the others from `b` (in order, or, with
+/// `b_full`, `b` has every row and only the others are read).
+fn merge_rows(take_a: &[bool], a: &Tensor, b: &Tensor, b_full: bool) -> Tensor {
+    let n_a = take_a.iter().filter(|x| **x).count() as i64;
+    let mut pos = Vec::with_capacity(take_a.len());
+    let (mut ia, mut ib) = (0i64, 0i64);
+    for (i, &t) in take_a.iter().enumerate() {
+        if t {
+            pos.push(ia);
+            ia += 1;
+        } else {
+            pos.push(n_a + if b_full { i as i64 } else { ib });
+            ib += 1;
+        }
+    }
+    let both = Tensor::cat(&[a, b], 0);
+    both.index_select(0, &Tensor::from_slice(&pos).to_device(a.device()))
+}
+
+/// IDW k-NN weights for the queries `rows` of Q (ascending), each from the sources of its own view:
+/// `src_batch`/`src_xyz` the source voxels' view and centre. Returns global source rows and weights,
+/// `rows.len() × k` row-major.
+fn knn_rows(
+    src_batch: &[i64],
+    src_xyz: &[[f32; 3]],
+    q_view: &[usize],
+    q_centres: &[[f32; 3]],
+    rows: &[usize],
+    k: usize,
+) -> (Vec<u32>, Vec<f32>) {
+    let (mut idx, mut w) = (Vec::with_capacity(rows.len() * k), Vec::with_capacity(rows.len() * k));
+    let mut start = 0;
+    while start < rows.len() {
+        let view = q_view[rows[start]];
+        let end = start + rows[start..].iter().take_while(|&&i| q_view[i] == view).count();
+        let src: Vec<usize> = (0..src_batch.len()).filter(|&i| src_batch[i] == view as i64).collect();
+        let pts: Vec<[f32; 3]> = src.iter().map(|&i| src_xyz[i]).collect();
+        let qs: Vec<[f32; 3]> = rows[start..end].iter().map(|&i| q_centres[i]).collect();
+        let (si, sw) = knn_idw(&pts, &qs, k);
+        idx.extend(si.iter().map(|&j| src.get(j as usize).copied().unwrap_or(0) as u32));
+        w.extend(sw);
+        start = end;
+    }
+    (idx, w)
 }
 
 /// The losses and counters of a step.
@@ -88,6 +130,8 @@ pub struct StepStats {
     pub t_cluster: f64,
     pub t_sample: f64,
     pub t_predictor: f64,
+    /// Measuring hallucination quality (diagnostic; zero without ground-truth boxes).
+    pub t_quality: f64,
     /// Hallucination quality against ground-truth boxes (None without boxes or without Q_unobs).
     pub quality: Option<Quality>,
     /// Internals of the step for `--dump-every` (filled when requested).
@@ -315,7 +359,11 @@ pub fn ssl_loss_parts(
         st.t_sample = t0.elapsed().as_secs_f64();
         return early(st, l_sem_vis, l_geo_vis);
     }
-    // 11. Student tokens: encoder features on Q_vis, k-NN interpolation (or the mask token) elsewhere.
+    // 11. Tokens: encoder features on Q_vis, k-NN interpolation (or the mask token) elsewhere. With a
+    // predictor they are built in its input width: its input projection is affine and the IDW weights
+    // sum to 1, so projecting the encoder rows first and interpolating the projections equals
+    // projecting the interpolated features, with gathers C_G instead of C wide. Only the queries that
+    // use a k-NN search it (student, from V^vis: Q \ Q_vis; teacher, from V^o: Q_unobs).
     let s_batch = vec_i64(&su.batch);
     let s_xyz = rows3(&su.coord);
     let f_tok = if detach { f.detach() } else { f.shallow_clone() };
@@ -324,89 +372,115 @@ pub fn ssl_loss_parts(
         TokenInit::MaskToken => 1,
     };
     let m_total = q.cells.len();
-    // k-NN (student: from V^vis; teacher: from V^o) for every query, view by view, as global rows.
-    let mut s_idx = vec![0u32; m_total * k];
-    let mut s_w = vec![0f32; m_total * k];
-    let mut t_idx = vec![0u32; m_total * k];
-    let mut t_w = vec![0f32; m_total * k];
-    for (b, &end) in q.offsets.iter().enumerate() {
-        let start = if b == 0 { 0 } else { q.offsets[b - 1] };
-        let view = q.view[start] as i64;
-        let svis: Vec<usize> = (0..s_batch.len()).filter(|&i| s_batch[i] == view).collect();
-        let tocc: Vec<usize> = (0..n_o).filter(|&i| t_batch[i] == view).collect();
-        let src_s: Vec<[f32; 3]> = svis.iter().map(|&i| s_xyz[i]).collect();
-        let src_t: Vec<[f32; 3]> = tocc.iter().map(|&i| t_xyz[i]).collect();
-        let qs = &q.centres[start..end];
-        let (si, sw) = knn_idw(&src_s, qs, k);
-        let (ti, tw) = knn_idw(&src_t, qs, k);
-        for j in 0..qs.len() * k {
-            s_idx[start * k + j] = svis[si[j] as usize] as u32;
-            s_w[start * k + j] = sw[j];
-            t_idx[start * k + j] = tocc[ti[j] as usize] as u32;
-            t_w[start * k + j] = tw[j];
-        }
-    }
-    let is_vis: Vec<bool> = q.kind.iter().map(|x| *x == QKind::Vis).collect();
-    let is_occ: Vec<bool> = q.kind.iter().map(|x| *x != QKind::Unobs).collect();
-    let vis_mask = Tensor::from_slice(&is_vis).to_device(dev).unsqueeze(1);
-    let occ_mask = Tensor::from_slice(&is_occ).to_device(dev).unsqueeze(1);
-    // Rows of the encoders' outputs for occupied queries (0 where not applicable; masked below).
-    let s_row: Vec<i64> = (0..m_total).map(|i| if is_vis[i] { o_to_vis[&(q.occ[i] as usize)] as i64 } else { 0 }).collect();
-    let t_row: Vec<i64> = (0..m_total).map(|i| if is_occ[i] { q.occ[i] } else { 0 }).collect();
-    let s_enc = f_tok.index_select(0, &t_i64(&s_row, dev)); // [M, C]
-    let s_init = match student.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-        Some(m) => m.unsqueeze(0).expand([m_total as i64, -1], false),
-        None => interpolate(&f_tok, &s_idx, &s_w, k),
+    let vis_q: Vec<usize> = (0..m_total).filter(|&i| q.kind[i] == QKind::Vis).collect();
+    let nvis_q: Vec<usize> = (0..m_total).filter(|&i| q.kind[i] != QKind::Vis).collect();
+    let unobs_q: Vec<usize> = (0..m_total).filter(|&i| q.kind[i] == QKind::Unobs).collect();
+    let s_vis_rows = t_i64(&vis_q.iter().map(|&i| o_to_vis[&(q.occ[i] as usize)] as i64).collect::<Vec<_>>(), dev);
+    let s_src = match &student.predictor {
+        Some(p) => p.proj_in.forward(&f_tok),
+        None => f_tok.shallow_clone(),
     };
-    let tokens = s_enc.where_self(&vis_mask, &s_init); // [M, C]
-    let t_tokens = tch::no_grad(|| {
-        let t_enc = tu.feat.index_select(0, &t_i64(&t_row, dev));
-        let t_init = match teacher.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-            Some(m) => m.unsqueeze(0).expand([m_total as i64, -1], false),
-            None => interpolate(&tu.feat, &t_idx, &t_w, k),
-        };
-        t_enc.where_self(&occ_mask, &t_init)
-    });
+    let s_init = match student.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
+        Some(m) => student
+            .predictor
+            .as_ref()
+            .map(|p| p.proj_in.forward(&m.unsqueeze(0)))
+            .unwrap_or_default()
+            .expand([nvis_q.len() as i64, -1], false),
+        None => {
+            let (si, sw) = knn_rows(&s_batch, &s_xyz, &q.view, &q.centres, &nvis_q, k);
+            interpolate(&s_src, &si, &sw, k)
+        }
+    };
+    let is_vis: Vec<bool> = q.kind.iter().map(|x| *x == QKind::Vis).collect();
+    let x0 = merge_rows(&is_vis, &s_src.index_select(0, &s_vis_rows), &s_init, false); // [M, C_G or C]
     st.t_sample = t0.elapsed().as_secs_f64();
     // 12. Student predictor, identity overwrite on Q_vis.
     let t0 = Instant::now();
     let h = match &student.predictor {
-        Some(p) => p.forward(&tokens, &q.cells, &q.centres, &q.offsets, rng, true)?,
-        None => tokens.shallow_clone(),
+        Some(p) => p.forward_embedded(&x0, &q.cells, &q.centres, &q.offsets, rng, true)?,
+        None => x0,
     };
-    let h = overwrite_visible(&tokens, &h, &q.kind);
-    // 13. Teacher targets: encoder on occupied, predictor on unobserved.
-    let t_h = tch::no_grad(|| -> Result<Tensor> {
-        let th = match &teacher.predictor {
-            Some(p) => p.forward(&t_tokens, &q.cells, &q.centres, &q.offsets, &mut rng.clone(), true)?,
-            None => t_tokens.shallow_clone(),
-        };
-        Ok(teacher_targets(&t_tokens, &th, &q.kind))
-    })?;
+    let h = overwrite_visible(&f_tok.index_select(0, &s_vis_rows), &h, &q.kind);
+    let t_rng = rng.clone();
     // The loss set: Q \ Q_vis, or Q_mask only (no hallucination), or |Q_mask| draws (swap).
-    let nvis: Vec<usize> = (0..q.kind.len()).filter(|&i| q.kind[i] != QKind::Vis).collect();
     let loss_rows: Vec<usize> = match cfg.variant {
-        Variant::NoHallucination => nvis.iter().copied().filter(|&i| q.kind[i] == QKind::Mask).collect(),
+        Variant::NoHallucination => nvis_q.iter().copied().filter(|&i| q.kind[i] == QKind::Mask).collect(),
         Variant::Swap => {
-            let mut p = nvis.clone();
+            let mut p = nvis_q.clone();
             rng.shuffle(&mut p);
             p.truncate(st.q_mask);
             p.sort_unstable();
             p
         }
-        _ => nvis,
+        _ => nvis_q.clone(),
     };
     if loss_rows.is_empty() {
         st.t_predictor = t0.elapsed().as_secs_f64();
         return early(st, l_sem_vis, l_geo_vis);
     }
     let lr_t = t_i64(&loss_rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev);
-    let pi = student.sem.forward(&h.index_select(0, &lr_t));
-    let dg = student.off.forward(&h.index_select(0, &lr_t));
-    let (zt_q, ot_q) = tch::no_grad(|| {
-        let th = t_h.index_select(0, &lr_t);
-        (teacher.sem.forward(&th), teacher.off.forward(&th))
-    });
+    let h_l = h.index_select(0, &lr_t);
+    let pi = student.sem.forward(&h_l);
+    let dg = student.off.forward(&h_l);
+    // 13. Teacher targets on the loss set: the teacher heads' outputs on the encoder features
+    // (zt, ot, already computed on V^o) for occupied queries, the teacher heads on the teacher
+    // predictor's hallucinations for Q_unobs. The teacher predictor runs only when the loss set has
+    // Q_unobs queries whose targets come from it (not with zero targets).
+    let loss_kind: Vec<QKind> = loss_rows.iter().map(|&i| q.kind[i]).collect();
+    let (zt_q, ot_q) = tch::no_grad(|| -> Result<(Tensor, Tensor)> {
+        let occ_rows: Vec<i64> = loss_rows.iter().filter(|&&i| q.kind[i] != QKind::Unobs).map(|&i| q.occ[i]).collect();
+        let occ_t = t_i64(&occ_rows, dev);
+        let (z_occ, o_occ) = (zt.index_select(0, &occ_t), ot.index_select(0, &occ_t));
+        let lu: Vec<usize> = loss_rows.iter().copied().filter(|&i| q.kind[i] == QKind::Unobs).collect();
+        if lu.is_empty() {
+            return Ok((z_occ, o_occ));
+        }
+        if cfg.variant == Variant::ZeroTargets {
+            // Q_unobs targets are uniform Softmaps and zero offsets, set below; no hallucination needed.
+            let zeros = |t: &Tensor| Tensor::zeros([lu.len() as i64, t.size()[1]], (Kind::Float, dev));
+            return Ok((teacher_targets(&z_occ, &zeros(&zt), &loss_kind), teacher_targets(&o_occ, &zeros(&ot), &loss_kind)));
+        }
+        let t_src = match &teacher.predictor {
+            Some(p) => p.proj_in.forward(&tu.feat),
+            None => tu.feat.shallow_clone(),
+        };
+        let t_init = match teacher.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
+            Some(m) => teacher
+                .predictor
+                .as_ref()
+                .map(|p| p.proj_in.forward(&m.unsqueeze(0)))
+                .unwrap_or_default()
+                .expand([unobs_q.len() as i64, -1], false),
+            None => {
+                let (ti, tw) = knn_rows(&t_batch, &t_xyz, &q.view, &q.centres, &unobs_q, k);
+                interpolate(&t_src, &ti, &tw, k)
+            }
+        };
+        // Hallucinations on Q_unobs (rows of unobs_q), then those of the loss set.
+        let th_unobs = match &teacher.predictor {
+            Some(p) => {
+                let occ_all =
+                    t_i64(&(0..m_total).filter(|&i| q.kind[i] != QKind::Unobs).map(|i| q.occ[i]).collect::<Vec<_>>(), dev);
+                let is_occ: Vec<bool> = q.kind.iter().map(|x| *x != QKind::Unobs).collect();
+                let tx0 = merge_rows(&is_occ, &t_src.index_select(0, &occ_all), &t_init, false);
+                let th = p.forward_embedded(&tx0, &q.cells, &q.centres, &q.offsets, &mut t_rng.clone(), true)?;
+                th.index_select(0, &t_i64(&unobs_q.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev))
+            }
+            None => t_init,
+        };
+        // Positions of the loss set's Q_unobs queries among unobs_q (both ascending).
+        let mut pos = Vec::with_capacity(lu.len());
+        let mut it = unobs_q.iter().enumerate();
+        for &i in &lu {
+            pos.extend(it.by_ref().find(|(_, &u)| u == i).map(|(j, _)| j as i64));
+        }
+        let th_l = th_unobs.index_select(0, &t_i64(&pos, dev));
+        Ok((
+            teacher_targets(&z_occ, &teacher.sem.forward(&th_l), &loss_kind),
+            teacher_targets(&o_occ, &teacher.off.forward(&th_l), &loss_kind),
+        ))
+    })?;
     let unobs: Vec<bool> = loss_rows.iter().map(|&i| q.kind[i] == QKind::Unobs).collect();
     // Offset targets: δ̃ from clustering on Q_mask; the teacher predictor's offsets (PIT per view) on Q_unobs.
     let ot_rows = rows3(&ot_q);
@@ -475,7 +549,9 @@ pub fn ssl_loss_parts(
     st.sem_nvis = l_sem_nvis.double_value(&[]);
     st.geo_nvis = l_geo_nvis.double_value(&[]);
     st.t_predictor = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
     st.quality = measure_quality(views, &per_view, &t_xyz, &t_grid, &q.centres, &q.kind, &q.view, cfg.neighbourhood.ks);
+    st.t_quality = t0.elapsed().as_secs_f64();
     if dump {
         let dg_all = tch::no_grad(|| student.off.forward(&h));
         for b in 0..views.len().min(2) {
@@ -531,12 +607,22 @@ fn measure_quality(
     if views.iter().all(|v| v.boxes.is_empty()) {
         return None;
     }
+    // Every containment test below is behind a bounding-sphere pre-filter (exact: a point in a box
+    // is within its half-diagonal of the centre), and the dilation test behind the instance's cell
+    // bounds, so the cost is no longer boxes × all points × ks³ lookups.
+    let radius =
+        |b: &crate::geom::boxes::Box3d| 0.5 * (b.size[0] * b.size[0] + b.size[1] * b.size[1] + b.size[2] * b.size[2]).sqrt();
+    let near_box = |b: &crate::geom::boxes::Box3d, r: f64, p: [f64; 3]| {
+        (p[0] - b.center[0]).abs() <= r && (p[1] - b.center[1]).abs() <= r && (p[2] - b.center[2]).abs() <= r && b.contains(p)
+    };
+    let radii: Vec<Vec<f64>> = views.iter().map(|v| v.boxes.iter().map(radius).collect()).collect();
     let (mut inside, mut unobs) = (0usize, 0usize);
     for (i, c) in q_centres.iter().enumerate() {
         if q_kind[i] == QKind::Unobs {
             unobs += 1;
             let p = [c[0] as f64, c[1] as f64, c[2] as f64];
-            if views[q_view[i]].boxes.iter().any(|b| b.contains(p)) {
+            let v = q_view[i];
+            if views[v].boxes.iter().zip(&radii[v]).any(|(b, &r)| near_box(b, r, p)) {
                 inside += 1;
             }
         }
@@ -548,10 +634,24 @@ fn measure_quality(
     let (mut n, mut e_vis, mut e_hal) = (0usize, 0f64, 0f64);
     for (b, v) in views.iter().enumerate() {
         let (rows, instances) = &per_view[b];
-        for bx in &v.boxes {
+        // The view's Q_unobs centres and their loss-level cells.
+        let unobs_b: Vec<([f32; 3], [i64; 3])> = q_centres
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| q_view[i] == b && q_kind[i] == QKind::Unobs)
+            .map(|(_, c)| {
+                let g = [
+                    ((c[0] / GRID).floor() as i64 - v.origin[0]).div_euclid(LOSS_STRIDE as i64),
+                    ((c[1] / GRID).floor() as i64 - v.origin[1]).div_euclid(LOSS_STRIDE as i64),
+                    ((c[2] / GRID).floor() as i64 - v.origin[2]).div_euclid(LOSS_STRIDE as i64),
+                ];
+                (*c, g)
+            })
+            .collect();
+        let view_pts: Vec<[f64; 3]> = v.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
+        for (bx, &rad) in v.boxes.iter().zip(&radii[b]) {
             // The object's observed returns (all of the view's points: the LiDAR's visible surface).
-            let pts: Vec<[f64; 3]> =
-                v.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).filter(|p| bx.contains(*p)).collect();
+            let pts: Vec<[f64; 3]> = view_pts.iter().copied().filter(|p| near_box(bx, rad, *p)).collect();
             if pts.len() < 5 {
                 continue;
             }
@@ -563,7 +663,7 @@ fn measure_quality(
                         ins.iter()
                             .filter(|&&j| {
                                 let x = t_xyz[rows[j]];
-                                bx.contains([x[0] as f64, x[1] as f64, x[2] as f64])
+                                near_box(bx, rad, [x[0] as f64, x[1] as f64, x[2] as f64])
                             })
                             .count(),
                         ins,
@@ -575,14 +675,17 @@ fn measure_quality(
                 continue;
             }
             let cells: crate::geom::hash::FxHashSet<[i64; 3]> = ins.iter().map(|&j| t_grid[rows[j]]).collect();
-            let near = |c: &[f32; 3]| -> bool {
-                // Q_unobs cell of this view within the dilation of the instance.
-                let g = [
-                    ((c[0] / GRID).floor() as i64 - v.origin[0]).div_euclid(LOSS_STRIDE as i64),
-                    ((c[1] / GRID).floor() as i64 - v.origin[1]).div_euclid(LOSS_STRIDE as i64),
-                    ((c[2] / GRID).floor() as i64 - v.origin[2]).div_euclid(LOSS_STRIDE as i64),
-                ];
-                (-r..=r).any(|dx| (-r..=r).any(|dy| (-r..=r).any(|dz| cells.contains(&[g[0] + dx, g[1] + dy, g[2] + dz]))))
+            let (mut lo, mut hi) = ([i64::MAX; 3], [i64::MIN; 3]);
+            for c in &cells {
+                for a in 0..3 {
+                    lo[a] = lo[a].min(c[a] - r);
+                    hi[a] = hi[a].max(c[a] + r);
+                }
+            }
+            // Q_unobs cell of this view within the dilation of the instance.
+            let near = |g: &[i64; 3]| -> bool {
+                (0..3).all(|a| (lo[a]..=hi[a]).contains(&g[a]))
+                    && (-r..=r).any(|dx| (-r..=r).any(|dy| (-r..=r).any(|dz| cells.contains(&[g[0] + dx, g[1] + dy, g[2] + dz]))))
             };
             let mut acc = [0f64; 2];
             let mut m = 0usize;
@@ -592,8 +695,8 @@ fn measure_quality(
                 acc[1] += x[1] as f64;
                 m += 1;
             }
-            for (i, c) in q_centres.iter().enumerate() {
-                if q_view[i] == b && q_kind[i] == QKind::Unobs && near(c) {
+            for (c, g) in &unobs_b {
+                if near(g) {
                     acc[0] += c[0] as f64;
                     acc[1] += c[1] as f64;
                     m += 1;
@@ -625,10 +728,14 @@ mod tests {
         let enc = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).view([4, 1]);
         let pred = Tensor::from_slice(&[10.0f32, 20.0, 30.0, 40.0]).view([4, 1]);
         // Student: visible tokens unchanged, predictor output elsewhere.
-        let s: Vec<f32> = Vec::try_from(&overwrite_visible(&enc, &pred, &kind).view([-1])).unwrap();
+        let enc_vis = Tensor::from_slice(&[1.0f32, 4.0]).view([2, 1]);
+        let s: Vec<f32> = Vec::try_from(&overwrite_visible(&enc_vis, &pred, &kind).view([-1])).unwrap();
         assert_eq!(s, vec![1.0, 20.0, 30.0, 4.0]);
         // Teacher: encoder on every occupied query (visible and masked), predictor only on Q_unobs.
-        let t: Vec<f32> = Vec::try_from(&teacher_targets(&enc, &pred, &kind).view([-1])).unwrap();
+        let enc_occ = Tensor::from_slice(&[1.0f32, 2.0, 4.0]).view([3, 1]);
+        let pred_unobs = Tensor::from_slice(&[30.0f32]).view([1, 1]);
+        let _ = &enc;
+        let t: Vec<f32> = Vec::try_from(&teacher_targets(&enc_occ, &pred_unobs, &kind).view([-1])).unwrap();
         assert_eq!(t, vec![1.0, 2.0, 30.0, 4.0]);
     }
 }

@@ -24,6 +24,8 @@ pub struct StepSplit {
     pub cluster: f64,
     pub sample: f64,
     pub predictor: f64,
+    /// Hallucination-quality measurement (a diagnostic, on when the config measures it).
+    pub quality: f64,
     /// The rest of the loss (joins, Sinkhorn, heads, host transfers).
     pub other: f64,
     pub backward: f64,
@@ -36,7 +38,7 @@ impl StepSplit {
     fn json(&self) -> Value {
         json!({
             "teacher_s": self.teacher, "student_s": self.student, "cluster_s": self.cluster, "sample_s": self.sample,
-            "predictor_s": self.predictor, "other_s": self.other, "backward_s": self.backward, "optim_s": self.optim,
+            "predictor_s": self.predictor, "quality_s": self.quality, "other_s": self.other, "backward_s": self.backward, "optim_s": self.optim,
             "total_s": self.total,
         })
     }
@@ -94,13 +96,14 @@ impl Runner {
         ema_update(&self.vs_t, &self.vs_s, self.cfg.ssl.ema_base);
         let optim = t0.elapsed().as_secs_f64();
         self.q = (st.q_vis, st.q_mask, st.q_unobs);
-        let parts = st.t_teacher + st.t_student + st.t_cluster + st.t_sample + st.t_predictor;
+        let parts = st.t_teacher + st.t_student + st.t_cluster + st.t_sample + st.t_predictor + st.t_quality;
         Ok(StepSplit {
             teacher: st.t_teacher,
             student: st.t_student,
             cluster: st.t_cluster,
             sample: st.t_sample,
             predictor: st.t_predictor,
+            quality: st.t_quality,
             other: (t_loss - parts).max(0.0),
             backward,
             optim,
@@ -128,6 +131,7 @@ fn median_split(s: &[StepSplit]) -> StepSplit {
         cluster: med(&|x| x.cluster),
         sample: med(&|x| x.sample),
         predictor: med(&|x| x.predictor),
+        quality: med(&|x| x.quality),
         other: med(&|x| x.other),
         backward: med(&|x| x.backward),
         optim: med(&|x| x.optim),
@@ -204,17 +208,18 @@ pub fn render(r: &Value) -> String {
         r["steps"],
         r["warmup"]
     );
-    s += "method      teacher student cluster  sample predict   other  backwd   optim |   total  Q vis/mask/unobs\n";
+    s += "method      teacher student cluster  sample predict quality   other  backwd   optim |   total  Q vis/mask/unobs\n";
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for m in r["methods"].as_array().into_iter().flatten() {
         s += &format!(
-            "{:<10} {:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3} |{:>8.3}  {}\n",
+            "{:<10} {:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3} |{:>8.3}  {}\n",
             m["method"].as_str().unwrap_or(""),
             f(m, "teacher_s"),
             f(m, "student_s"),
             f(m, "cluster_s"),
             f(m, "sample_s"),
             f(m, "predictor_s"),
+            f(m, "quality_s"),
             f(m, "other_s"),
             f(m, "backward_s"),
             f(m, "optim_s"),

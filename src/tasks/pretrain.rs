@@ -353,6 +353,7 @@ fn train_loop(
                 "halluc.halluc_centroid_err": st.quality.as_ref().map(|q| q.halluc_centroid_err).filter(|v| v.is_finite()),
                 "time.load_ms": load_ms, "time.teacher_ms": st.t_teacher * 1e3, "time.student_ms": st.t_student * 1e3,
                 "time.cluster_ms": st.t_cluster * 1e3, "time.sample_ms": st.t_sample * 1e3, "time.predictor_ms": st.t_predictor * 1e3,
+                "time.quality_ms": st.t_quality * 1e3,
                 "time.backward_ms": backward_ms,
             }))?;
             bar.set_message(format!(
