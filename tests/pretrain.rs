@@ -220,3 +220,24 @@ fn a_diverging_run_stops_with_a_clear_error_and_keeps_its_checkpoint() {
     assert!(err.contains("loss is") && err.contains("last good checkpoint"), "{err}");
     assert!(run.join("ckpt/step_1/model.safetensors").exists());
 }
+
+#[test]
+fn box_regression_fits_boxes_to_pseudo_instances_and_trains_its_head() {
+    let root = common::small_world();
+    let run = common::scratch("pretrain-box").join("run");
+    pretrain(
+        &root,
+        &run,
+        &["ssl.method=pointins", "ssl.box_regression={}", "ssl.warmup=none", "optim.max_steps=2", "checkpoint_every=0"],
+        false,
+    );
+    let r = rows(&run);
+    assert_eq!(r.len(), 2);
+    for row in &r {
+        assert!(row["loss.total"].as_f64().unwrap().is_finite(), "{row}");
+        assert!(row["n_boxes"].as_u64().unwrap() > 0, "{row}");
+        let b = row["loss.box"].as_f64().unwrap();
+        assert!(b.is_finite() && b > 0.0, "{row}");
+    }
+    assert!(run.join("encoder.safetensors").exists());
+}

@@ -105,6 +105,29 @@ impl Default for PredictorConfig {
     }
 }
 
+/// "+Box regression" (paper Tab. 1 "PointINS + Box Reg." and the grey "+Box Regression" row of
+/// Tab. 3, after PSA): an oriented box is fitted to each pseudo-instance's teacher voxels (BEV
+/// minimum-area rectangle, z from min / max, one loss voxel of padding) and a per-voxel box head
+/// regresses (Δcentre to the box centre, log size, sin 2ψ, cos 2ψ) on the student's visible instance
+/// voxels with smooth-L1. The fitted heading is only defined modulo π, hence 2ψ. The paper gives no
+/// values for this row; all three are [assumed].
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BoxRegressionConfig {
+    /// λ_box, the box term's weight in the total loss [assumed 0.25, PointINS' λ].
+    pub weight: f64,
+    /// Smooth-L1 β [assumed 1/9, OpenPCDet's box regression].
+    pub beta: f64,
+    /// Hidden width of the box head C → hidden → 8 [assumed 256, like the offset head].
+    pub hidden: usize,
+}
+
+impl Default for BoxRegressionConfig {
+    fn default() -> Self {
+        BoxRegressionConfig { weight: 0.25, beta: 1.0 / 9.0, hidden: 256 }
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct SslConfig {
@@ -149,6 +172,8 @@ pub struct SslConfig {
     /// Student / teacher drop-path [assumed 0.3 / 0].
     pub drop_path_student: f64,
     pub drop_path_teacher: f64,
+    /// Box fitting + box regression head on pseudo-instances (None = off, the paper's methods).
+    pub box_regression: Option<BoxRegressionConfig>,
 }
 
 impl Default for SslConfig {
@@ -182,6 +207,7 @@ impl Default for SslConfig {
             ema_base: 0.994,
             drop_path_student: 0.3,
             drop_path_teacher: 0.0,
+            box_regression: None,
         }
     }
 }
@@ -248,6 +274,19 @@ impl SslConfig {
         }
         check_range(&k("ema_base"), self.ema_base, 0.0, 1.0, true, true)?;
         check_range(&k("drop_path_student"), self.drop_path_student, 0.0, 1.0, true, false)?;
+        if let Some(b) = &self.box_regression {
+            if self.method == Method::Dos {
+                return Err(Error::config(
+                    k("box_regression"),
+                    "box regression fits boxes to pseudo-instances, which only PointINS and GhostPoint discover",
+                ));
+            }
+            check_range(&k("box_regression.weight"), b.weight, 0.0, 100.0, true, true)?;
+            check_positive(&k("box_regression.beta"), b.beta)?;
+            if b.hidden == 0 {
+                return Err(Error::config(k("box_regression.hidden"), "must be at least 1"));
+            }
+        }
         Ok(())
     }
 }
@@ -284,6 +323,11 @@ mod tests {
         assert!(e.to_string().contains("ks"), "{e}");
         let e = crate::config::load::<Wrap>(None, &["ssl.token_init={type: knn, k: 3, extra: 1}".into()]).unwrap_err();
         assert!(e.to_string().contains("extra"), "{e}");
+        assert!(c.ssl.box_regression.is_none());
+        let b: Wrap = crate::config::load(None, &["ssl.method=pointins".into(), "ssl.box_regression={}".into()]).unwrap();
+        assert_eq!(b.ssl.box_regression, Some(BoxRegressionConfig::default()));
+        let e = crate::config::load::<Wrap>(None, &["ssl.method=dos".into(), "ssl.box_regression={}".into()]).unwrap_err();
+        assert!(e.to_string().contains("ssl.box_regression"), "{e}");
         let e = crate::config::load::<Wrap>(None, &["ssl.method=simclr".into()]).unwrap_err();
         assert!(e.to_string().contains("ssl.method") && e.to_string().contains("ghostpoint"), "{e}");
     }

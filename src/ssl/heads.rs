@@ -1,7 +1,8 @@
 //! The two heads every level shares (encoder features and predictor outputs alike):
 //! the Softmap (prototype) head of Sonata/DOS — Linear(C → hidden) → GELU → Linear(hidden → D) →
 //! L2-normalise → cosine similarity to K unit-norm prototypes (a bias-free linear layer with
-//! weight normalisation and the gain fixed to 1) — and PointINS' 2-layer offset head C → 256 → 3.
+//! weight normalisation and the gain fixed to 1) — and PointINS' 2-layer offset head C → 256 → 3;
+//! plus the optional "+Box regression" head (encoder level only).
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
@@ -54,6 +55,26 @@ impl OffsetHead {
     }
 }
 
+/// The "+Box regression" head: C → hidden → 8 per voxel (Δcentre 3, log size 3, sin 2ψ, cos 2ψ).
+pub struct BoxHead {
+    fc1: nn::Linear,
+    fc2: nn::Linear,
+}
+
+impl BoxHead {
+    pub fn new(p: &nn::Path, c_in: i64, hidden: i64) -> BoxHead {
+        BoxHead {
+            fc1: nn::linear(p / "fc1", c_in, hidden, Default::default()),
+            fc2: nn::linear(p / "fc2", hidden, 8, Default::default()),
+        }
+    }
+
+    /// Box parameters [N, 8] of features [N, C].
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.fc2.forward(&self.fc1.forward(x).gelu("none")).to_kind(Kind::Float)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -68,5 +89,6 @@ mod tests {
         assert_eq!(s.size(), vec![5, 10]);
         assert!(s.abs().max().double_value(&[]) <= 1.0 + 1e-5);
         assert_eq!(o.forward(&x).size(), vec![5, 3]);
+        assert_eq!(BoxHead::new(&(vs.root() / "box"), 16, 8).forward(&x).size(), vec![5, 8]);
     }
 }

@@ -13,7 +13,7 @@ use crate::nn::ptv3::{PointBatch, Ptv3, Ptv3Config};
 use crate::nn::serialize::Curve;
 use crate::nn::spconv::ExecPolicy;
 use crate::ssl::config::{Method, SslConfig, TokenInit, Variant};
-use crate::ssl::heads::{OffsetHead, SoftmapHead};
+use crate::ssl::heads::{BoxHead, OffsetHead, SoftmapHead};
 use crate::util::rng::Rng;
 use tch::{nn, Kind, Tensor};
 
@@ -63,6 +63,11 @@ impl Predictor {
         })
     }
 
+    /// The mask token in the predictor width, `proj_in(m)` as `[1, C_G]` (mask-token initialisation only).
+    pub fn mask_embedding(&self) -> Option<Tensor> {
+        self.mask_token.as_ref().map(|m| self.proj_in.forward(&m.unsqueeze(0)))
+    }
+
     /// G(tokens) on Q. `tokens [M, C]`, `cells` the 0.2 m cells of Q, `centres` their metric centres,
     /// `offsets` cumulative Q sizes per view (strictly increasing).
     pub fn forward(
@@ -105,12 +110,14 @@ pub struct SslNet {
     pub sem: SoftmapHead,
     pub off: OffsetHead,
     pub predictor: Option<Predictor>,
+    /// "+Box regression" head (`ssl.box_regression`).
+    pub boxes: Option<BoxHead>,
     /// Up-cast feature width C.
     pub channels: i64,
 }
 
 impl SslNet {
-    /// Build under `p`: `encoder.*` (Pointcept names), `sem.*`, `off.*`, `predictor.*`.
+    /// Build under `p`: `encoder.*` (Pointcept names), `sem.*`, `off.*`, `predictor.*`, `box.*`.
     pub fn new(p: &nn::Path, model: &Ptv3Config, ssl: &SslConfig, drop_path: f64) -> Result<SslNet> {
         let mut mcfg = model.clone();
         mcfg.drop_path = drop_path;
@@ -124,7 +131,8 @@ impl SslNet {
             (Method::Ghostpoint, Variant::KnnOnly) | (Method::Dos, _) | (Method::Pointins, _) => None,
             (Method::Ghostpoint, _) => Some(Predictor::new(&(p / "predictor"), channels, ssl, &mcfg.orders)?),
         };
-        Ok(SslNet { encoder, sem, off, predictor, channels })
+        let boxes = ssl.box_regression.as_ref().map(|b| BoxHead::new(&(p / "box"), channels, b.hidden as i64));
+        Ok(SslNet { encoder, sem, off, predictor, boxes, channels })
     }
 }
 

@@ -3,12 +3,13 @@
 //! then (after the first warm-up stage) PIT/clustered offsets on V^vis and GhostPoint's
 //! predictor-level distillation on the sampled neighbourhoods Q \ Q_vis.
 use crate::error::{Error, Result};
+use crate::geom::fit::fit_box;
 use crate::geom::knn::knn_idw;
 use crate::nn::ptv3::{PointBatch, Upcast};
 use crate::ssl::config::{Method, PredictorSemLoss, SslConfig, TokenInit, UnobsOffsetTarget, Variant};
 use crate::ssl::ground::ground_points;
 use crate::ssl::instances::discover;
-use crate::ssl::losses::offset_loss;
+use crate::ssl::losses::{box_loss, box_target, offset_loss};
 use crate::ssl::model::{interpolate, SslNet};
 use crate::ssl::neighbourhood::{sample_neighbourhood, QKind};
 use crate::ssl::pit::pit_offsets;
@@ -38,19 +39,26 @@ pub struct ViewInput {
     pub boxes: Vec<crate::geom::boxes::Box3d>,
 }
 
-/// The four terms of Eq. total (zero tensors where a term is off).
+/// The four terms of Eq. total, and the optional box term (zero tensors where a term is off).
 pub struct LossParts {
     pub sem_vis: Tensor,
     pub geo_vis: Tensor,
     pub sem_nvis: Tensor,
     pub geo_nvis: Tensor,
     pub lambda: f64,
+    /// "+Box regression" term and its weight λ_box (0 when off).
+    pub box_reg: Tensor,
+    pub box_weight: f64,
 }
 
 impl LossParts {
-    /// L = L_sem,vis + λ L_geo,vis + L_sem,¬vis + λ L_geo,¬vis.
+    /// L = L_sem,vis + λ L_geo,vis + L_sem,¬vis + λ L_geo,¬vis (+ λ_box L_box).
     pub fn total(&self) -> Tensor {
-        &self.sem_vis + &self.geo_vis * self.lambda + &self.sem_nvis + &self.geo_nvis * self.lambda
+        &self.sem_vis
+            + &self.geo_vis * self.lambda
+            + &self.sem_nvis
+            + &self.geo_nvis * self.lambda
+            + &self.box_reg * self.box_weight
     }
 }
 
@@ -120,6 +128,9 @@ pub struct StepStats {
     pub geo_vis: f64,
     pub sem_nvis: f64,
     pub geo_nvis: f64,
+    /// "+Box regression" loss (0 when off) and the boxes fitted to pseudo-instances.
+    pub box_reg: f64,
+    pub n_boxes: usize,
     pub q_vis: usize,
     pub q_mask: usize,
     pub q_unobs: usize,
@@ -263,7 +274,18 @@ pub fn ssl_loss_parts(
     let l_sem_vis = softmap_kl(&sk.log_target, &log_softmap(&z, cfg.tau_student));
     st.sem_vis = l_sem_vis.double_value(&[]);
     if phase == Phase::SoftmapOnly || cfg.method == Method::Dos {
-        return Ok((LossParts { sem_vis: l_sem_vis, geo_vis: zero(), sem_nvis: zero(), geo_nvis: zero(), lambda }, st));
+        return Ok((
+            LossParts {
+                sem_vis: l_sem_vis,
+                geo_vis: zero(),
+                sem_nvis: zero(),
+                geo_nvis: zero(),
+                lambda,
+                box_reg: zero(),
+                box_weight: 0.0,
+            },
+            st,
+        ));
     }
     let detach = phase == Phase::Detached;
     let f_b = if detach { f.detach() } else { f.shallow_clone() };
@@ -278,6 +300,7 @@ pub fn ssl_loss_parts(
     let mut target = vec![[0f32; 3]; n_o];
     let mut has_target = vec![false; n_o];
     let mut per_view: Vec<(Vec<usize>, Vec<Vec<usize>>)> = Vec::with_capacity(views.len());
+    let mut box_tgt: Vec<Option<[f32; 8]>> = vec![None; if cfg.box_regression.is_some() { n_o } else { 0 }];
     for b in 0..views.len() {
         let rows: Vec<usize> = (0..n_o).filter(|&i| t_batch[i] == b as i64).collect();
         let xyz: Vec<[f32; 3]> = rows.iter().map(|&i| t_xyz[i]).collect();
@@ -285,6 +308,18 @@ pub fn ssl_loss_parts(
         let offs: Vec<[f32; 3]> = rows.iter().map(|&i| t_off[i]).collect();
         let feats = tu.feat.index_select(0, &t_i64(&rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
         let d = discover(&xyz, &feats, &offs, &ground, &cfg.cluster, cfg.pit_mu, cfg.pit_sigma, rng);
+        if cfg.box_regression.is_some() {
+            // One box per pseudo-instance, fitted to its teacher voxel centres (+ one loss voxel).
+            for ins in &d.instances {
+                let pts: Vec<[f64; 3]> = ins.iter().map(|&j| xyz[j].map(|v| v as f64)).collect();
+                if let Some(bx) = fit_box(&pts, (GRID * LOSS_STRIDE as f32) as f64) {
+                    st.n_boxes += 1;
+                    for &j in ins {
+                        box_tgt[rows[j]] = Some(box_target(&bx, xyz[j]));
+                    }
+                }
+            }
+        }
         for (j, &i) in rows.iter().enumerate() {
             target[i] = d.target[j];
             has_target[i] = d.has_target[j];
@@ -302,8 +337,40 @@ pub fn ssl_loss_parts(
         offset_loss(&o_s.index_select(0, &t_i64(&sel, dev)), &Tensor::from_slice(&tgt).to_device(dev).view([-1, 3]))
     };
     st.geo_vis = l_geo_vis.double_value(&[]);
+    // "+Box regression": the student's visible voxels of fitted pseudo-instances.
+    let (l_box, box_weight) = match (&cfg.box_regression, &student.boxes) {
+        (Some(bc), Some(head)) => {
+            let bsel: Vec<i64> =
+                (0..vis_to_o.len()).filter(|&s| box_tgt[vis_to_o[s] as usize].is_some()).map(|s| s as i64).collect();
+            let l = if bsel.is_empty() {
+                zero()
+            } else {
+                let bt: Vec<f32> =
+                    bsel.iter().flat_map(|&s| box_tgt[vis_to_o[s as usize] as usize].unwrap_or_default()).collect();
+                box_loss(
+                    &head.forward(&f_b.index_select(0, &t_i64(&bsel, dev))),
+                    &Tensor::from_slice(&bt).to_device(dev).view([-1, 8]),
+                    bc.beta,
+                )
+            };
+            (l, bc.weight)
+        }
+        _ => (zero(), 0.0),
+    };
+    st.box_reg = l_box.double_value(&[]);
     let early = |st: StepStats, sem_vis: Tensor, geo_vis: Tensor| {
-        Ok((LossParts { sem_vis, geo_vis, sem_nvis: zero(), geo_nvis: zero(), lambda }, st))
+        Ok((
+            LossParts {
+                sem_vis,
+                geo_vis,
+                sem_nvis: zero(),
+                geo_nvis: zero(),
+                lambda,
+                box_reg: l_box.shallow_clone(),
+                box_weight,
+            },
+            st,
+        ))
     };
     if cfg.method != Method::Ghostpoint {
         return early(st, l_sem_vis, l_geo_vis);
@@ -380,13 +447,8 @@ pub fn ssl_loss_parts(
         Some(p) => p.proj_in.forward(&f_tok),
         None => f_tok.shallow_clone(),
     };
-    let s_init = match student.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-        Some(m) => student
-            .predictor
-            .as_ref()
-            .map(|p| p.proj_in.forward(&m.unsqueeze(0)))
-            .unwrap_or_default()
-            .expand([nvis_q.len() as i64, -1], false),
+    let s_init = match student.predictor.as_ref().and_then(|p| p.mask_embedding()) {
+        Some(m) => m.expand([nvis_q.len() as i64, -1], false),
         None => {
             let (si, sw) = knn_rows(&s_batch, &s_xyz, &q.view, &q.centres, &nvis_q, k);
             interpolate(&s_src, &si, &sw, k)
@@ -445,13 +507,8 @@ pub fn ssl_loss_parts(
             Some(p) => p.proj_in.forward(&tu.feat),
             None => tu.feat.shallow_clone(),
         };
-        let t_init = match teacher.predictor.as_ref().and_then(|p| p.mask_token.as_ref()) {
-            Some(m) => teacher
-                .predictor
-                .as_ref()
-                .map(|p| p.proj_in.forward(&m.unsqueeze(0)))
-                .unwrap_or_default()
-                .expand([unobs_q.len() as i64, -1], false),
+        let t_init = match teacher.predictor.as_ref().and_then(|p| p.mask_embedding()) {
+            Some(m) => m.expand([unobs_q.len() as i64, -1], false),
             None => {
                 let (ti, tw) = knn_rows(&t_batch, &t_xyz, &q.view, &q.centres, &unobs_q, k);
                 interpolate(&t_src, &ti, &tw, k)
@@ -589,7 +646,18 @@ pub fn ssl_loss_parts(
         }
     }
     // 14. Eq. total is LossParts::total.
-    Ok((LossParts { sem_vis: l_sem_vis, geo_vis: l_geo_vis, sem_nvis: l_sem_nvis, geo_nvis: l_geo_nvis, lambda }, st))
+    Ok((
+        LossParts {
+            sem_vis: l_sem_vis,
+            geo_vis: l_geo_vis,
+            sem_nvis: l_sem_nvis,
+            geo_nvis: l_geo_nvis,
+            lambda,
+            box_reg: l_box,
+            box_weight,
+        },
+        st,
+    ))
 }
 
 /// Hallucination quality of one step (see [`Quality`]).

@@ -345,6 +345,7 @@ fn train_loop(
             run.log_metrics(&json!({
                 "step": state.step, "phase": phase_name, "lr": lr, "momentum": m,
                 "loss.total": lv, "loss.sem_vis": st.sem_vis, "loss.geo_vis": st.geo_vis, "loss.sem_nvis": st.sem_nvis, "loss.geo_nvis": st.geo_nvis,
+                "loss.box": st.box_reg, "n_boxes": st.n_boxes,
                 "q.vis": st.q_vis, "q.mask": st.q_mask, "q.unobs": st.q_unobs, "n_instances": st.n_instances, "sinkhorn_err": st.sinkhorn_err,
                 "grad_norm": grad_norm,
                 "halluc.unobs_in_box": st.quality.as_ref().map(|q| q.unobs_in_box),
