@@ -2,7 +2,8 @@
 //! same scans in one process, round-robin (step i of every method before step i+1 of any), so the
 //! method ratios are measured under the same machine load. Reports the median step time per method,
 //! the split (teacher / student / cluster / sample / predictor / other loss / backward / optimizer+EMA)
-//! and the GhostPoint : PointINS : DOS ratios. Warm-up stages are off (every term on from step 0).
+//! and the GhostPoint : PointINS : DOS ratios of wall and of process CPU time (the steadier one on a
+//! shared machine). Warm-up stages are off (every term on from step 0).
 use crate::error::{Error, Result};
 use crate::ssl::config::Method;
 use crate::ssl::model::SslNet;
@@ -32,6 +33,21 @@ pub struct StepSplit {
     /// Gradient clip, AdamW and EMA.
     pub optim: f64,
     pub total: f64,
+    /// Process CPU seconds of the step (user + system, all threads): steadier than wall time when
+    /// other jobs share the machine.
+    pub cpu: f64,
+}
+
+/// Process CPU seconds (user + system) from /proc/self/stat (100 Hz ticks; NaN where unavailable).
+fn cpu_secs() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = &s[s.rfind(')')? + 2..];
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
 }
 
 impl StepSplit {
@@ -39,7 +55,7 @@ impl StepSplit {
         json!({
             "teacher_s": self.teacher, "student_s": self.student, "cluster_s": self.cluster, "sample_s": self.sample,
             "predictor_s": self.predictor, "quality_s": self.quality, "other_s": self.other, "backward_s": self.backward, "optim_s": self.optim,
-            "total_s": self.total,
+            "total_s": self.total, "cpu_s": self.cpu,
         })
     }
 }
@@ -74,6 +90,7 @@ impl Runner {
 
     fn step(&mut self, views: &[ViewInput], step: u64) -> Result<StepSplit> {
         let t_all = Instant::now();
+        let c0 = cpu_secs();
         let mut rng = Rng::derived(self.cfg.seed, &[0x4245_4e43, step]);
         let (loss, st) = ssl_loss(&self.student, &self.teacher, &self.cfg.ssl, views, Phase::Joint, &mut rng, false)?;
         let lv = loss.double_value(&[]);
@@ -108,6 +125,7 @@ impl Runner {
             backward,
             optim,
             total: t_all.elapsed().as_secs_f64(),
+            cpu: cpu_secs() - c0,
         })
     }
 }
@@ -136,6 +154,7 @@ fn median_split(s: &[StepSplit]) -> StepSplit {
         backward: med(&|x| x.backward),
         optim: med(&|x| x.optim),
         total: med(&|x| x.total),
+        cpu: med(&|x| x.cpu),
     }
 }
 
@@ -170,11 +189,12 @@ pub fn bench_pretrain(cfg: &PretrainConfig, methods: &[Method], steps: usize, wa
     let name = |m: Method| format!("{m:?}").to_lowercase();
     let med: Vec<(Method, StepSplit, (usize, usize, usize))> =
         runners.iter().map(|r| (r.method, median_split(&r.splits), r.q)).collect();
-    let total_of = |m: Method| med.iter().find(|x| x.0 == m).map(|x| x.1.total);
-    let mut ratios = serde_json::Map::new();
+    let total_of = |m: Method| med.iter().find(|x| x.0 == m).map(|x| (x.1.total, x.1.cpu));
+    let (mut ratios, mut ratios_cpu) = (serde_json::Map::new(), serde_json::Map::new());
     for (a, b) in [(Method::Ghostpoint, Method::Pointins), (Method::Ghostpoint, Method::Dos), (Method::Pointins, Method::Dos)] {
         if let (Some(x), Some(y)) = (total_of(a), total_of(b)) {
-            ratios.insert(format!("{}/{}", name(a), name(b)), json!(x / y));
+            ratios.insert(format!("{}/{}", name(a), name(b)), json!(x.0 / y.0));
+            ratios_cpu.insert(format!("{}/{}", name(a), name(b)), json!(x.1 / y.1));
         }
     }
     Ok(json!({
@@ -193,6 +213,7 @@ pub fn bench_pretrain(cfg: &PretrainConfig, methods: &[Method], steps: usize, wa
             v
         }).collect::<Vec<_>>(),
         "ratios": ratios,
+        "ratios_cpu": ratios_cpu,
     }))
 }
 
@@ -208,11 +229,11 @@ pub fn render(r: &Value) -> String {
         r["steps"],
         r["warmup"]
     );
-    s += "method      teacher student cluster  sample predict quality   other  backwd   optim |   total  Q vis/mask/unobs\n";
+    s += "method      teacher student cluster  sample predict quality   other  backwd   optim |   total     cpu  Q vis/mask/unobs\n";
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for m in r["methods"].as_array().into_iter().flatten() {
         s += &format!(
-            "{:<10} {:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3} |{:>8.3}  {}\n",
+            "{:<10} {:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3} |{:>8.3}{:>8.2}  {}\n",
             m["method"].as_str().unwrap_or(""),
             f(m, "teacher_s"),
             f(m, "student_s"),
@@ -224,11 +245,13 @@ pub fn render(r: &Value) -> String {
             f(m, "backward_s"),
             f(m, "optim_s"),
             f(m, "total_s"),
+            f(m, "cpu_s"),
             m["q"]
         );
     }
     for (k, v) in r["ratios"].as_object().into_iter().flatten() {
-        s += &format!("{k}: {:.3}\n", v.as_f64().unwrap_or(f64::NAN));
+        let c = r["ratios_cpu"][k].as_f64().unwrap_or(f64::NAN);
+        s += &format!("{k}: {:.3} wall, {c:.3} CPU\n", v.as_f64().unwrap_or(f64::NAN));
     }
     s
 }
