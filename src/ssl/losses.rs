@@ -45,7 +45,7 @@ mod tests {
         let t = Tensor::zeros([2, 8], (Kind::Float, tch::Device::Cpu));
         assert!(box_loss(&t, &t, 1.0).double_value(&[]).abs() < 1e-7);
         // |d| = 2 ≥ β = 1 on one parameter of one row: 2 − β/2 = 1.5, averaged over 2 rows.
-        let mut p = t.copy();
+        let p = t.copy();
         let _ = p.get(0).get(3).fill_(2.0);
         assert!((box_loss(&p, &t, 1.0).double_value(&[]) - 0.75).abs() < 1e-6);
         let b = crate::geom::boxes::Box3d::new([1.0, 2.0, 0.5], [4.0, 2.0, 1.0], std::f64::consts::FRAC_PI_4);
