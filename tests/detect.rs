@@ -224,3 +224,60 @@ fn probe_freezes_the_encoder_and_finetune_trains_it() {
     let err = String::from_utf8_lossy(&wrong.stderr);
     assert!(err.contains("encoder.safetensors") && err.contains("shape"), "{err}");
 }
+
+#[test]
+fn waymo_segments_train_validate_and_predict_objects() {
+    use ghostpoint::data::synth::{Occlusion, SynthConfig};
+    use ghostpoint::data::waymo::{write_waymo_tree, WaymoTreeSpec};
+    let base = common::scratch("detect-waymo");
+    let sim = SynthConfig { seed: 5, scenes: 2, scene_seconds: 1.0, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
+    let mut spec = WaymoTreeSpec::new(base.join("tree"), sim);
+    spec.frame_rate_hz = 2;
+    write_waymo_tree(&spec, &indicatif::ProgressBar::hidden()).unwrap();
+    let run = base.join("run");
+    let tree = base.join("tree");
+    let mut args: Vec<String> =
+        vec!["finetune".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-waymo.yaml").into()];
+    for s in [
+        format!("train.root={}", tree.join("training").display()),
+        format!("val.root={}", tree.join("validation").display()),
+        "optim.max_steps=1".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=1".into(),
+        "loader.workers=1".into(),
+    ] {
+        args.push("--set".into());
+        args.push(s);
+    }
+    args.push("--run-dir".into());
+    args.push(run.display().to_string());
+    let out = gp(&args);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2"), "Waymo's text layout is printed");
+    let v = rows(&run.join("val.jsonl"));
+    assert!(v[0]["mAPH_L2"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{}", v[0]);
+    let m = json(&run.join("eval/waymo_metrics.json"));
+    assert!(m.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2").is_some(), "{m}");
+    assert!(run.join("eval/pred.bin").exists());
+    let pred = base.join("pred.bin");
+    gp(&[
+        "predict".into(),
+        "--checkpoint".into(),
+        run.display().to_string(),
+        "--input".into(),
+        tree.join("validation").display().to_string(),
+        "--out".into(),
+        pred.display().to_string(),
+        "--device".into(),
+        "cpu".into(),
+    ]);
+    let objs = ghostpoint::data::waymo::objects::read_objects(&pred).unwrap();
+    assert!(objs.objects.iter().all(|o| o.context_name.is_some() && o.frame_timestamp_micros.is_some()));
+    // Writing nuScenes results from Waymo segments is refused with a reason.
+    let bad = Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+        .args(["predict", "--checkpoint", &run.display().to_string(), "--input", &tree.join("validation").display().to_string(), "--out", &base.join("x.json").display().to_string(), "--device", "cpu"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("nuScenes results need a nuScenes input"));
+}

@@ -13,7 +13,7 @@ use crate::nn::ptv3::{PointBatch, Ptv3, Ptv3Config};
 use crate::nn::serialize::Curve;
 use crate::nn::spconv::ExecPolicy;
 use crate::ssl::config::{Method, SslConfig, TokenInit, Variant};
-use crate::ssl::heads::{OffsetHead, SoftmapHead};
+use crate::ssl::heads::{BoxHead, OffsetHead, SoftmapHead};
 use crate::util::rng::Rng;
 use tch::{nn, Kind, Tensor};
 
@@ -63,6 +63,11 @@ impl Predictor {
         })
     }
 
+    /// The mask token in the predictor width, `proj_in(m)` as `[1, C_G]` (mask-token initialisation only).
+    pub fn mask_embedding(&self) -> Option<Tensor> {
+        self.mask_token.as_ref().map(|m| self.proj_in.forward(&m.unsqueeze(0)))
+    }
+
     /// G(tokens) on Q. `tokens [M, C]`, `cells` the 0.2 m cells of Q, `centres` their metric centres,
     /// `offsets` cumulative Q sizes per view (strictly increasing).
     pub fn forward(
@@ -74,11 +79,24 @@ impl Predictor {
         rng: &mut Rng,
         train: bool,
     ) -> Result<Tensor> {
+        self.forward_embedded(&self.proj_in.forward(tokens), cells, centres, offsets, rng, train)
+    }
+
+    /// G on tokens already projected to the predictor width (`x0 [M, C_G]` = `proj_in(tokens)`).
+    pub fn forward_embedded(
+        &self,
+        x0: &Tensor,
+        cells: &[[i32; 3]],
+        centres: &[[f32; 3]],
+        offsets: &[usize],
+        rng: &mut Rng,
+        train: bool,
+    ) -> Result<Tensor> {
         let dummy = vec![0f32; cells.len()];
-        let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, tokens.device())?;
+        let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, x0.device())?;
         let h = Hierarchy::build(&pb, 1, &self.orders, true, KmapBackend::Auto, rng)?;
         let level = &h.levels[0];
-        let mut x = self.proj_in.forward(tokens);
+        let mut x = x0.shallow_clone();
         for b in &self.blocks {
             x = b.forward(&x, &x, level, train, rng)?;
         }
@@ -92,12 +110,14 @@ pub struct SslNet {
     pub sem: SoftmapHead,
     pub off: OffsetHead,
     pub predictor: Option<Predictor>,
+    /// "+Box regression" head (`ssl.box_regression`).
+    pub boxes: Option<BoxHead>,
     /// Up-cast feature width C.
     pub channels: i64,
 }
 
 impl SslNet {
-    /// Build under `p`: `encoder.*` (Pointcept names), `sem.*`, `off.*`, `predictor.*`.
+    /// Build under `p`: `encoder.*` (Pointcept names), `sem.*`, `off.*`, `predictor.*`, `box.*`.
     pub fn new(p: &nn::Path, model: &Ptv3Config, ssl: &SslConfig, drop_path: f64) -> Result<SslNet> {
         let mut mcfg = model.clone();
         mcfg.drop_path = drop_path;
@@ -111,7 +131,8 @@ impl SslNet {
             (Method::Ghostpoint, Variant::KnnOnly) | (Method::Dos, _) | (Method::Pointins, _) => None,
             (Method::Ghostpoint, _) => Some(Predictor::new(&(p / "predictor"), channels, ssl, &mcfg.orders)?),
         };
-        Ok(SslNet { encoder, sem, off, predictor, channels })
+        let boxes = ssl.box_regression.as_ref().map(|b| BoxHead::new(&(p / "box"), channels, b.hidden as i64));
+        Ok(SslNet { encoder, sem, off, predictor, boxes, channels })
     }
 }
 
@@ -123,4 +144,32 @@ pub fn interpolate(feat: &Tensor, idx: &[u32], w: &[f32], k: usize) -> Tensor {
     let w_t = Tensor::from_slice(w).to_device(dev).view([m, k as i64, 1]);
     let g = feat.index_select(0, &idx_t).view([m, k as i64, -1]); // [M, k, C]
     (g * w_t).sum_dim_intlist([1].as_slice(), false, Kind::Float)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::knn::knn_idw;
+
+    /// The step interpolates tokens after the predictor's input projection; that equals projecting
+    /// interpolated features because the projection is affine and the IDW weights sum to 1.
+    #[test]
+    fn interpolating_projections_equals_projecting_interpolations() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let ssl = SslConfig {
+            predictor: crate::ssl::config::PredictorConfig { depth: 1, channels: 8, heads: 2, patch: 16 },
+            ..Default::default()
+        };
+        let p = Predictor::new(&vs.root(), 12, &ssl, &[Curve::Z]).unwrap();
+        let mut rng = Rng::new(1);
+        let src: Vec<[f32; 3]> = (0..40).map(|_| [rng.range(0.0, 5.0) as f32, rng.range(0.0, 5.0) as f32, 0.0]).collect();
+        let q: Vec<[f32; 3]> = (0..25).map(|_| [rng.range(0.0, 5.0) as f32, rng.range(0.0, 5.0) as f32, 0.3]).collect();
+        let (idx, w) = knn_idw(&src, &q, 3);
+        let feat = Tensor::randn([40, 12], (Kind::Float, tch::Device::Cpu));
+        let a = p.proj_in.forward(&interpolate(&feat, &idx, &w, 3));
+        let b = interpolate(&p.proj_in.forward(&feat), &idx, &w, 3);
+        let err = (&a - &b).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "{err}");
+    }
 }
