@@ -490,18 +490,19 @@ pub fn ssl_loss_parts(
     // predictor's hallucinations for Q_unobs. The teacher predictor runs only when the loss set has
     // Q_unobs queries whose targets come from it (not with zero targets).
     let loss_kind: Vec<QKind> = loss_rows.iter().map(|&i| q.kind[i]).collect();
-    let (zt_q, ot_q) = tch::no_grad(|| -> Result<(Tensor, Tensor)> {
+    // The third value keeps the teacher's hallucinations on all of Q_unobs (rows of unobs_q) for dumps.
+    let (zt_q, ot_q, th_unobs_all) = tch::no_grad(|| -> Result<(Tensor, Tensor, Option<Tensor>)> {
         let occ_rows: Vec<i64> = loss_rows.iter().filter(|&&i| q.kind[i] != QKind::Unobs).map(|&i| q.occ[i]).collect();
         let occ_t = t_i64(&occ_rows, dev);
         let (z_occ, o_occ) = (zt.index_select(0, &occ_t), ot.index_select(0, &occ_t));
         let lu: Vec<usize> = loss_rows.iter().copied().filter(|&i| q.kind[i] == QKind::Unobs).collect();
         if lu.is_empty() {
-            return Ok((z_occ, o_occ));
+            return Ok((z_occ, o_occ, None));
         }
         if cfg.variant == Variant::ZeroTargets {
             // Q_unobs targets are uniform Softmaps and zero offsets, set below; no hallucination needed.
             let zeros = |t: &Tensor| Tensor::zeros([lu.len() as i64, t.size()[1]], (Kind::Float, dev));
-            return Ok((teacher_targets(&z_occ, &zeros(&zt), &loss_kind), teacher_targets(&o_occ, &zeros(&ot), &loss_kind)));
+            return Ok((teacher_targets(&z_occ, &zeros(&zt), &loss_kind), teacher_targets(&o_occ, &zeros(&ot), &loss_kind), None));
         }
         let t_src = match &teacher.predictor {
             Some(p) => p.proj_in.forward(&tu.feat),
@@ -536,6 +537,7 @@ pub fn ssl_loss_parts(
         Ok((
             teacher_targets(&z_occ, &teacher.sem.forward(&th_l), &loss_kind),
             teacher_targets(&o_occ, &teacher.off.forward(&th_l), &loss_kind),
+            dump.then_some(th_unobs),
         ))
     })?;
     let unobs: Vec<bool> = loss_rows.iter().map(|&i| q.kind[i] == QKind::Unobs).collect();
@@ -611,6 +613,22 @@ pub fn ssl_loss_parts(
     st.t_quality = t0.elapsed().as_secs_f64();
     if dump {
         let dg_all = tch::no_grad(|| student.off.forward(&h));
+        // Teacher features on all of Q: encoder features on occupied queries, the teacher predictor's
+        // hallucinations on Q_unobs (zeros where it did not run: no Q_unobs in the loss set, zero targets).
+        let m_all = q.kind.len() as i64;
+        let c_feat = tu.feat.size()[1];
+        let occ_q: Vec<i64> = (0..q.kind.len()).filter(|&i| q.kind[i] != QKind::Unobs).map(|i| i as i64).collect();
+        let occ_src: Vec<i64> = occ_q.iter().map(|&i| q.occ[i as usize]).collect();
+        let mut t_h = Tensor::zeros([m_all, c_feat], (Kind::Float, dev));
+        if !occ_q.is_empty() {
+            t_h = t_h.index_copy(0, &t_i64(&occ_q, dev), &tu.feat.index_select(0, &t_i64(&occ_src, dev)).detach().to_kind(Kind::Float));
+        }
+        if let Some(th) = &th_unobs_all {
+            if th.size()[0] == unobs_q.len() as i64 && th.size()[1] == c_feat && !unobs_q.is_empty() {
+                let uq: Vec<i64> = unobs_q.iter().map(|&i| i as i64).collect();
+                t_h = t_h.index_copy(0, &t_i64(&uq, dev), &th.to_kind(Kind::Float));
+            }
+        }
         for b in 0..views.len().min(2) {
             let (rows, instances) = &per_view[b];
             let mut inst = vec![-1i64; rows.len()];
