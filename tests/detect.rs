@@ -257,7 +257,8 @@ fn waymo_segments_train_validate_and_predict_objects() {
     let v = rows(&run.join("val.jsonl"));
     assert!(v[0]["mAPH_L2"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{}", v[0]);
     let m = json(&run.join("eval/waymo_metrics.json"));
-    assert!(m.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2").is_some(), "{m}");
+    assert!(m["breakdowns"].get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2").is_some(), "waymo_metrics.json lacks the vehicle L2 breakdown");
+    assert!(m["ALL_NS_LEVEL_2"]["mAPH"].is_number());
     assert!(run.join("eval/pred.bin").exists());
     let pred = base.join("pred.bin");
     gp(&[

@@ -40,5 +40,6 @@ loader: {batch_size: 2, workers: 2, prefetch: 2}
 optim:
   lr: 2.0e-3
   epochs: 20
+  max_steps: 400  # the documented supervised figure: 400 steps ≈ 33 CPU min (docs/ARCHITECTURE.md)
 checkpoint_every: 100
-val_every: 200
+val_every: 100
