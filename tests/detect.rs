@@ -45,6 +45,15 @@ fn detect(cmd: &str, root: &Path, run: &Path, extra: &[&str], resume: bool, enco
     gp(&args);
 }
 
+/// `ghostpoint predict --checkpoint run --input input --out out --device cpu [extra]`.
+fn predict(run: &Path, input: &Path, out: &Path, extra: &[&str]) {
+    let mut args: Vec<String> = ["predict", "--checkpoint"].map(String::from).to_vec();
+    args.push(run.display().to_string());
+    args.extend(["--input".to_string(), input.display().to_string(), "--out".into(), out.display().to_string()]);
+    args.extend(["--device", "cpu"].into_iter().chain(extra.iter().copied()).map(String::from));
+    gp(&args);
+}
+
 fn rows(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
@@ -104,36 +113,10 @@ fn finetune_validates_writes_official_files_resumes_and_predicts() {
 
     // predict: nuScenes results for the val split and an MCAP with points and boxes.
     let out_json = base.join("pred.json");
-    gp(&[
-        "predict".into(),
-        "--checkpoint".into(),
-        a.display().to_string(),
-        "--input".into(),
-        root.display().to_string(),
-        "--split".into(),
-        "val".into(),
-        "--out".into(),
-        out_json.display().to_string(),
-        "--device".into(),
-        "cpu".into(),
-    ]);
+    predict(&a, &root, &out_json, &["--split", "val"]);
     assert_eq!(json(&out_json)["results"].as_object().unwrap().len(), 4);
     let out_mcap = base.join("pred.mcap");
-    gp(&[
-        "predict".into(),
-        "--checkpoint".into(),
-        a.display().to_string(),
-        "--which".into(),
-        "best".into(),
-        "--input".into(),
-        root.display().to_string(),
-        "--split".into(),
-        "val".into(),
-        "--out".into(),
-        out_mcap.display().to_string(),
-        "--device".into(),
-        "cpu".into(),
-    ]);
+    predict(&a, &root, &out_mcap, &["--which", "best", "--split", "val"]);
     let f = ghostpoint::data::mcap::read::McapFile::open(&out_mcap).unwrap();
     let topics = f.topics();
     let find = |t: &str| topics.iter().find(|x| x.topic == t).unwrap_or_else(|| panic!("no {t} in {topics:?}"));
@@ -261,17 +244,7 @@ fn waymo_segments_train_validate_and_predict_objects() {
     assert!(m["ALL_NS_LEVEL_2"]["mAPH"].is_number());
     assert!(run.join("eval/pred.bin").exists());
     let pred = base.join("pred.bin");
-    gp(&[
-        "predict".into(),
-        "--checkpoint".into(),
-        run.display().to_string(),
-        "--input".into(),
-        tree.join("validation").display().to_string(),
-        "--out".into(),
-        pred.display().to_string(),
-        "--device".into(),
-        "cpu".into(),
-    ]);
+    predict(&run, &tree.join("validation"), &pred, &[]);
     let objs = ghostpoint::data::waymo::objects::read_objects(&pred).unwrap();
     assert!(objs.objects.iter().all(|o| o.context_name.is_some() && o.frame_timestamp_micros.is_some()));
     // Writing nuScenes results from Waymo segments is refused with a reason.
