@@ -255,3 +255,21 @@ fn waymo_segments_train_validate_and_predict_objects() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("nuScenes results need a nuScenes input"));
 }
+
+/// Bad detection configs exit with 2 and name the key.
+#[test]
+fn bad_detection_configs_name_the_key() {
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml");
+    let cases: [(&[&str], &str); 4] = [
+        (&["--label-fraction", "0"], "label_fraction"),
+        (&["--set", "train={type: mcap, root: /nonexistent, sweeps: 1}"], "MCAP logs carry no box labels"),
+        (&["--set", "model.bev_cell=0.7"], "model.bev_cell"),
+        (&["--set", "model.head.code_weights=[1, 1]"], "model.head.code_weights"),
+    ];
+    for (extra, want) in cases {
+        let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(["finetune", "--config", cfg]).args(extra).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(want), "{extra:?}: {err}");
+    }
+}
