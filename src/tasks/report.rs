@@ -92,7 +92,7 @@ fn config_name(argv: &[String]) -> Option<String> {
     for w in argv.windows(2) {
         if w[0] == "--set" {
             let k = w[1].split('=').next().unwrap_or("");
-            let boring = ["data.", "device", "threads", "loader.", "optim.max_steps", "optim.epochs", "dump_every", "checkpoint_every"];
+            let boring = ["data.", "device", "threads", "loader.", "optim.max_steps", "optim.epochs", "dump_every", "checkpoint_every", "seed"];
             if !boring.iter().any(|b| k.starts_with(b)) {
                 extra.push(w[1].clone());
             }
@@ -349,7 +349,12 @@ pub fn render(runs: &[Run], files_dir: &Path, files_rel: &str, report_dir: &Path
         let rows: Vec<(String, Vec<Vec<f64>>)> = groups
             .iter()
             .map(|((rank, cfg), rs)| {
-                let label = ABLATION_ROWS.get(*rank).map(|(_, l)| format!("{l} (`{cfg}`)")).unwrap_or_else(|| format!("`{cfg}`"));
+                // The tiny CPU config serves every method (`--set ssl.method=…`): name the row by the method.
+                let label = if cfg.starts_with("tiny-ghostpoint") {
+                    format!("{} (tiny) (`{cfg}`)", method_name(&rs[0].method))
+                } else {
+                    ABLATION_ROWS.get(*rank).map(|(_, l)| format!("{l} (`{cfg}`)")).unwrap_or_else(|| format!("`{cfg}`"))
+                };
                 let get = |k: &str| rs.iter().filter_map(|r| r.metrics.get(k).copied()).collect::<Vec<_>>();
                 (label, vec![get("mAP"), get("NDS")])
             })
