@@ -20,8 +20,8 @@ pub struct GroupBatch {
     pub regression: Tensor,
 }
 
-/// Stack per-sample targets (`targets[b][group]`) into batch tensors.
-pub fn collate_targets(targets: &[Vec<GroupTargets>], cfg: &HeadConfig, height: usize, width: usize, device: Device) -> Result<Vec<GroupBatch>> {
+/// Stack per-sample targets (`targets[b][group]`, borrowed from the prepared samples) into batch tensors.
+pub fn collate_targets(targets: &[&[GroupTargets]], cfg: &HeadConfig, height: usize, width: usize, device: Device) -> Result<Vec<GroupBatch>> {
     let code = cfg.code_size();
     let b = targets.len();
     (0..cfg.groups.len())

@@ -624,10 +624,9 @@ pub fn ssl_loss_parts(
             t_h = t_h.index_copy(0, &t_i64(&occ_q, dev), &tu.feat.index_select(0, &t_i64(&occ_src, dev)).detach().to_kind(Kind::Float));
         }
         if let Some(th) = &th_unobs_all {
-            if th.size()[0] == unobs_q.len() as i64 && th.size()[1] == c_feat && !unobs_q.is_empty() {
-                let uq: Vec<i64> = unobs_q.iter().map(|&i| i as i64).collect();
-                t_h = t_h.index_copy(0, &t_i64(&uq, dev), &th.to_kind(Kind::Float));
-            }
+            // One row per entry of unobs_q, by construction.
+            let uq: Vec<i64> = unobs_q.iter().map(|&i| i as i64).collect();
+            t_h = t_h.index_copy(0, &t_i64(&uq, dev), &th.to_kind(Kind::Float));
         }
         for b in 0..views.len().min(2) {
             let (rows, instances) = &per_view[b];

@@ -366,15 +366,9 @@ pub fn predict_source(
     let mut rng = Rng::new(0);
     for batch in loader.epoch(0, 0) {
         let batch = batch?;
-        let mut empty = Vec::new();
         let samples: Vec<&DetSample> = batch.iter().flatten().collect();
-        for (i, s) in batch.iter().enumerate() {
-            if s.is_none() {
-                empty.push(i);
-            }
-        }
-        if !empty.is_empty() {
-            tracing::warn!("{} scan(s) of the batch have (almost) no points in range: no detections for them", empty.len());
+        if samples.len() < batch.len() {
+            tracing::warn!("{} scan(s) of the batch have (almost) no points in range: no detections for them", batch.len() - samples.len());
         }
         if !samples.is_empty() {
             let pb = point_batch(&samples, device)?;
@@ -651,7 +645,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             } else {
                 let pb = point_batch(&samples, device)?;
                 let out = det.forward(&pb, &mut rng, true, frozen)?;
-                let targets: Vec<Vec<GroupTargets>> = samples.iter().map(|s| s.targets.clone()).collect();
+                let targets: Vec<&[GroupTargets]> = samples.iter().map(|s| s.targets.as_slice()).collect();
                 let tb = collate_targets(&targets, &cfg.model.head, grid.height, grid.width, device)?;
                 let loss = detection_loss(&out, &tb, &cfg.model.head)?;
                 let lv = loss.total.double_value(&[]);
