@@ -111,27 +111,82 @@ fn ghostpoint_runs_resumes_bit_identically_and_exports_the_encoder() {
     );
 }
 
+/// DOS and PointINS as published: their same-view and cross-view terms (½ each), PointINS' offsets on
+/// its own schedule (off for the first 10 %, never detached); no predictor terms.
 #[test]
 fn dos_and_pointins_train_their_terms_only() {
     let root = common::small_world();
     let base = common::scratch("pretrain-methods");
     for (m, geo) in [("dos", false), ("pointins", true)] {
         let run = base.join(m);
-        pretrain(&root, &run, &[&format!("ssl.method={m}"), "optim.max_steps=2", "checkpoint_every=0", "ssl.warmup=none"], false);
+        // 10 steps: PointINS' offsets start at step round(0.1 · 10) = 1.
+        pretrain(&root, &run, &[&format!("ssl.method={m}"), "optim.max_steps=10", "checkpoint_every=0"], false);
         let r = rows(&run);
-        assert_eq!(r.len(), 2);
+        assert_eq!(r.len(), 10);
         assert!(r[0]["loss.sem_vis"].as_f64().unwrap() > 0.0);
+        assert_eq!(r[0]["loss.geo_vis"].as_f64().unwrap(), 0.0, "{m}: offsets are off in the first 10 %");
+        for row in &r {
+            let (sv, sc) = (row["loss.sem_vis"].as_f64().unwrap(), row["loss.sem_cross"].as_f64().unwrap());
+            assert!(sc > 0.0 && row["cross_matched"].as_u64().unwrap() > 0, "{m}: {row}");
+            let offsets_on = geo && row["step"].as_u64().unwrap() >= 2;
+            assert_eq!(row["loss.geo_cross"].is_number(), offsets_on, "{m}: {row}");
+            assert_eq!(row["loss.sem_nvis"].as_f64().unwrap(), 0.0);
+            assert_eq!(row["q.unobs"].as_u64().unwrap(), 0);
+            assert_ne!(row["phase"], "detached", "{m}: no detached stage");
+            // L = ½ (sem_vis + sem_cross) + λ ½ (geo_vis + geo_cross).
+            let geo_sum = row["loss.geo_vis"].as_f64().unwrap() + row["loss.geo_cross"].as_f64().unwrap_or(0.0);
+            let want = 0.5 * (sv + sc) + if geo { 0.25 * 0.5 * geo_sum } else { 0.0 };
+            let total = row["loss.total"].as_f64().unwrap();
+            assert!((total - want).abs() < 1e-4 * want.abs().max(1.0), "{m}: total {total} vs {want}: {row}");
+        }
         assert_eq!(r[1]["loss.geo_vis"].as_f64().unwrap() > 0.0, geo, "{m}: {}", r[1]);
-        assert_eq!(r[1]["loss.sem_nvis"].as_f64().unwrap(), 0.0);
-        assert_eq!(r[1]["q.unobs"].as_u64().unwrap(), 0);
         assert_ne!(r[0]["loss.sem_vis"], r[1]["loss.sem_vis"]);
     }
+}
+
+/// GhostPoint distils within one view (no cross-view keys); the "no hallucination" row runs the
+/// predictor on Q_vis ∪ Q_mask only.
+#[test]
+fn ghostpoint_rows_are_same_view_and_no_hallucination_drops_q_unobs() {
+    let root = common::small_world();
+    let base = common::scratch("pretrain-variants");
+    let run = base.join("nohal");
+    pretrain(&root, &run, &["ssl.variant=no_hallucination", "ssl.warmup=one_stage", "ssl.warmup_geo=0", "optim.max_steps=2", "checkpoint_every=0"], false);
+    for row in rows(&run) {
+        assert!(row.get("loss.sem_cross").is_none() && row.get("loss.geo_cross").is_none(), "{row}");
+        assert_eq!(row["q.unobs"].as_u64().unwrap(), 0, "{row}");
+        assert!(row["q.mask"].as_u64().unwrap() > 0 && row["loss.sem_nvis"].as_f64().unwrap() > 0.0, "{row}");
+        // The spec checks are logged.
+        assert!(row["mean_pit_magnitude"].as_f64().unwrap() > 0.0, "{row}");
+    }
+}
+
+/// The loss grid follows the model: with one up-cast step fewer the loss cell is 0.4 m, so the
+/// paper's 1 m mask is refused by name, and a 0.8 m mask trains.
+#[test]
+fn another_upcast_level_trains_or_is_refused() {
+    let root = common::small_world();
+    let base = common::scratch("pretrain-grid");
+    let up1 = "model.mode={type: encoder-only, up_cast_level: 1}";
+    let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+        .args(["pretrain", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml"), "--set", up1])
+        .arg("--run-dir")
+        .arg(base.join("refused"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("ssl.mask_size") && err.contains("0.4 m loss voxel"), "{err}");
+    let run = base.join("up1");
+    pretrain(&root, &run, &[up1, "ssl.mask_size=0.8", "ssl.warmup=none", "optim.max_steps=1", "checkpoint_every=0"], false);
+    let r = rows(&run);
+    assert!(r[0]["loss.sem_nvis"].as_f64().unwrap() > 0.0 && r[0]["q.unobs"].as_u64().unwrap() > 0, "{}", r[0]);
 }
 
 #[test]
 fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
     use ghostpoint::data::source::ScanSource;
-    use ghostpoint::ssl::schedules::Phase;
+    use ghostpoint::ssl::schedules::Branches;
     let root = common::small_world();
     let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(
         Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml"))),
@@ -169,7 +224,7 @@ fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
             })
             .sum()
     };
-    for (phase, encoder_gets_grad) in [(Phase::Detached, false), (Phase::Joint, true)] {
+    for (branches, encoder_gets_grad) in [(Branches::DETACHED, false), (Branches::JOINT, true)] {
         for v in vs_s.trainable_variables() {
             let mut g = v.grad();
             if g.defined() {
@@ -177,13 +232,14 @@ fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
             }
         }
         let (parts, st) =
-            ghostpoint::ssl::step::ssl_loss_parts(&student, &teacher, &cfg.ssl, &views, phase, &mut rng.clone(), false).unwrap();
-        assert!(st.q_mask + st.q_unobs > 0, "the test needs a neighbourhood: {st:?}");
+            ghostpoint::ssl::objective::ssl_loss_parts(&student, &teacher, &cfg.ssl, &views, branches, &mut rng.clone(), false)
+                .unwrap();
+        assert!(st.counts.q_mask + st.counts.q_unobs > 0, "the test needs a neighbourhood: {st:?}");
         // Only the offset and predictor terms: in phase 1 they must not reach the encoder.
         let aux = &parts.geo_vis * parts.lambda + &parts.sem_nvis + &parts.geo_nvis * parts.lambda;
         aux.backward();
-        assert!(grad_norms("predictor") > 0.0 && grad_norms("off") > 0.0, "{phase:?}: the branches learn");
-        assert_eq!(grad_norms("encoder") > 0.0, encoder_gets_grad, "{phase:?}: encoder gradient {}", grad_norms("encoder"));
+        assert!(grad_norms("predictor") > 0.0 && grad_norms("off") > 0.0, "{branches:?}: the branches learn");
+        assert_eq!(grad_norms("encoder") > 0.0, encoder_gets_grad, "{branches:?}: encoder gradient {}", grad_norms("encoder"));
     }
 }
 

@@ -7,9 +7,6 @@ use crate::geom::nms::NmsConfig;
 use crate::nn::ptv3::Ptv3Config;
 use serde::{Deserialize, Serialize};
 
-/// Grid-sampling cell of the points fed to PTv3 (metres), as in pretraining.
-pub const POINT_GRID: f64 = 0.05;
-
 /// SECOND-style 2D backbone (`BaseBEVBackbone`, spec B4).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -194,7 +191,7 @@ impl DetectorConfig {
             .encoder
             .upcast_target_level()
             .ok_or_else(|| Error::config("model.encoder.mode", "the detector needs the encoder-only mode with up-cast"))?;
-        Ok((POINT_GRID * (1u64 << level) as f64, level))
+        Ok((self.encoder.grid_size * (1u64 << level) as f64, level))
     }
 
     /// Up-cast cells per BEV cell.

@@ -33,6 +33,22 @@ pub fn knn_idw(sources: &[[f32; 3]], queries: &[[f32; 3]], k: usize) -> (Vec<u32
     (idx, w)
 }
 
+/// For each query, its nearest source if that lies within `radius` (metres), else None.
+pub fn nearest_within(sources: &[[f32; 3]], queries: &[[f32; 3]], radius: f32) -> Vec<Option<u32>> {
+    if sources.is_empty() {
+        return vec![None; queries.len()];
+    }
+    let tree = ImmutableKdTree::<f32, 3>::new_from_slice(sources).expect("non-empty source set");
+    let r2 = radius * radius;
+    queries
+        .par_iter()
+        .map(|q| {
+            let nn = tree.query(q).nearest_n::<SquaredEuclidean<f32>>(NonZero::<usize>::MIN).execute();
+            nn.first().filter(|h| h.distance <= r2).map(|h| h.item as u32)
+        })
+        .collect()
+}
+
 /// Connected components of the undirected graph linking each point to its `k` nearest neighbours
 /// within `radius` (metres), found by BFS; components smaller than `min_size` are dropped.
 /// Components are returned in order of their smallest member.

@@ -5,7 +5,7 @@ use crate::config::{check_positive, check_range};
 use crate::error::{Error, Result};
 use crate::ssl::ground::GroundConfig;
 use crate::ssl::neighbourhood::NeighbourhoodConfig;
-use crate::ssl::schedules::Warmup;
+use crate::ssl::schedules::{BranchSchedule, Schedules, Warmup};
 use serde::{Deserialize, Serialize};
 
 /// Which method's objective is trained.
@@ -51,9 +51,10 @@ pub enum TokenInit {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum UnobsOffsetTarget {
-    /// PIT-normalised per scene like the encoder-level offsets [assumed default].
+    /// PIT-normalised per scene like the encoder-level offsets (a deviation, behind this switch: it
+    /// gives voxels next to an object target lengths of the LogNormal(1.4, 0.8) prior, ~4 m).
     Pit,
-    /// The teacher predictor's raw offsets.
+    /// The teacher predictor's raw offsets (paper §3.3, tex line 212; the default).
     Raw,
 }
 
@@ -61,9 +62,10 @@ pub enum UnobsOffsetTarget {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PredictorSemLoss {
-    /// The DOS column (softmap over voxels) form over Q \ Q_vis [assumed default].
+    /// The DOS column (softmap over voxels) form over Q \ Q_vis (a deviation, behind this switch).
     Column,
-    /// Per-voxel KL over prototypes (the literal reading of Eq. sem).
+    /// Per-voxel KL over prototypes, the paper's Eq. sem (tex lines 233–238; the default): the
+    /// teacher's π(q) is the row of its Zipf-Sinkhorn plan at q, renormalised; mean over Q \ Q_vis.
     Row,
 }
 
@@ -153,10 +155,17 @@ pub struct SslConfig {
     pub sinkhorn_iters: usize,
     /// λ weighting the geometric terms (paper: 0.1; PointINS: 0.25). None = the method's default.
     pub lambda: Option<f64>,
-    /// Warm-up policy and stage fractions (paper: two-stage, 0.1 and 0.1).
+    /// Warm-up policy and stage fractions (paper: two-stage, 0.1 and 0.1), turned into one schedule
+    /// per branch by [`SslConfig::schedules`]; `branches` sets the schedules explicitly instead.
     pub warmup: Warmup,
     pub warmup_geo: f64,
     pub warmup_predictor: f64,
+    pub branches: Option<Schedules>,
+    /// DOS / PointINS cross-view terms (½ same-view + ½ cross-view). None = the method's published
+    /// form: on for DOS and PointINS, off for GhostPoint (teacher and student see the same view).
+    pub cross_view: Option<bool>,
+    /// 1-NN matching radius of the cross-view terms, metres [assumed 0.4].
+    pub cross_view_radius: f64,
     /// PIT magnitude distribution LogNormal(μ, σ) (paper: 1.4, 0.8), metres [assumed unit].
     pub pit_mu: f64,
     pub pit_sigma: f64,
@@ -195,6 +204,9 @@ impl Default for SslConfig {
             warmup: Warmup::TwoStage,
             warmup_geo: 0.1,
             warmup_predictor: 0.1,
+            branches: None,
+            cross_view: None,
+            cross_view_radius: 0.4,
             pit_mu: 1.4,
             pit_sigma: 0.8,
             cluster: ClusterConfig::default(),
@@ -202,8 +214,8 @@ impl Default for SslConfig {
             neighbourhood: NeighbourhoodConfig::default(),
             token_init: TokenInit::Knn { k: 3 },
             predictor: PredictorConfig::default(),
-            unobs_offset_target: UnobsOffsetTarget::Pit,
-            predictor_sem_loss: PredictorSemLoss::Column,
+            unobs_offset_target: UnobsOffsetTarget::Raw,
+            predictor_sem_loss: PredictorSemLoss::Row,
             ema_base: 0.994,
             drop_path_student: 0.3,
             drop_path_teacher: 0.0,
@@ -221,16 +233,77 @@ impl SslConfig {
         })
     }
 
+    /// The cross-view terms are on (see `cross_view`).
+    pub fn cross_view(&self) -> bool {
+        self.cross_view.unwrap_or(self.method != Method::Ghostpoint)
+    }
+
+    /// When each branch trains: `branches` if set, else the `warmup` preset read for the method.
+    /// PointINS' offsets start after `warmup_geo` with no detached stage (`warmup: none`: from step
+    /// 0). GhostPoint: two-stage = both branches on at `warmup_geo`, detached for `warmup_predictor`
+    /// more; one-stage = both on at `warmup_geo`, end to end; none = the predictor from step 0 with
+    /// the offsets on PointINS' schedule (Tab. 3 "+Predictor (no warmup)" adds the predictor to
+    /// PointINS; our reading [assumed]).
+    pub fn schedules(&self) -> Schedules {
+        if let Some(b) = self.branches {
+            return b;
+        }
+        let (g, p) = (self.warmup_geo, self.warmup_predictor);
+        let from = |start: f64, detached_until: f64| Some(BranchSchedule { start, detached_until });
+        match (self.method, self.warmup) {
+            (Method::Dos, _) => Schedules { geo: None, predictor: None },
+            (Method::Pointins, Warmup::None) => Schedules { geo: from(0.0, 0.0), predictor: None },
+            (Method::Pointins, _) => Schedules { geo: from(g, g), predictor: None },
+            (Method::Ghostpoint, Warmup::TwoStage) => Schedules { geo: from(g, g + p), predictor: from(g, g + p) },
+            (Method::Ghostpoint, Warmup::OneStage) => Schedules { geo: from(g, g), predictor: from(g, g) },
+            (Method::Ghostpoint, Warmup::None) => Schedules { geo: from(g, g), predictor: from(0.0, 0.0) },
+        }
+    }
+
+    /// `mask_size` must be a whole number of loss cells (`cell` metres, from the model's grid and
+    /// stage layout) so that V^vis ⊆ V^o holds.
+    pub fn check_mask_size(&self, key: &str, cell: f64) -> Result<()> {
+        let cells = self.mask_size / cell;
+        if (cells - cells.round()).abs() > 1e-6 || cells.round() < 1.0 {
+            return Err(Error::config(
+                format!("{key}.mask_size"),
+                format!("{} m is not a multiple of the {cell} m loss voxel, so V^vis ⊆ V^o would not hold", self.mask_size),
+            ));
+        }
+        Ok(())
+    }
+
     pub fn validate(&self, key: &str) -> Result<()> {
         let k = |f: &str| format!("{key}.{f}");
         check_range(&k("mask_ratio"), self.mask_ratio, 0.0, 1.0, true, false)?;
         check_positive(&k("mask_size"), self.mask_size)?;
-        let cells = self.mask_size / 0.2;
-        if (cells - cells.round()).abs() > 1e-6 {
+        if self.method != Method::Ghostpoint && self.variant != Variant::Full {
             return Err(Error::config(
-                k("mask_size"),
-                format!("{} m is not a multiple of the 0.2 m loss voxel, so V^vis ⊆ V^o would not hold", self.mask_size),
+                k("variant"),
+                format!("{:?} is an ablation of GhostPoint's predictor; {:?} has no predictor", self.variant, self.method)
+                    .to_lowercase(),
             ));
+        }
+        if self.variant == Variant::KnnOnly && self.token_init == TokenInit::MaskToken {
+            return Err(Error::config(
+                k("token_init"),
+                "variant knn_only runs the heads on k-NN interpolated features; a mask token would be silently replaced by 1-NN interpolation",
+            ));
+        }
+        check_positive(&k("cross_view_radius"), self.cross_view_radius)?;
+        if let Some(b) = &self.branches {
+            for (name, s) in [("geo", b.geo), ("predictor", b.predictor)] {
+                if let Some(s) = s {
+                    check_range(&k(&format!("branches.{name}.start")), s.start, 0.0, 1.0, true, true)?;
+                    check_range(&k(&format!("branches.{name}.detached_until")), s.detached_until, 0.0, 1.0, true, true)?;
+                }
+            }
+            if self.method == Method::Dos && (b.geo.is_some() || b.predictor.is_some()) {
+                return Err(Error::config(k("branches"), "DOS trains the Softmap term only; it has no offset or predictor branch"));
+            }
+            if self.method == Method::Pointins && b.predictor.is_some() {
+                return Err(Error::config(k("branches.predictor"), "PointINS has no predictor"));
+            }
         }
         if self.prototypes < 2 {
             return Err(Error::config(k("prototypes"), "needs at least 2 prototypes"));
@@ -317,8 +390,10 @@ mod tests {
         let e = crate::config::load::<Wrap>(None, &["ssl.mask_ratio=1.5".into()]).unwrap_err();
         assert!(e.to_string().contains("ssl.mask_ratio") && e.to_string().contains("1.5"), "{e}");
         assert_eq!(e.exit_code(), 2);
-        let e = crate::config::load::<Wrap>(None, &["ssl.mask_size=0.5".into()]).unwrap_err();
-        assert!(e.to_string().contains("0.2 m loss voxel"), "{e}");
+        let e = c.ssl.check_mask_size("ssl", 0.2);
+        assert!(e.is_ok());
+        let e = SslConfig { mask_size: 0.5, ..Default::default() }.check_mask_size("ssl", 0.2).unwrap_err();
+        assert!(e.to_string().contains("0.2 m loss voxel") && e.to_string().contains("ssl.mask_size"), "{e}");
         let e = crate::config::load::<Wrap>(None, &["ssl.neighbourhood.ks=4".into()]).unwrap_err();
         assert!(e.to_string().contains("ks"), "{e}");
         let e = crate::config::load::<Wrap>(None, &["ssl.token_init={type: knn, k: 3, extra: 1}".into()]).unwrap_err();
@@ -328,6 +403,30 @@ mod tests {
         assert_eq!(b.ssl.box_regression, Some(BoxRegressionConfig::default()));
         let e = crate::config::load::<Wrap>(None, &["ssl.method=dos".into(), "ssl.box_regression={}".into()]).unwrap_err();
         assert!(e.to_string().contains("ssl.box_regression"), "{e}");
+        // Per-branch schedules of each method (fractions of the run).
+        let sched = |sets: &[&str]| {
+            crate::config::load::<Wrap>(None, &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap().ssl.schedules()
+        };
+        let b = |start: f64, detached_until: f64| Some(BranchSchedule { start, detached_until });
+        assert_eq!(sched(&[]), Schedules { geo: b(0.1, 0.2), predictor: b(0.1, 0.2) });
+        assert_eq!(sched(&["ssl.warmup=one_stage"]), Schedules { geo: b(0.1, 0.1), predictor: b(0.1, 0.1) });
+        assert_eq!(sched(&["ssl.warmup=none"]), Schedules { geo: b(0.1, 0.1), predictor: b(0.0, 0.0) });
+        assert_eq!(sched(&["ssl.method=pointins"]), Schedules { geo: b(0.1, 0.1), predictor: None });
+        assert_eq!(sched(&["ssl.method=pointins", "ssl.warmup=none"]), Schedules { geo: b(0.0, 0.0), predictor: None });
+        assert_eq!(sched(&["ssl.method=dos"]), Schedules { geo: None, predictor: None });
+        assert_eq!(
+            sched(&["ssl.branches={geo: {start: 0.3, detached_until: 0.0}, predictor: null}"]),
+            Schedules { geo: b(0.3, 0.0), predictor: None }
+        );
+        // Silent no-ops are refused, naming the key.
+        let e = crate::config::load::<Wrap>(None, &["ssl.method=pointins".into(), "ssl.variant=swap".into()]).unwrap_err();
+        assert!(e.to_string().contains("ssl.variant") && e.exit_code() == 2, "{e}");
+        let e = crate::config::load::<Wrap>(None, &["ssl.variant=knn_only".into(), "ssl.token_init={type: mask_token}".into()])
+            .unwrap_err();
+        assert!(e.to_string().contains("ssl.token_init"), "{e}");
+        // The paper's readings are the defaults; the cross-view terms follow the method.
+        assert_eq!((c.ssl.unobs_offset_target, c.ssl.predictor_sem_loss), (UnobsOffsetTarget::Raw, PredictorSemLoss::Row));
+        assert!(!c.ssl.cross_view() && p.ssl.cross_view());
         let e = crate::config::load::<Wrap>(None, &["ssl.method=simclr".into()]).unwrap_err();
         assert!(e.to_string().contains("ssl.method") && e.to_string().contains("ghostpoint"), "{e}");
     }

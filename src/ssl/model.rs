@@ -114,6 +114,8 @@ pub struct SslNet {
     pub boxes: Option<BoxHead>,
     /// Up-cast feature width C.
     pub channels: i64,
+    /// The input grid and the loss level of the up-cast output.
+    pub grid: crate::ssl::objective::LossGrid,
 }
 
 impl SslNet {
@@ -132,7 +134,8 @@ impl SslNet {
             (Method::Ghostpoint, _) => Some(Predictor::new(&(p / "predictor"), channels, ssl, &mcfg.orders)?),
         };
         let boxes = ssl.box_regression.as_ref().map(|b| BoxHead::new(&(p / "box"), channels, b.hidden as i64));
-        Ok(SslNet { encoder, sem, off, predictor, boxes, channels })
+        let grid = crate::ssl::objective::LossGrid::from_model(&mcfg)?;
+        Ok(SslNet { encoder, sem, off, predictor, boxes, channels, grid })
     }
 }
 

@@ -27,9 +27,11 @@ pub fn bench_loader(view: NuScenesView, cfg: LoaderConfig, epochs: u64, seed: u6
     let warnings = src.warnings.clone();
     let source: Arc<dyn ScanSource> = src.clone();
     let augs = standard_augments();
+    // The encoders' input grid (the default model's `grid_size`, as pretraining and detection use).
+    let grid = crate::nn::ptv3::Ptv3Config::default().grid_size as f32;
     let prepare: Prepare<(usize, usize)> = Arc::new(move |scan, rng: &mut Rng| {
         let n = scan.points.len();
-        let v = prepare_view(scan, &augs, 0.05, rng)?;
+        let v = prepare_view(scan, &augs, grid, rng)?;
         Ok((n, v.points.len()))
     });
     let loader = Loader::new(source.clone(), cfg.clone(), seed, prepare);

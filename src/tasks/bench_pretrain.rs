@@ -3,14 +3,16 @@
 //! method ratios are measured under the same machine load. Reports the median step time per method,
 //! the split (teacher / student / cluster / sample / predictor / other loss / backward / optimizer+EMA)
 //! and the GhostPoint : PointINS : DOS ratios of wall and of process CPU time (the steadier one on a
-//! shared machine). Warm-up stages are off (every term on from step 0).
+//! shared machine). Warm-up stages are off (every branch on, end to end, from step 0); DOS and
+//! PointINS include their cross-view terms, as published.
 use crate::error::{Error, Result};
 use crate::ssl::config::Method;
 use crate::ssl::model::SslNet;
-use crate::ssl::schedules::{Phase, Warmup};
-use crate::ssl::step::{ssl_loss, ViewInput};
+use crate::ssl::objective::{ssl_loss, ViewInput};
+use crate::ssl::schedules::Branches;
 use crate::tasks::pretrain::{make_views, PretrainConfig};
-use crate::train::adamw::{clip_grad_norm, AdamW};
+use crate::train::adamw::AdamW;
+use crate::train::kit::optimizer_step;
 use crate::train::ema::{copy_into, ema_update};
 use crate::util::rng::Rng;
 use serde_json::{json, Value};
@@ -76,7 +78,6 @@ impl Runner {
     fn new(base: &PretrainConfig, method: Method, device: tch::Device) -> Result<Runner> {
         let mut cfg = base.clone();
         cfg.ssl.method = method;
-        cfg.ssl.warmup = Warmup::None;
         tch::manual_seed(cfg.seed as i64);
         let vs_s = VarStore::new(device);
         let student = SslNet::new(&vs_s.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_student)?;
@@ -92,7 +93,7 @@ impl Runner {
         let t_all = Instant::now();
         let c0 = cpu_secs();
         let mut rng = Rng::derived(self.cfg.seed, &[0x4245_4e43, step]);
-        let (loss, st) = ssl_loss(&self.student, &self.teacher, &self.cfg.ssl, views, Phase::Joint, &mut rng, false)?;
+        let (loss, st) = ssl_loss(&self.student, &self.teacher, &self.cfg.ssl, views, Branches::JOINT, &mut rng, false)?;
         let lv = loss.double_value(&[]);
         let t_loss = t_all.elapsed().as_secs_f64();
         if !lv.is_finite() {
@@ -102,25 +103,19 @@ impl Runner {
         loss.backward();
         let backward = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
-        clip_grad_norm(&self.vs_s, self.cfg.optim.grad_clip);
-        self.opt.step(&self.vs_s, self.cfg.optim.lr, &[]);
-        for v in self.vs_s.trainable_variables() {
-            let mut g = v.grad();
-            if g.defined() {
-                let _ = g.zero_();
-            }
-        }
+        optimizer_step(&self.vs_s, &mut self.opt, self.cfg.optim.lr, &[], self.cfg.optim.grad_clip);
         ema_update(&self.vs_t, &self.vs_s, self.cfg.ssl.ema_base);
         let optim = t0.elapsed().as_secs_f64();
-        self.q = (st.q_vis, st.q_mask, st.q_unobs);
-        let parts = st.t_teacher + st.t_student + st.t_cluster + st.t_sample + st.t_predictor + st.t_quality;
+        let (c, t) = (&st.counts, &st.timings);
+        self.q = (c.q_vis, c.q_mask, c.q_unobs);
+        let parts = (t.teacher_ms + t.student_ms + t.cluster_ms + t.sample_ms + t.predictor_ms + t.quality_ms) / 1e3;
         Ok(StepSplit {
-            teacher: st.t_teacher,
-            student: st.t_student,
-            cluster: st.t_cluster,
-            sample: st.t_sample,
-            predictor: st.t_predictor,
-            quality: st.t_quality,
+            teacher: t.teacher_ms / 1e3,
+            student: t.student_ms / 1e3,
+            cluster: t.cluster_ms / 1e3,
+            sample: t.sample_ms / 1e3,
+            predictor: t.predictor_ms / 1e3,
+            quality: t.quality_ms / 1e3,
             other: (t_loss - parts).max(0.0),
             backward,
             optim,

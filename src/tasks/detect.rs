@@ -9,13 +9,13 @@
 //! after it from scratch; `finetune` trains end to end from the encoder weights (an optional lower
 //! encoder lr); `finetune` without weights is the supervised-from-scratch row and `probe` without
 //! weights the frozen-random-encoder control.
-use crate::config::{check_positive, check_range, Validate};
+use crate::config::{check_range, Validate};
 use crate::data::loader::{Loader, LoaderConfig, Prepare};
 use crate::data::nuscenes::source::NuScenesSource;
 use crate::data::scan::{BoxLabel, Point, Scan};
 use crate::data::source::ScanSource;
 use crate::data::transforms::{augment, Augment};
-use crate::det::config::{DetectorConfig, POINT_GRID};
+use crate::det::config::DetectorConfig;
 use crate::det::decode::{decode, Detection};
 use crate::det::loss::{collate_targets, detection_loss};
 use crate::det::model::Detector;
@@ -26,9 +26,9 @@ use crate::eval::nuscenes::{self as nus, DetectionConfig, GroundTruth, ResultsMe
 use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox};
 use crate::geom::voxel::grid_sample;
 use crate::nn::ptv3::PointBatch;
-use crate::ssl::schedules::warmup_cosine;
 use crate::tasks::pretrain::DataSource;
-use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
+use crate::train::adamw::AdamW;
+use crate::train::kit::{check_finite, detection_optim, optimizer_step, write_checkpoint, OptimConfig, TrainState};
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo};
 use crate::util::{fsx, progress};
@@ -60,43 +60,6 @@ impl Protocol {
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
-pub struct DetOptimConfig {
-    /// Peak learning rate (CenterPoint: 1e-3 with Adam one-cycle).
-    pub lr: f64,
-    /// Warm-up fraction: linear from lr/10 to lr, then cosine to lr·1e-4. CenterPoint's one-cycle
-    /// rises over 40 % of the steps (its momentum cycling is not reproduced: AdamW β1 stays 0.9).
-    pub warmup: f64,
-    /// AdamW (CenterPoint: weight decay 0.01).
-    pub adamw: AdamWConfig,
-    /// Gradient-norm clip (OpenPCDet 10, CenterPoint 35).
-    pub grad_clip: f64,
-    /// Epochs (CenterPoint nuScenes 20).
-    pub epochs: u64,
-    /// Optimizer steps at most (overrides epochs when smaller).
-    pub max_steps: Option<u64>,
-    /// Micro-batches per optimizer step.
-    pub accum_steps: u64,
-    /// Encoder lr = lr × this in `finetune` (1 = same lr).
-    pub encoder_lr_scale: f64,
-}
-
-impl Default for DetOptimConfig {
-    fn default() -> Self {
-        DetOptimConfig {
-            lr: 1e-3,
-            warmup: 0.4,
-            adamw: AdamWConfig { weight_decay: 0.01, ..Default::default() },
-            grad_clip: 10.0,
-            epochs: 20,
-            max_steps: None,
-            accum_steps: 1,
-            encoder_lr_scale: 1.0,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
 pub struct DetectConfig {
     pub seed: u64,
     /// auto | cpu | cuda:N
@@ -115,7 +78,9 @@ pub struct DetectConfig {
     pub gt_sampling: Option<GtSamplingConfig>,
     /// CBGS class-balanced resampling of the training scans.
     pub cbgs: bool,
-    pub optim: DetOptimConfig,
+    /// CenterPoint's schedule ([`OptimConfig::detection`]); keys not given come from it.
+    #[serde(deserialize_with = "detection_optim")]
+    pub optim: OptimConfig,
     /// Fraction of training keyframes with labels: max(1, round(f·N)), chosen with the seed.
     pub label_fraction: f64,
     /// Validate every N optimizer steps (0 = only at the end).
@@ -148,7 +113,7 @@ impl Default for DetectConfig {
             ],
             gt_sampling: None,
             cbgs: false,
-            optim: DetOptimConfig::default(),
+            optim: OptimConfig::detection(),
             label_fraction: 1.0,
             val_every: 0,
             checkpoint_every: 500,
@@ -165,13 +130,8 @@ impl Validate for DetectConfig {
         for (i, a) in self.augments.iter().enumerate() {
             a.validate(&format!("augments[{i}]"))?;
         }
-        check_positive("optim.lr", self.optim.lr)?;
-        check_range("optim.warmup", self.optim.warmup, 0.0, 1.0, true, false)?;
-        check_range("optim.encoder_lr_scale", self.optim.encoder_lr_scale, 0.0, 100.0, true, true)?;
+        self.optim.validate("optim")?;
         check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
-        if self.optim.accum_steps == 0 {
-            return Err(Error::config("optim.accum_steps", "must be at least 1"));
-        }
         for (key, src) in [("train", Some(&self.train)), ("val", self.val.as_ref())] {
             if let Some(DataSource::Mcap { .. }) = src {
                 return Err(Error::config(key, "MCAP logs carry no box labels; train and validate on a nuScenes tree or Waymo segments (use `ghostpoint predict` for MCAP)"));
@@ -187,11 +147,8 @@ impl Validate for DetectConfig {
 /// What a checkpoint's `state.json` records.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DetState {
-    pub step: u64,
-    pub epoch: u64,
-    pub batch_in_epoch: usize,
-    pub total_steps: u64,
-    pub seed: u64,
+    #[serde(flatten)]
+    pub train: TrainState,
     /// Best validation score so far (NDS on nuScenes, L2 mAPH on Waymo) and its step.
     pub best_score: Option<f64>,
     pub best_step: Option<u64>,
@@ -219,9 +176,10 @@ pub struct ScanMeta {
     pub boxes: Vec<crate::data::scan::Annotation>,
 }
 
-/// Grid-sample `scan` (already augmented) at 0.05 m with absolute cells; None if too few points.
-pub fn sample_points(scan: &Scan, rng: &mut Rng) -> Option<(Vec<Point>, Vec<[i32; 3]>)> {
-    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), POINT_GRID as f32, Some(rng));
+/// Grid-sample `scan` (already augmented) at `grid` metres (`model.encoder.grid_size`) with absolute
+/// cells; None if too few points.
+pub fn sample_points(scan: &Scan, grid: f64, rng: &mut Rng) -> Option<(Vec<Point>, Vec<[i32; 3]>)> {
+    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid as f32, Some(rng));
     if gs.kept.len() < 16 {
         return None;
     }
@@ -248,7 +206,7 @@ pub fn prepare_sample(
         None => 0,
     };
     augment(&mut scan, augs, rng);
-    let Some((points, grid)) = sample_points(&scan, rng) else { return Ok(None) };
+    let Some((points, grid)) = sample_points(&scan, cfg.encoder.grid_size, rng) else { return Ok(None) };
     let labelled: Vec<(crate::geom::boxes::Box3d, BoxLabel)> =
         scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(|l| (a.bbox, l))).collect();
     let h = &cfg.head;
@@ -502,13 +460,7 @@ fn encoder_method(encoder: Option<&Path>, protocol: Protocol) -> (String, Option
 }
 
 fn save_checkpoint(dir: &Path, vs: &VarStore, opt: Option<&AdamW>, state: &DetState) -> Result<()> {
-    fsx::write_dir_atomic(dir, |d| {
-        vs.save(d.join("model.safetensors"))?;
-        if let Some(o) = opt {
-            o.save(&d.join("optim.safetensors"))?;
-        }
-        fsx::write_json_atomic(d.join("state.json"), state)
-    })
+    write_checkpoint(dir, &[("model.safetensors", vs)], opt, state)
 }
 
 /// Train a detector; returns the run directory.
@@ -571,8 +523,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng)
     });
     let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare).with_subset(order);
-    let per_epoch = (loader.batches_per_epoch() as u64 / cfg.optim.accum_steps).max(1);
-    let total = cfg.optim.max_steps.map(|m| m.min(per_epoch * cfg.optim.epochs)).unwrap_or(per_epoch * cfg.optim.epochs).max(1);
+    let total = cfg.optim.total_steps(loader.batches_per_epoch());
     let val = cfg.val.as_ref().map(ValSet::open).transpose()?;
 
     tch::manual_seed(cfg.seed as i64);
@@ -593,50 +544,49 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         tracing::info!("encoder weights from {} ({} unused entries)", enc.display(), rep.unexpected.len());
     }
     let mut opt = AdamW::new(cfg.optim.adamw);
-    let mut state = DetState { step: 0, epoch: 0, batch_in_epoch: 0, total_steps: total, seed: cfg.seed, best_score: None, best_step: None };
+    let mut state = DetState { train: TrainState::new(total, cfg.seed), best_score: None, best_step: None };
     if let Some(r) = resume {
         let ck = r.join("ckpt/last");
         vs.load(ck.join("model.safetensors")).map_err(|e| Error::data(ck.join("model.safetensors"), e.to_string()))?;
         opt.load(&ck.join("optim.safetensors"), device)?;
         state = fsx::read_json(ck.join("state.json"))?;
-        tracing::info!("resumed from {} at step {}", ck.display(), state.step);
+        tracing::info!("resumed from {} at step {}", ck.display(), state.train.step);
     }
     let frozen = args.protocol == Protocol::Probe;
     let lr_scale: Vec<(&str, f64)> = if frozen { vec![] } else { vec![("encoder.", cfg.optim.encoder_lr_scale)] };
     let (grid, accum) = (cfg.model.grid(), cfg.optim.accum_steps);
-    let warmup_steps = (cfg.optim.warmup * total as f64).round() as u64;
     let mut run = run;
     let bar = progress::bar(total, args.protocol.name());
-    bar.set_position(state.step);
-    let mut micro = state.step * accum;
+    bar.set_position(state.train.step);
+    let mut micro = state.train.step * accum;
     let mut skipped = 0usize;
-    let start_step = state.step;
+    let start_step = state.train.step;
     let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir, vs: &VarStore| -> Result<Option<Validation>> {
         let Some(val) = &val else { return Ok(None) };
         let v = validate(det, val, &cfg, device)?;
         let mut row = v.row.clone();
-        row["step"] = json!(state.step);
+        row["step"] = json!(state.train.step);
         append_jsonl(&run.join("val.jsonl"), &row)?;
         if state.best_score.is_none_or(|b| v.score > b) {
             state.best_score = Some(v.score);
-            state.best_step = Some(state.step);
+            state.best_step = Some(state.train.step);
             save_checkpoint(&run.join("ckpt/best"), vs, None, state)?;
         }
-        tracing::info!("validation at step {}: {}", state.step, v.row);
+        tracing::info!("validation at step {}: {}", state.train.step, v.row);
         Ok(Some(v))
     };
-    'outer: while state.step < total {
-        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
+    'outer: while state.train.step < total {
+        let mut it = loader.epoch(state.train.epoch, state.train.batch_in_epoch);
         loop {
             let t_load = Instant::now();
             let Some(batch) = it.next() else { break };
             let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
             let batch = batch?;
-            state.batch_in_epoch = it.position();
+            state.train.batch_in_epoch = it.position();
             let samples: Vec<&DetSample> = batch.iter().flatten().collect();
             skipped += batch.len() - samples.len();
-            let step = state.step;
-            let lr = warmup_cosine(step, total, warmup_steps, cfg.optim.lr / 10.0, cfg.optim.lr, cfg.optim.lr * 1e-4);
+            let step = state.train.step;
+            let lr = cfg.optim.lr_at(step, total);
             let mut rng = Rng::derived(cfg.seed, &[0x4445_5443, step, micro]);
             let t_fw = Instant::now();
             let (mut t_enc, mut t_head, mut t_bw) = (0.0, 0.0, 0.0);
@@ -649,14 +599,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
                 let tb = collate_targets(&targets, &cfg.model.head, grid.height, grid.width, device)?;
                 let loss = detection_loss(&out, &tb, &cfg.model.head)?;
                 let lv = loss.total.double_value(&[]);
-                if !lv.is_finite() {
-                    return Err(Error::runtime(format!(
-                        "loss is {lv} at step {step} (heatmap {} bbox {}); stopping — the last good checkpoint in {} is kept",
-                        loss.heatmap,
-                        loss.bbox,
-                        run.join("ckpt").display()
-                    )));
-                }
+                check_finite(lv, step, &format!("heatmap {} bbox {}", loss.heatmap, loss.bbox), &run.join("ckpt"))?;
                 t_enc = out.t_encoder;
                 t_head = out.t_bev_head;
                 let tb = Instant::now();
@@ -669,43 +612,36 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             if micro % accum != 0 {
                 continue;
             }
-            let grad_norm = clip_grad_norm(&vs, cfg.optim.grad_clip);
-            opt.step(&vs, lr, &lr_scale);
-            for v in vs.trainable_variables() {
-                let mut g = v.grad();
-                if g.defined() {
-                    let _ = g.zero_();
-                }
-            }
-            state.step += 1;
+            let grad_norm = optimizer_step(&vs, &mut opt, lr, &lr_scale, cfg.optim.grad_clip);
+            state.train.step += 1;
             let pasted: usize = samples.iter().map(|s| s.pasted).sum();
             run.log_metrics(&json!({
-                "step": state.step, "epoch": state.epoch, "lr": lr, "loss.total": lv, "loss.heatmap": hm, "loss.bbox": bx,
+                "step": state.train.step, "epoch": state.train.epoch, "lr": lr, "loss.total": lv, "loss.heatmap": hm, "loss.bbox": bx,
                 "grad_norm": grad_norm, "scans": samples.len(), "gt_pasted": pasted, "skipped_scans": skipped,
                 "time.load_ms": load_ms, "time.step_ms": fwbw_ms,
                 "time.encoder_ms": t_enc * 1e3, "time.bev_head_ms": t_head * 1e3, "time.backward_ms": t_bw * 1e3,
             }))?;
             bar.set_message(format!("loss {lv:.3} hm {hm:.3} box {bx:.3}"));
             bar.inc(1);
-            if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
+            if cfg.checkpoint_every > 0 && state.train.step % cfg.checkpoint_every == 0 {
                 save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
             }
-            if cfg.val_every > 0 && state.step % cfg.val_every == 0 && state.step < total {
+            if cfg.val_every > 0 && state.train.step % cfg.val_every == 0 && state.train.step < total {
                 bar.suspend(|| do_validate(&det, &mut state, &run, &vs))?;
                 save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
             }
-            if state.step >= total {
+            if state.train.step >= total {
                 break 'outer;
             }
-            if cfg.stop_after.is_some_and(|n| state.step - start_step >= n) {
+            if cfg.stop_after.is_some_and(|n| state.train.step - start_step >= n) {
                 bar.finish_and_clear();
                 save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
-                println!("stopped after {} steps at step {} of {total} (stop_after); continue with --resume {}", state.step - start_step, state.step, run.path.display());
+                println!("stopped after {} steps at step {} of {total} (stop_after); continue with --resume {}", state.train.step - start_step, state.train.step, run.path.display());
                 return Ok(run.path.clone());
             }
         }
-        state.epoch += 1;
-        state.batch_in_epoch = 0;
+        state.train.epoch += 1;
+        state.train.batch_in_epoch = 0;
     }
     bar.finish_and_clear();
     if skipped > 0 {

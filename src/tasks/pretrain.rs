@@ -1,7 +1,7 @@
 //! `ghostpoint pretrain --config X.yaml`: DOS, PointINS or GhostPoint self-supervised pretraining.
 //! Reads top to bottom: resolve config → data → student/teacher → (resume) → loop {schedules, views,
 //! loss, backward, clip, AdamW, EMA, log, checkpoint} → export the encoder.
-use crate::config::{check_positive, check_range, Validate};
+use crate::config::Validate;
 use crate::data::loader::{Loader, LoaderConfig, Prepare};
 use crate::data::mcap::dataset::{McapDataset, McapOptions};
 use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
@@ -13,16 +13,17 @@ use crate::geom::voxel::grid_sample;
 use crate::nn::ptv3::Ptv3Config;
 use crate::ssl::config::SslConfig;
 use crate::ssl::masking::block_mask;
+use crate::ssl::metrics::PretrainRow;
 use crate::ssl::model::SslNet;
-use crate::ssl::schedules::{ema_momentum, phase, warmup_cosine, Phase};
-use crate::ssl::step::{ssl_loss, ViewInput, GRID, LOSS_STRIDE};
-use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
+use crate::ssl::objective::{ssl_loss, LossGrid, ViewInput};
+use crate::train::adamw::AdamW;
 use crate::train::ema::{copy_into, ema_update};
+use crate::train::kit::{accumulate, check_finite, optimizer_step, write_checkpoint, OptimConfig, TrainState};
+use crate::train::schedule::ema_momentum;
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo};
 use crate::util::{fsx, progress};
 use serde::{Deserialize, Serialize};
-use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -58,38 +59,6 @@ impl DataSource {
                 Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps })?)
             }
         })
-    }
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct OptimConfig {
-    /// Peak learning rate (paper: 2e-4).
-    pub lr: f64,
-    /// Linear warm-up fraction of the steps (paper: 0.05), from lr/10; cosine to lr·1e-4 [assumed].
-    pub warmup: f64,
-    pub adamw: AdamWConfig,
-    /// Gradient-norm clip [assumed 3.0, Sonata].
-    pub grad_clip: f64,
-    /// Epochs (paper: 50).
-    pub epochs: u64,
-    /// Optimizer steps at most (overrides epochs when smaller; for short runs and tests).
-    pub max_steps: Option<u64>,
-    /// Micro-batches accumulated per optimizer step (the paper's batch of 16 scans on a CPU).
-    pub accum_steps: u64,
-}
-
-impl Default for OptimConfig {
-    fn default() -> Self {
-        OptimConfig {
-            lr: 2e-4,
-            warmup: 0.05,
-            adamw: AdamWConfig::default(),
-            grad_clip: 3.0,
-            epochs: 50,
-            max_steps: None,
-            accum_steps: 1,
-        }
     }
 }
 
@@ -145,46 +114,35 @@ impl Validate for PretrainConfig {
         for (i, a) in self.augments.iter().enumerate() {
             a.validate(&format!("augments[{i}]"))?;
         }
-        check_positive("optim.lr", self.optim.lr)?;
-        check_range("optim.warmup", self.optim.warmup, 0.0, 1.0, true, false)?;
-        if self.optim.accum_steps == 0 {
-            return Err(Error::config("optim.accum_steps", "must be at least 1"));
+        self.optim.validate("optim")?;
+        if self.optim.encoder_lr_scale != 1.0 {
+            return Err(Error::config("optim.encoder_lr_scale", "pretraining trains every part at one lr; the scale is for detection finetune"));
         }
-        if self.model.upcast_channels().is_none() {
-            return Err(Error::config("model.mode", "pretraining needs the encoder-only mode with up-cast"));
-        }
+        let grid = LossGrid::from_model(&self.model)?;
+        self.ssl.check_mask_size("ssl", grid.cell())?;
         crate::util::device::parse_device(&self.device).map(|_| ())
     }
 }
 
-/// What a checkpoint's `state.json` records.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainState {
-    pub step: u64,
-    pub epoch: u64,
-    /// Micro-batches of `epoch` already consumed.
-    pub batch_in_epoch: usize,
-    pub total_steps: u64,
-    pub seed: u64,
-}
-
 /// Two augmented, grid-sampled, block-masked views of a scan.
 pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
-    let cell = (cfg.ssl.mask_size / GRID as f64).round() as i32;
+    let grid = LossGrid::from_model(&cfg.model)?;
+    let cell = (cfg.ssl.mask_size / grid.voxel).round() as i32;
     (0..2)
         .map(|_| {
             let mut s = scan.clone();
-            augment(&mut s, &cfg.augments, rng);
-            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), GRID, Some(rng));
+            let transform = augment(&mut s, &cfg.augments, rng);
+            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng));
             if gs.kept.len() < 64 {
                 return Err(Error::data(&scan.id, format!("only {} occupied voxels after grid sampling", gs.kept.len())));
             }
-            let mask = block_mask(&gs.grid_coord, cell, LOSS_STRIDE, cfg.ssl.mask_ratio, rng)?;
+            let mask = block_mask(&gs.grid_coord, cell, grid.stride, cfg.ssl.mask_ratio, rng)?;
             Ok(ViewInput {
                 points: gs.kept.iter().map(|&i| s.points[i]).collect(),
                 grid: gs.grid_coord,
                 origin: gs.origin,
                 visible: mask.visible,
+                transform,
                 boxes: if cfg.measure_hallucination {
                     s.boxes.iter().filter(|a| a.label.is_some()).map(|a| a.bbox).collect()
                 } else {
@@ -211,12 +169,17 @@ fn latest_checkpoint(run: &Path) -> Option<PathBuf> {
 
 fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, state: &TrainState) -> Result<()> {
     let dir = run.join(format!("ckpt/step_{}", state.step));
-    fsx::write_dir_atomic(&dir, |d| {
-        vs_s.save(d.join("model.safetensors"))?;
-        vs_t.save(d.join("teacher.safetensors"))?;
-        opt.save(&d.join("optim.safetensors"))?;
-        fsx::write_json_atomic(d.join("state.json"), state)
-    })
+    write_checkpoint(&dir, &[("model.safetensors", vs_s), ("teacher.safetensors", vs_t)], Some(opt), state)
+}
+
+/// Write a step dump atomically to `dumps/step_N.safetensors`.
+fn write_dump(run: &RunDir, step: u64, dump: Vec<(String, tch::Tensor)>) -> Result<()> {
+    let path = run.join(format!("dumps/step_{step}.safetensors"));
+    std::fs::create_dir_all(run.join("dumps")).map_err(|e| Error::io(run.join("dumps"), e))?;
+    let refs: Vec<(&str, &tch::Tensor)> = dump.iter().map(|(k, t)| (k.as_str(), t)).collect();
+    let tmp = path.with_extension("safetensors.tmp");
+    tch::Tensor::write_safetensors(&refs, &tmp)?;
+    std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
 }
 
 /// Run pretraining; returns the run directory.
@@ -239,8 +202,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>) -
     let c2 = cfg_arc.clone();
     let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &c2, rng));
     let loader = Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare);
-    let per_epoch = (loader.batches_per_epoch() as u64 / cfg.optim.accum_steps).max(1);
-    let total = cfg.optim.max_steps.map(|m| m.min(per_epoch * cfg.optim.epochs)).unwrap_or(per_epoch * cfg.optim.epochs).max(1);
+    let total = cfg.optim.total_steps(loader.batches_per_epoch());
 
     // Student and teacher: identical trees in two stores; the teacher starts as a copy.
     tch::manual_seed(cfg.seed as i64);
@@ -252,7 +214,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>) -
     copy_into(&vs_t, &vs_s);
     vs_t.freeze();
     let mut opt = AdamW::new(cfg.optim.adamw);
-    let mut state = TrainState { step: 0, epoch: 0, batch_in_epoch: 0, total_steps: total, seed: cfg.seed };
+    let mut state = TrainState::new(total, cfg.seed);
     if let Some(r) = resume {
         let ck = latest_checkpoint(r).ok_or_else(|| Error::data(r, "no ckpt/step_N checkpoint to resume from"))?;
         let mut vs_s_mut = vs_s;
@@ -280,7 +242,7 @@ fn train_loop(
 ) -> Result<PathBuf> {
     let total = state.total_steps;
     let accum = cfg.optim.accum_steps;
-    let warmup_steps = (cfg.optim.warmup * total as f64).round() as u64;
+    let schedules = cfg.ssl.schedules();
     let bar = progress::bar(total, "pretrain");
     bar.set_position(state.step);
     // Micro-batch counter, continued across resumes: the step RNG is derived from (seed, step, micro).
@@ -294,73 +256,45 @@ fn train_loop(
             let views: Vec<ViewInput> = batch?.into_iter().flatten().collect();
             state.batch_in_epoch = it.position();
             let step = state.step;
-            let ph = phase(step, total, cfg.ssl.warmup, cfg.ssl.warmup_geo, cfg.ssl.warmup_predictor);
-            let lr = warmup_cosine(step, total, warmup_steps, cfg.optim.lr / 10.0, cfg.optim.lr, cfg.optim.lr * 1e-4);
+            let branches = schedules.at(step, total);
+            let lr = cfg.optim.lr_at(step, total);
             let m = ema_momentum(step, total, cfg.ssl.ema_base);
             let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, micro]);
             let want_dump = cfg.dump_every > 0 && (step + 1) % cfg.dump_every == 0 && micro % accum == 0;
-            let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, ph, &mut rng, want_dump)?;
+            let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, branches, &mut rng, want_dump)?;
             if !st.dump.is_empty() {
-                let dump = std::mem::take(&mut st.dump);
-                let path = run.join(format!("dumps/step_{}.safetensors", step + 1));
-                std::fs::create_dir_all(run.join("dumps")).map_err(|e| Error::io(run.join("dumps"), e))?;
-                let refs: Vec<(&str, &tch::Tensor)> = dump.iter().map(|(k, t)| (k.as_str(), t)).collect();
-                let tmp = path.with_extension("safetensors.tmp");
-                tch::Tensor::write_safetensors(&refs, &tmp)?;
-                std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))?;
+                write_dump(&run, step + 1, std::mem::take(&mut st.dump))?;
             }
-            let lv = loss.double_value(&[]);
-            if !lv.is_finite() {
-                return Err(Error::runtime(format!(
-                    "loss is {lv} at step {step} (sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}); stopping — the last good checkpoint in {} is kept",
-                    st.sem_vis,
-                    st.geo_vis,
-                    st.sem_nvis,
-                    st.geo_nvis,
-                    run.join("ckpt").display()
-                )));
-            }
+            let l = &st.losses;
+            let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
+            check_finite(l.total, step, &terms, &run.join("ckpt"))?;
             let t_bw = Instant::now();
-            (loss / accum as f64).backward();
-            micro += 1;
-            let backward_ms = t_bw.elapsed().as_secs_f64() * 1e3;
-            if micro % accum != 0 {
+            let done = accumulate(&loss, accum, &mut micro);
+            st.timings.backward_ms = t_bw.elapsed().as_secs_f64() * 1e3;
+            st.timings.load_ms = load_ms;
+            if !done {
                 continue;
             }
-            let grad_norm = clip_grad_norm(&vs_s, cfg.optim.grad_clip);
-            opt.step(&vs_s, lr, &[]);
-            for v in vs_s.trainable_variables() {
-                let mut g = v.grad();
-                if g.defined() {
-                    let _ = g.zero_();
-                }
-            }
+            let grad_norm = optimizer_step(&vs_s, &mut opt, lr, &[], cfg.optim.grad_clip);
             ema_update(&vs_t, &vs_s, m);
             state.step += 1;
-            let phase_name = match ph {
-                Phase::SoftmapOnly => "softmap_only",
-                Phase::Detached => "detached",
-                Phase::Joint => "joint",
-            };
-            run.log_metrics(&json!({
-                "step": state.step, "phase": phase_name, "lr": lr, "momentum": m,
-                "loss.total": lv, "loss.sem_vis": st.sem_vis, "loss.geo_vis": st.geo_vis, "loss.sem_nvis": st.sem_nvis, "loss.geo_nvis": st.geo_nvis,
-                "loss.box": st.box_reg, "n_boxes": st.n_boxes,
-                "q.vis": st.q_vis, "q.mask": st.q_mask, "q.unobs": st.q_unobs, "n_instances": st.n_instances, "sinkhorn_err": st.sinkhorn_err,
-                "grad_norm": grad_norm,
-                "halluc.unobs_in_box": st.quality.as_ref().map(|q| q.unobs_in_box),
-                "halluc.objects": st.quality.as_ref().map(|q| q.objects),
-                "halluc.visible_centroid_err": st.quality.as_ref().map(|q| q.visible_centroid_err).filter(|v| v.is_finite()),
-                "halluc.halluc_centroid_err": st.quality.as_ref().map(|q| q.halluc_centroid_err).filter(|v| v.is_finite()),
-                "time.load_ms": load_ms, "time.teacher_ms": st.t_teacher * 1e3, "time.student_ms": st.t_student * 1e3,
-                "time.cluster_ms": st.t_cluster * 1e3, "time.sample_ms": st.t_sample * 1e3, "time.predictor_ms": st.t_predictor * 1e3,
-                "time.quality_ms": st.t_quality * 1e3,
-                "time.backward_ms": backward_ms,
-            }))?;
+            let c = &st.counts;
             bar.set_message(format!(
-                "loss {lv:.4} sem {:.3} geo {:.3} | Q {}/{}/{} inst {}",
-                st.sem_vis, st.geo_vis, st.q_vis, st.q_mask, st.q_unobs, st.n_instances
+                "loss {:.4} sem {:.3} geo {:.3} | Q {}/{}/{} inst {}",
+                st.losses.total, st.losses.sem_vis, st.losses.geo_vis, c.q_vis, c.q_mask, c.q_unobs, c.n_instances
             ));
+            let row = PretrainRow {
+                step: state.step,
+                phase: branches.phase(),
+                lr,
+                momentum: m,
+                grad_norm,
+                losses: st.losses,
+                counts: st.counts,
+                quality: st.quality,
+                timings: st.timings,
+            };
+            run.log_metrics(&row)?;
             bar.inc(1);
             if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
                 save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;

@@ -1,4 +1,8 @@
 //! Training infrastructure shared by pretraining and detection: an AdamW whose state can be
-//! checkpointed (tch's optimizers cannot save theirs), the EMA teacher update, gradient clipping.
+//! checkpointed (tch's optimizers cannot save theirs), the lr and EMA schedules, the EMA teacher
+//! update, gradient clipping, and the kit (optimiser config, train state, the optimizer-step block,
+//! the NaN stop, checkpoints).
 pub mod adamw;
 pub mod ema;
+pub mod kit;
+pub mod schedule;

@@ -81,7 +81,7 @@ impl RunDir {
     }
 
     /// Append one JSON object as a line to `metrics.jsonl` (flushed per line).
-    pub fn log_metrics(&mut self, row: &serde_json::Value) -> Result<()> {
+    pub fn log_metrics<T: serde::Serialize>(&mut self, row: &T) -> Result<()> {
         let p = self.join("metrics.jsonl");
         if self.metrics.is_none() {
             let f = std::fs::OpenOptions::new().create(true).append(true).open(&p).at(&p)?;

@@ -33,6 +33,10 @@ pub enum UnpoolCpeInput {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Ptv3Config {
+    /// Input grid size (m): GridSample's cell, and the level-0 cell of the encoder (Pointcept: 0.05).
+    /// Level `l` cells are `grid_size · 2^l` wide, so the up-cast output (the pretraining loss level
+    /// and the detector's point level) sits at `grid_size · 2^(stages − 1 − up_cast_level)`.
+    pub grid_size: f64,
     /// Input feature channels: ours `[x, y, z, intensity/255, Δt]` = 5; Pointcept's nuScenes 4.
     pub in_channels: i64,
     /// Serialization curves (§A2); block `i` of a stage uses row `i mod len`.
@@ -85,6 +89,7 @@ impl Ptv3Config {
     /// decoder (encoder–decoder mode).
     pub fn nuscenes_base() -> Self {
         Ptv3Config {
+            grid_size: 0.05,
             in_channels: 5,
             orders: Curve::ALL.to_vec(),
             shuffle_orders: true,
@@ -153,6 +158,11 @@ impl Ptv3Config {
         self
     }
 
+    /// Cell edge (m) of the up-cast output (encoder-only mode): `grid_size · 2^level`.
+    pub fn upcast_cell(&self) -> Option<f64> {
+        self.upcast_target_level().map(|l| self.grid_size * (1u64 << l) as f64)
+    }
+
     /// Channels of the up-cast features (encoder-only mode): `Σ_{s ≥ L} enc_channels[s]`.
     pub fn upcast_channels(&self) -> Option<i64> {
         match self.mode {
@@ -204,6 +214,7 @@ impl Validate for Ptv3Config {
         if s == 0 || s > 8 {
             return Err(Error::config("model.enc_depths", format!("{s} stages; expected 1 to 8")));
         }
+        check_range("model.grid_size", self.grid_size, 0.0, 10.0, false, true)?;
         if self.in_channels < 1 {
             return Err(Error::config("model.in_channels", format!("{} must be ≥ 1", self.in_channels)));
         }

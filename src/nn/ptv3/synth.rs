@@ -1,6 +1,6 @@
 //! A procedural LiDAR-like scan for tests and benchmarks: a spinning multi-beam sensor 1.8 m above a
-//! ground plane with a few boxes (cars, walls), ray-cast, then grid-sampled at 0.05 m (Pointcept's
-//! per-sample origin). Not a dataset substitute: it only gives realistic sparsity patterns (rings on
+//! ground plane with a few boxes (cars, walls), ray-cast, then grid-sampled at the default
+//! `Ptv3Config::grid_size` (0.05 m, Pointcept's, per-sample origin). Not a dataset substitute: it only gives realistic sparsity patterns (rings on
 //! the ground, dense vertical faces, empty sky).
 use crate::geom::voxel::grid_sample;
 use crate::util::rng::Rng;
@@ -45,7 +45,7 @@ pub fn synthetic_scan(rng: &mut Rng, beams: usize, azimuths: usize, max_range: f
             }
         }
     }
-    let gs = grid_sample(xyz.iter().copied(), 0.05, Some(rng));
+    let gs = grid_sample(xyz.iter().copied(), super::Ptv3Config::default().grid_size as f32, Some(rng));
     let points = gs.kept.iter().map(|&i| [xyz[i][0], xyz[i][1], xyz[i][2], extra[i][0], extra[i][1]]).collect();
     SynthScan { points, grid: gs.grid_coord }
 }

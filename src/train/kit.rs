@@ -1,0 +1,231 @@
+//! The training kit shared by pretraining and detection: one optimiser config (two presets), the
+//! train state a checkpoint records, total-step arithmetic, the accumulate → clip → step → zero
+//! block, the NaN stop and checkpoint writing.
+use crate::config::{check_positive, check_range};
+use crate::error::{Error, Result};
+use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
+use crate::train::schedule::warmup_cosine;
+use crate::util::fsx;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tch::nn::VarStore;
+use tch::Tensor;
+
+/// Optimiser and schedule of a training run. `Default` is the paper's pretraining;
+/// [`OptimConfig::detection`] CenterPoint's (a detection config's `optim` keys fill from that).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    /// Peak learning rate (paper pretraining: 2e-4; CenterPoint: 1e-3 with Adam one-cycle).
+    pub lr: f64,
+    /// Linear warm-up fraction of the steps from lr/10 (paper: 0.05), then cosine to lr·1e-4 [assumed].
+    /// CenterPoint's one-cycle rises over 40 % of the steps (its momentum cycling is not reproduced:
+    /// AdamW β1 stays 0.9).
+    pub warmup: f64,
+    /// AdamW (paper: weight decay 0.04; CenterPoint: 0.01).
+    pub adamw: AdamWConfig,
+    /// Gradient-norm clip (Sonata 3.0 [assumed for pretraining]; OpenPCDet 10, CenterPoint 35).
+    pub grad_clip: f64,
+    /// Epochs (paper: 50; CenterPoint nuScenes 20).
+    pub epochs: u64,
+    /// Optimizer steps at most (overrides epochs when smaller; for short runs and tests).
+    pub max_steps: Option<u64>,
+    /// Micro-batches accumulated per optimizer step (the paper's batch of 16 scans on a CPU).
+    pub accum_steps: u64,
+    /// Encoder lr = lr × this (detection `finetune`; pretraining trains every part at one lr).
+    pub encoder_lr_scale: f64,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            lr: 2e-4,
+            warmup: 0.05,
+            adamw: AdamWConfig::default(),
+            grad_clip: 3.0,
+            epochs: 50,
+            max_steps: None,
+            accum_steps: 1,
+            encoder_lr_scale: 1.0,
+        }
+    }
+}
+
+impl OptimConfig {
+    /// CenterPoint's detection schedule.
+    pub fn detection() -> Self {
+        OptimConfig {
+            lr: 1e-3,
+            warmup: 0.4,
+            adamw: AdamWConfig { weight_decay: 0.01, ..Default::default() },
+            grad_clip: 10.0,
+            epochs: 20,
+            ..Default::default()
+        }
+    }
+
+    pub fn validate(&self, key: &str) -> Result<()> {
+        let k = |f: &str| format!("{key}.{f}");
+        check_positive(&k("lr"), self.lr)?;
+        check_range(&k("warmup"), self.warmup, 0.0, 1.0, true, false)?;
+        check_range(&k("encoder_lr_scale"), self.encoder_lr_scale, 0.0, 100.0, true, true)?;
+        if self.accum_steps == 0 {
+            return Err(Error::config(k("accum_steps"), "must be at least 1"));
+        }
+        if self.epochs == 0 {
+            return Err(Error::config(k("epochs"), "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// Optimizer steps of the run: `epochs` passes of `batches_per_epoch` micro-batches,
+    /// `accum_steps` a step (at least one step an epoch), capped by `max_steps`, at least 1.
+    pub fn total_steps(&self, batches_per_epoch: usize) -> u64 {
+        let per_epoch = (batches_per_epoch as u64 / self.accum_steps).max(1);
+        let all = per_epoch * self.epochs;
+        self.max_steps.map(|m| m.min(all)).unwrap_or(all).max(1)
+    }
+
+    /// The learning rate at `step` of `total`: linear from lr/10 over the warm-up, then a half
+    /// cosine to lr·1e-4.
+    pub fn lr_at(&self, step: u64, total: u64) -> f64 {
+        let warmup = (self.warmup * total as f64).round() as u64;
+        warmup_cosine(step, total, warmup, self.lr / 10.0, self.lr, self.lr * 1e-4)
+    }
+}
+
+/// Deserialize an [`OptimConfig`] whose missing keys come from [`OptimConfig::detection`] (serde's
+/// `default` would fill them from the pretraining preset).
+pub fn detection_optim<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<OptimConfig, D::Error> {
+    use serde::de::Error as _;
+    let given = serde_yaml::Value::deserialize(d)?;
+    let mut base = serde_yaml::to_value(OptimConfig::detection()).map_err(D::Error::custom)?;
+    merge(&mut base, given);
+    OptimConfig::deserialize(base).map_err(D::Error::custom)
+}
+
+/// Overlay `top` onto `base`, mapping by mapping.
+fn merge(base: &mut serde_yaml::Value, top: serde_yaml::Value) {
+    match (base, top) {
+        (serde_yaml::Value::Mapping(b), serde_yaml::Value::Mapping(t)) => {
+            for (k, v) in t {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, top) => *slot = top,
+    }
+}
+
+/// Where a run is: what a checkpoint's `state.json` records.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrainState {
+    pub step: u64,
+    pub epoch: u64,
+    /// Micro-batches of `epoch` already consumed.
+    pub batch_in_epoch: usize,
+    pub total_steps: u64,
+    pub seed: u64,
+}
+
+impl TrainState {
+    pub fn new(total_steps: u64, seed: u64) -> TrainState {
+        TrainState { step: 0, epoch: 0, batch_in_epoch: 0, total_steps, seed }
+    }
+}
+
+/// Set every defined gradient of `vs` to zero in place (AdamW's semantics rely on it: a parameter
+/// that has had a gradient keeps a defined one).
+pub fn zero_grad(vs: &VarStore) {
+    for v in vs.trainable_variables() {
+        let mut g = v.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+}
+
+/// The end of an optimizer step: clip the global gradient norm, AdamW at `lr` (with per-prefix lr
+/// scales), zero the gradients. Returns the norm before clipping.
+pub fn optimizer_step(vs: &VarStore, opt: &mut AdamW, lr: f64, lr_scale: &[(&str, f64)], clip: f64) -> f64 {
+    let norm = clip_grad_norm(vs, clip);
+    opt.step(vs, lr, lr_scale);
+    zero_grad(vs);
+    norm
+}
+
+/// Backward of one micro-batch's loss, scaled by 1/`accum`; returns true when it completes an
+/// optimizer step (`micro` counts micro-batches over the run and is advanced here).
+pub fn accumulate(loss: &Tensor, accum: u64, micro: &mut u64) -> bool {
+    (loss / accum as f64).backward();
+    *micro += 1;
+    *micro % accum == 0
+}
+
+/// The NaN stop: a non-finite loss ends the run with an error naming the step, the terms and the
+/// checkpoint directory that keeps the last good state.
+pub fn check_finite(loss: f64, step: u64, terms: &str, ckpt: &Path) -> Result<()> {
+    if loss.is_finite() {
+        return Ok(());
+    }
+    Err(Error::runtime(format!(
+        "loss is {loss} at step {step} ({terms}); stopping — the last good checkpoint in {} is kept",
+        ckpt.display()
+    )))
+}
+
+/// Write a checkpoint directory atomically: each (file name, store), the optimizer state
+/// (`optim.safetensors`) and `state.json`.
+pub fn write_checkpoint<S: Serialize>(dir: &Path, stores: &[(&str, &VarStore)], opt: Option<&AdamW>, state: &S) -> Result<()> {
+    fsx::write_dir_atomic(dir, |d| {
+        for (name, vs) in stores {
+            vs.save(d.join(name))?;
+        }
+        if let Some(o) = opt {
+            o.save(&d.join("optim.safetensors"))?;
+        }
+        fsx::write_json_atomic(d.join("state.json"), state)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steps_and_lr_by_hand() {
+        let o = OptimConfig { epochs: 3, accum_steps: 2, ..Default::default() };
+        // 10 micro-batches an epoch, 2 a step → 5 steps an epoch, 15 in all; capped at 7.
+        assert_eq!(o.total_steps(10), 15);
+        assert_eq!(OptimConfig { max_steps: Some(7), ..o.clone() }.total_steps(10), 7);
+        // Fewer micro-batches than one step still makes a step an epoch.
+        assert_eq!(o.total_steps(1), 3);
+        // 5 % of 100 steps of warm-up from lr/10: step 0 → 2e-5, step 5 → 2e-4, step 100 → 2e-8.
+        let p = OptimConfig::default();
+        assert!((p.lr_at(0, 100) - 2e-5).abs() < 1e-15 && (p.lr_at(5, 100) - 2e-4).abs() < 1e-15);
+        assert!((p.lr_at(100, 100) - 2e-8).abs() < 1e-15);
+    }
+
+    /// A detection config's partial `optim` map fills the rest from the detection preset.
+    #[test]
+    fn detection_optim_fills_from_its_own_preset() {
+        #[derive(Deserialize)]
+        struct W {
+            #[serde(deserialize_with = "detection_optim")]
+            optim: OptimConfig,
+        }
+        let w: W = serde_yaml::from_str("optim: {max_steps: 4, adamw: {beta2: 0.99}}").unwrap();
+        let want = OptimConfig {
+            max_steps: Some(4),
+            adamw: AdamWConfig { beta2: 0.99, ..OptimConfig::detection().adamw },
+            ..OptimConfig::detection()
+        };
+        assert_eq!(w.optim, want);
+        let e = serde_yaml::from_str::<W>("optim: {lr_typo: 1}").err().unwrap();
+        assert!(e.to_string().contains("lr_typo"), "{e}");
+    }
+}
