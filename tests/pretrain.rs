@@ -120,7 +120,7 @@ fn dos_and_pointins_train_their_terms_only() {
     for (m, geo) in [("dos", false), ("pointins", true)] {
         let run = base.join(m);
         // 10 steps: PointINS' offsets start at step round(0.1 · 10) = 1.
-        pretrain(&root, &run, &[&format!("ssl.method={m}"), "optim.max_steps=10", "checkpoint_every=0"], false);
+        pretrain(&root, &run, &[&format!("ssl.method={m}"), "optim.epochs=2", "optim.max_steps=10", "checkpoint_every=0"], false);
         let r = rows(&run);
         assert_eq!(r.len(), 10);
         assert!(r[0]["loss.sem_vis"].as_f64().unwrap() > 0.0);

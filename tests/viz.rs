@@ -287,7 +287,7 @@ fn report_lays_out_the_paper_tables_from_fabricated_runs() {
         let info = serde_json::json!({"command": "pretrain", "method": method, "dataset": "nuscenes", "argv": ["ghostpoint", "pretrain", "--config", format!("configs/pretrain/{cfg}.yaml"), "--set", "data.dataroot=x"], "started_utc": "", "ghostpoint_version": "0"});
         write(&d.join("run.json"), &info.to_string());
         write(&d.join("config.yaml"), "seed: 0\n");
-        write(&d.join("metrics.jsonl"), "{\"step\": 1, \"loss.total\": 5.0, \"q.vis\": 10, \"q.mask\": 5, \"q.unobs\": 20, \"halluc.visible_centroid_err\": 1.5, \"halluc.halluc_centroid_err\": 0.9, \"time.teacher_ms\": 2000.0}\n");
+        write(&d.join("metrics.jsonl"), "{\"step\": 1, \"phase\": \"joint\", \"lr\": 0.0002, \"momentum\": 0.994, \"loss.total\": 5.0, \"q.vis\": 10, \"q.mask\": 5, \"q.unobs\": 20, \"halluc.visible_centroid_err\": 1.5, \"halluc.halluc_centroid_err\": 0.9, \"time.teacher_ms\": 2000.0}\n");
         d
     };
     let gp_pre = mk_pre("pre-gp", "ghostpoint", "ghostpoint");

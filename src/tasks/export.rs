@@ -72,7 +72,7 @@ pub fn scene_from_scan(s: &LoadedScan) -> ExportScene {
 
 /// A dump view: raw points, pseudo-instance voxels and ghost voxels, and the view's boxes.
 pub fn scene_from_dump(d: &ViewDump, ks: usize) -> ExportScene {
-    let ghost = d.ghost_instance(reach(ks));
+    let ghost = d.ghost_instance(reach(ks, d.loss_cell));
     let raw = ExportCloud {
         topic: "/lidar".into(),
         xyz: d.points.iter().map(|p| [p[0], p[1], p[2]]).collect(),

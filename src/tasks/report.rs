@@ -15,6 +15,7 @@
 //!
 //! Missing files are tolerated: a run without metrics shows "–" and a note lists what was skipped.
 use crate::error::{Error, Result};
+use crate::ssl::metrics::PretrainRow;
 use crate::tasks::viz::{read_jsonl, render_curves, render_pr};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -36,12 +37,37 @@ pub struct Run {
     pub config: String,
     /// Metrics by name (mAP and NDS in 0–1; Waymo L2 mAP per class).
     pub metrics: BTreeMap<String, f64>,
-    /// The last metrics.jsonl row.
-    pub last: serde_json::Map<String, Value>,
-    /// Means over metrics.jsonl rows of selected keys.
-    pub means: BTreeMap<String, f64>,
+    /// A pretraining run's training rows, summarised.
+    pub pretrain: Option<PretrainSummary>,
     pub steps: u64,
     pub notes: Vec<String>,
+}
+
+/// The last pretraining row and run means of the hallucination diagnostics and the step time.
+#[derive(Debug, Clone)]
+pub struct PretrainSummary {
+    pub last: PretrainRow,
+    pub visible_centroid_err: Option<f64>,
+    pub halluc_centroid_err: Option<f64>,
+    pub unobs_in_box: Option<f64>,
+    /// Mean seconds a step (every timed part).
+    pub step_s: Option<f64>,
+}
+
+impl PretrainSummary {
+    pub fn of(rows: &[PretrainRow]) -> Option<PretrainSummary> {
+        let mean = |f: &dyn Fn(&PretrainRow) -> Option<f64>| -> Option<f64> {
+            let v: Vec<f64> = rows.iter().filter_map(f).filter(|x| x.is_finite()).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        Some(PretrainSummary {
+            last: rows.last()?.clone(),
+            visible_centroid_err: mean(&|r| r.quality.visible_centroid_err),
+            halluc_centroid_err: mean(&|r| r.quality.halluc_centroid_err),
+            unobs_in_box: mean(&|r| r.quality.unobs_in_box),
+            step_s: mean(&|r| Some(r.timings.total_ms() / 1e3).filter(|v| *v > 0.0)),
+        })
+    }
 }
 
 /// The paper's rows of the ablation tables, by pretraining config name.
@@ -150,31 +176,16 @@ pub fn read_run(dir: &Path) -> Result<Run> {
             (None, _) => run.method.clone(),
         }
     };
-    // Training rows.
+    // Training rows: a pretraining run's through its typed row, a detection run's steps.
     let mj = dir.join("metrics.jsonl");
-    if mj.exists() {
-        let rows = read_jsonl(&mj)?;
-        run.steps = rows.iter().filter_map(|r| r.get("step").and_then(|v| v.as_u64())).max().unwrap_or(0);
-        run.last = rows.last().cloned().unwrap_or_default();
-        let mean = |k: &str| -> Option<f64> {
-            let v: Vec<f64> = rows.iter().filter_map(|r| r.get(k).and_then(|x| x.as_f64())).filter(|x| x.is_finite()).collect();
-            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-        };
-        for k in ["halluc.visible_centroid_err", "halluc.halluc_centroid_err", "halluc.unobs_in_box"] {
-            if let Some(m) = mean(k) {
-                run.means.insert(k.into(), m);
-            }
-        }
-        let step_ms: Vec<f64> = rows
-            .iter()
-            .map(|r| r.iter().filter(|(k, _)| k.starts_with("time.")).filter_map(|(_, v)| v.as_f64()).sum::<f64>())
-            .filter(|v| *v > 0.0)
-            .collect();
-        if !step_ms.is_empty() {
-            run.means.insert("step_s".into(), step_ms.iter().sum::<f64>() / step_ms.len() as f64 / 1e3);
-        }
-    } else {
+    if !mj.exists() {
         run.notes.push("no metrics.jsonl".into());
+    } else if run.command == "pretrain" {
+        let rows = crate::ssl::metrics::read_rows(&mj)?;
+        run.steps = rows.iter().map(|r| r.step).max().unwrap_or(0);
+        run.pretrain = PretrainSummary::of(&rows);
+    } else {
+        run.steps = read_jsonl(&mj)?.iter().filter_map(|r| r.get("step").and_then(|v| v.as_u64())).max().unwrap_or(0);
     }
     // Detection metrics: the evaluator's summary, else the last validation row.
     if let Some(sum) = read_value(&dir.join("eval/metrics_summary.json")) {
@@ -421,35 +432,38 @@ pub fn render(runs: &[Run], files_dir: &Path, files_rel: &str, report_dir: &Path
         let _ = writeln!(md, "## Pretraining runs\n");
         let _ = writeln!(
             md,
-            "| run | method | config | seed | steps | loss.total | sem_vis | geo_vis | sem_nvis | geo_nvis | Q vis / mask / unobs | centroid err visible → halluc. (m) | Q_unobs in boxes | s / step | images |"
+            "| run | method | config | seed | steps | loss.total | sem_vis | geo_vis | sem / geo cross-view | sem_nvis | geo_nvis | Q vis / mask / unobs | centroid err visible → halluc. (m) | Q_unobs in boxes | s / step | images |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for r in &pre {
-            let f = |k: &str| r.last.get(k).and_then(|v| v.as_f64()).map(|v| format!("{v:.4}")).unwrap_or_else(|| "–".into());
-            let u = |k: &str| r.last.get(k).and_then(|v| v.as_u64()).map(|v| v.to_string()).unwrap_or_else(|| "–".into());
-            let m = |k: &str, d: usize| r.means.get(k).map(|v| format!("{v:.d$}")).unwrap_or_else(|| "–".into());
+            let Some(sum) = &r.pretrain else { continue };
+            let (l, c) = (&sum.last.losses, &sum.last.counts);
+            let f = |v: Option<f64>| v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "–".into());
+            let m = |v: Option<f64>, d: usize| v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "–".into());
             let mut imgs: Vec<String> = curves_img(r, &mut notes).into_iter().collect();
             imgs.extend(existing_pngs(&r.dir).iter().map(|p| format!("[{}]({})", short_name(p, &r.dir), rel(p))));
             let _ = writeln!(
                 md,
-                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} / {} / {} | {} → {} | {} | {} | {} |",
+                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} / {} / {} | {} → {} | {} | {} | {} |",
                 r.name,
                 method_name(&r.method),
                 r.config,
                 r.seed.map(|s| s.to_string()).unwrap_or_else(|| "–".into()),
                 r.steps,
-                f("loss.total"),
-                f("loss.sem_vis"),
-                f("loss.geo_vis"),
-                f("loss.sem_nvis"),
-                f("loss.geo_nvis"),
-                u("q.vis"),
-                u("q.mask"),
-                u("q.unobs"),
-                m("halluc.visible_centroid_err", 2),
-                m("halluc.halluc_centroid_err", 2),
-                m("halluc.unobs_in_box", 2),
-                m("step_s", 1),
+                f(Some(l.total)),
+                f(Some(l.sem_vis)),
+                f(Some(l.geo_vis)),
+                f(l.sem_cross),
+                f(l.geo_cross),
+                f(Some(l.sem_nvis)),
+                f(Some(l.geo_nvis)),
+                c.q_vis,
+                c.q_mask,
+                c.q_unobs,
+                m(sum.visible_centroid_err, 2),
+                m(sum.halluc_centroid_err, 2),
+                m(sum.unobs_in_box, 2),
+                m(sum.step_s, 1),
                 imgs.join(" · ")
             );
         }

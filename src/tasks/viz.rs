@@ -18,6 +18,7 @@ use crate::data::source::ScanSource;
 use crate::error::{Error, Result};
 use crate::geom::boxes::Box3d;
 use crate::geom::transform::Quat;
+use crate::ssl::metrics::{PretrainRow, Timings};
 use crate::viz::bev::{Bev, LegendItem, Swatch, Window};
 use crate::viz::canvas::{Canvas, Line};
 use crate::viz::color::{self, Rgb};
@@ -187,9 +188,9 @@ pub fn run_ks(dump: &Path) -> Option<usize> {
     v.get("ssl")?.get("neighbourhood")?.get("ks")?.as_u64().map(|k| k as usize)
 }
 
-/// Metres a ghost voxel may lie from its instance: the dilation radius (ks / 2 cells of 0.2 m).
-pub fn reach(ks: usize) -> f64 {
-    (ks / 2) as f64 * crate::viz::dump::VOXEL
+/// Metres a ghost voxel may lie from its instance: the dilation radius (ks / 2 loss cells).
+pub fn reach(ks: usize, loss_cell: f64) -> f64 {
+    (ks / 2) as f64 * loss_cell
 }
 
 fn dump_window(d: &ViewDump, ghost: &[i64], range: Option<f64>, aspect: f64) -> Window {
@@ -228,7 +229,7 @@ pub fn dump(a: &VizDumpArgs) -> Result<DumpImages> {
 
 /// Render a view's images into `out` (see the module doc for the file names).
 pub fn render_dump(d: &ViewDump, ks: usize, range: Option<f64>, size: u32, out: &Path) -> Result<DumpImages> {
-    let ghost = d.ghost_instance(reach(ks));
+    let ghost = d.ghost_instance(reach(ks, d.loss_cell));
     let win = dump_window(d, &ghost, range, 1.0);
     let new = || Bev::new(size, size, win);
     let vox_xy: Vec<[f32; 2]> = d.voxel_xyz.iter().map(|p| [p[0], p[1]]).collect();
@@ -237,7 +238,7 @@ pub fn render_dump(d: &ViewDump, ks: usize, range: Option<f64>, size: u32, out: 
     let n_inst = d.n_instances();
     let n_unobs = d.q_kind.iter().filter(|&&k| k == Q_UNOBS).count();
     let n_attached = ghost.iter().filter(|&&g| g >= 0).count();
-    let vr = |b: &Bev| (0.5 * crate::viz::dump::VOXEL * b.scale).max(1.2) as f32;
+    let vr = |b: &Bev| (0.5 * d.loss_cell * b.scale).max(1.2) as f32;
     let boxes = |b: &mut Bev| {
         for bx in &d.boxes {
             b.draw_box(bx, color::GT, 1.5, Line::Solid);
@@ -270,7 +271,7 @@ pub fn render_dump(d: &ViewDump, ks: usize, range: Option<f64>, size: u32, out: 
                 .filter(|(_, &g)| g >= 0)
                 .map(|(p, &g)| (*p, color::mix(color::instance(g as usize), color::WHITE, 0.35)))
                 .unzip();
-            b.squares(&gxy, &gc, crate::viz::dump::VOXEL, 0.55);
+            b.squares(&gxy, &gc, d.loss_cell, 0.55);
         }
         boxes(&mut b);
         b.title(if halluc { "pseudo-instances + hallucinated voxels" } else { "pseudo-instances (observed voxels)" });
@@ -322,7 +323,7 @@ pub fn render_dump(d: &ViewDump, ks: usize, range: Option<f64>, size: u32, out: 
             b.points(&vox_xy, &cols, r, 1.0);
             let (gxy, gc): (Vec<[f32; 2]>, Vec<Rgb>) =
                 q_xy.iter().zip(&qcols).zip(&d.q_kind).filter(|(_, &k)| k == Q_UNOBS).map(|((p, c), _)| (*p, *c)).unzip();
-            b.squares(&gxy, &gc, crate::viz::dump::VOXEL, 0.8);
+            b.squares(&gxy, &gc, d.loss_cell, 0.8);
             boxes(&mut b);
             b.title("PCA: observed + hallucinated (teacher on Q_unobs)");
             let mut legend = vec![
@@ -345,7 +346,7 @@ pub fn render_dump(d: &ViewDump, ks: usize, range: Option<f64>, size: u32, out: 
         let n = |k: u8| d.q_kind.iter().filter(|&&x| x == k).count();
         for (kind, c) in [(Q_VIS, color::Q_VIS), (Q_MASK, color::Q_MASK), (Q_UNOBS, color::Q_UNOBS)] {
             let xy: Vec<[f32; 2]> = q_xy.iter().zip(&d.q_kind).filter(|(_, &k)| k == kind).map(|(p, _)| *p).collect();
-            b.squares(&xy, &vec![c; xy.len()], crate::viz::dump::VOXEL, 0.9);
+            b.squares(&xy, &vec![c; xy.len()], d.loss_cell, 0.9);
         }
         boxes(&mut b);
         b.title("neighbourhood set Q = Q_vis ∪ Q_mask ∪ Q_unobs");
@@ -375,7 +376,7 @@ pub fn render_dump(d: &ViewDump, ks: usize, range: Option<f64>, size: u32, out: 
             .filter(|(_, &g)| g >= 0)
             .map(|(p, _)| (*p, color::mix(color::Q_UNOBS, color::BEV_BG, 0.5)))
             .unzip();
-        b.squares(&gxy, &gc, crate::viz::dump::VOXEL, 0.7);
+        b.squares(&gxy, &gc, d.loss_cell, 0.7);
         boxes(&mut b);
         let (mut ev, mut eh, mut n) = (0.0, 0.0, 0usize);
         for c in &bias {
@@ -469,7 +470,8 @@ fn series(rows: &[serde_json::Map<String, Value>], key: &str) -> Vec<(f64, f64)>
         .collect()
 }
 
-/// The curve panels of a run (only those with data).
+/// The curve panels of a run whose rows are not pretraining rows (detection), by key (only those
+/// with data).
 pub fn curve_plots(metrics: &[serde_json::Map<String, Value>], val: &[serde_json::Map<String, Value>]) -> Vec<Plot> {
     let keys: std::collections::BTreeSet<String> = metrics.iter().flat_map(|r| r.keys().cloned()).collect();
     let with = |prefix: &str| -> Vec<String> {
@@ -478,46 +480,124 @@ pub fn curve_plots(metrics: &[serde_json::Map<String, Value>], val: &[serde_json
         v.sort_by_key(|k| (!k.ends_with(".total"), k.clone()));
         v
     };
-    let mut panels: Vec<(&str, &str, Vec<String>, &[serde_json::Map<String, Value>])> = vec![
-        ("Loss terms", "loss", with("loss."), metrics),
-        ("Learning rate", "lr", vec!["lr".into()], metrics),
-        ("EMA momentum", "momentum", vec!["momentum".into()], metrics),
-        ("Q composition", "voxels a step", vec!["q.vis".into(), "q.mask".into(), "q.unobs".into()], metrics),
-        ("Pseudo-instances", "instances a step", vec!["n_instances".into()], metrics),
-        (
-            "Centroid error to GT box centre",
-            "m (BEV)",
-            vec!["halluc.visible_centroid_err".into(), "halluc.halluc_centroid_err".into()],
-            metrics,
-        ),
-        ("Q_unobs inside GT boxes", "fraction", vec!["halluc.unobs_in_box".into()], metrics),
-        ("Gradient norm", "norm", vec!["grad_norm".into()], metrics),
-        ("Time per step", "ms", with("time."), metrics),
+    let panels: Vec<(&str, &str, Vec<String>)> = vec![
+        ("Loss terms", "loss", with("loss.")),
+        ("Learning rate", "lr", vec!["lr".into()]),
+        ("Gradient norm", "norm", vec!["grad_norm".into()]),
+        ("Time per step", "ms", with("time.")),
     ];
-    let vkeys: std::collections::BTreeSet<String> = val.iter().flat_map(|r| r.keys().cloned()).collect();
-    let vlist: Vec<String> = ["mAP", "NDS", "car_ap_2m"].iter().filter(|k| vkeys.contains(**k)).map(|k| k.to_string()).collect();
-    panels.push(("Validation", "metric", vlist, val));
     let mut out = Vec::new();
-    for (title, ylab, ks, rows) in panels {
+    for (title, ylab, ks) in panels {
         let mut p = Plot::new(title, "step", ylab);
         for (i, k) in ks.iter().enumerate() {
-            let pts = series(rows, k);
+            let pts = series(metrics, k);
             if pts.iter().any(|p| p.1.is_finite()) {
-                let name = k.strip_prefix("loss.").or_else(|| k.strip_prefix("time.")).unwrap_or(k);
-                let name = name.strip_prefix("halluc.").unwrap_or(name).to_string();
+                let name = k.strip_prefix("loss.").or_else(|| k.strip_prefix("time.")).unwrap_or(k).to_string();
                 let style = if i > 0 && k.ends_with(".total") { Line::Dashed } else { Line::Solid };
                 p.add(name, pts, color::categorical(i), style);
             }
         }
         if p.has_data() {
-            if title == "Learning rate" || title == "EMA momentum" || title == "Gradient norm" {
+            if title == "Learning rate" || title == "Gradient norm" {
                 // A single series needs no legend.
                 p.series[0].name.clear();
             }
             out.push(p);
         }
     }
+    out.extend(validation_plot(val));
     out
+}
+
+/// The curve panels of a pretraining run, read through its typed rows.
+pub fn pretrain_plots(rows: &[PretrainRow], val: &[serde_json::Map<String, Value>]) -> Vec<Plot> {
+    let x = |r: &PretrainRow| r.step as f64;
+    let series = |f: &dyn Fn(&PretrainRow) -> Option<f64>| -> Vec<(f64, f64)> {
+        rows.iter().map(|r| (x(r), f(r).unwrap_or(f64::NAN))).collect()
+    };
+    type Getter = Box<dyn Fn(&PretrainRow) -> Option<f64>>;
+    let loss_names: Vec<&'static str> = rows.first().map(|r| r.losses.terms().iter().map(|t| t.0).collect()).unwrap_or_default();
+    let losses: Vec<(String, Getter)> = loss_names
+        .iter()
+        .map(|&n| {
+            let g: Getter = Box::new(move |r: &PretrainRow| r.losses.terms().iter().find(|t| t.0 == n).map(|t| t.1));
+            (n.to_string(), g)
+        })
+        .collect();
+    let times: Vec<(String, Getter)> = (0..8)
+        .map(|i| {
+            let name = Timings::default().parts()[i].0.to_string();
+            let g: Getter = Box::new(move |r: &PretrainRow| Some(r.timings.parts()[i].1));
+            (name, g)
+        })
+        .collect();
+    let one = |name: &str, g: Getter| vec![(name.to_string(), g)];
+    let panels: Vec<(&str, &str, Vec<(String, Getter)>)> = vec![
+        ("Loss terms", "loss", losses),
+        ("Learning rate", "lr", one("lr", Box::new(|r| Some(r.lr)))),
+        ("EMA momentum", "momentum", one("momentum", Box::new(|r| Some(r.momentum)))),
+        (
+            "Q composition",
+            "voxels a step",
+            vec![
+                ("q.vis".into(), Box::new(|r: &PretrainRow| Some(r.counts.q_vis as f64)) as Getter),
+                ("q.mask".into(), Box::new(|r: &PretrainRow| Some(r.counts.q_mask as f64))),
+                ("q.unobs".into(), Box::new(|r: &PretrainRow| Some(r.counts.q_unobs as f64))),
+            ],
+        ),
+        ("Pseudo-instances", "instances a step", one("n_instances", Box::new(|r| Some(r.counts.n_instances as f64)))),
+        (
+            "Offset targets",
+            "m",
+            vec![
+                ("mean_pit_magnitude".into(), Box::new(|r: &PretrainRow| r.counts.mean_pit_magnitude) as Getter),
+                ("target_len_vis".into(), Box::new(|r: &PretrainRow| r.counts.offset_target_len_vis)),
+                ("target_len_unobs".into(), Box::new(|r: &PretrainRow| r.counts.offset_target_len_unobs)),
+            ],
+        ),
+        (
+            "Centroid error to GT box centre",
+            "m (BEV)",
+            vec![
+                ("visible_centroid_err".into(), Box::new(|r: &PretrainRow| r.quality.visible_centroid_err) as Getter),
+                ("halluc_centroid_err".into(), Box::new(|r: &PretrainRow| r.quality.halluc_centroid_err)),
+            ],
+        ),
+        ("Q_unobs inside GT boxes", "fraction", one("unobs_in_box", Box::new(|r| r.quality.unobs_in_box))),
+        ("Gradient norm", "norm", one("grad_norm", Box::new(|r| Some(r.grad_norm)))),
+        ("Time per step", "ms", times),
+    ];
+    let mut out = Vec::new();
+    for (title, ylab, ks) in panels {
+        let mut p = Plot::new(title, "step", ylab);
+        for (i, (name, g)) in ks.iter().enumerate() {
+            let pts = series(g.as_ref());
+            if pts.iter().any(|p| p.1.is_finite()) {
+                let style = if i > 0 && name == "total" { Line::Dashed } else { Line::Solid };
+                p.add(name.clone(), pts, color::categorical(i), style);
+            }
+        }
+        if p.has_data() {
+            if p.series.len() == 1 && ks.len() == 1 {
+                // A single series needs no legend.
+                p.series[0].name.clear();
+            }
+            out.push(p);
+        }
+    }
+    out.extend(validation_plot(val));
+    out
+}
+
+fn validation_plot(val: &[serde_json::Map<String, Value>]) -> Option<Plot> {
+    let mut p = Plot::new("Validation", "step", "metric");
+    for (i, k) in ["mAP", "NDS", "car_ap_2m"].iter().enumerate() {
+        let pts = series(val, k);
+        if pts.iter().any(|p| p.1.is_finite()) {
+            p.add(k.to_string(), pts, color::categorical(i), Line::Solid);
+        }
+    }
+    p.has_data().then_some(p)
 }
 
 /// `viz curves`: all panels of a run in one PNG.
@@ -534,9 +614,12 @@ pub fn curves(a: &VizCurvesArgs) -> Result<PathBuf> {
 
 /// Curves of `metrics` (and `val` when it exists) into `out`.
 pub fn render_curves(metrics: &Path, val: &Path, out: &Path) -> Result<Canvas> {
-    let rows = read_jsonl(metrics)?;
     let vrows = if val.exists() { read_jsonl(val)? } else { Vec::new() };
-    let plots = curve_plots(&rows, &vrows);
+    // A pretraining run's rows are read through their typed struct; other runs' (detection) by key.
+    let plots = match crate::ssl::metrics::read_rows(metrics) {
+        Ok(rows) if !rows.is_empty() => pretrain_plots(&rows, &vrows),
+        _ => curve_plots(&read_jsonl(metrics)?, &vrows),
+    };
     if plots.is_empty() {
         return Err(Error::data(metrics, "no row has a `step` and a numeric metric to plot"));
     }

@@ -1,5 +1,5 @@
 //! Reading `pretrain --set dump_every=N` dumps (`dumps/step_N.safetensors`, written by
-//! `ssl::step::ssl_loss_parts`) with the `safetensors` crate (no libtorch), checked key by key, and
+//! `ssl::objective::dump`) with the `safetensors` crate (no libtorch), checked key by key, and
 //! the Fig. 1 quantities derived from them: per pseudo-instance the visible-only centroid, the
 //! centroid with its hallucinated (Q_unobs) voxels, and the centre of the ground-truth box it covers.
 //!
@@ -7,14 +7,15 @@
 //! `voxel_visible` u8 [M], `instance` i64 [M] (−1 = none), `teacher_offset` / `offset_target` f32
 //! [M, 3], `teacher_feat` f32 [M, C], `q_centres` f32 [Q, 3], `q_kind` u8 [Q] (0 vis, 1 mask,
 //! 2 unobs), `q_pred_offset` f32 [Q, 3]; newer dumps also `q_teacher_feat` f32 [Q, C] and `boxes`
-//! f32 [B, 7] (cx, cy, cz, l, w, h, yaw), which are optional here.
+//! f32 [B, 7] (cx, cy, cz, l, w, h, yaw), which are optional here; `meta/loss_cell` f32 [1] is the
+//! loss cell edge (m; dumps written before it existed were all at 0.2 m).
 use crate::error::{Error, Result};
 use crate::geom::boxes::Box3d;
 use safetensors::{Dtype, SafeTensors};
 use std::path::{Path, PathBuf};
 
-/// Voxel side of the loss level (m).
-pub const VOXEL: f64 = 0.2;
+/// Loss cell of the dumps written before `meta/loss_cell` existed (the only grid they had).
+const LEGACY_LOSS_CELL: f64 = 0.2;
 
 /// One view of a dump.
 #[derive(Debug, Clone, Default)]
@@ -36,6 +37,8 @@ pub struct ViewDump {
     /// Row-major [Q, channels] when the dump has it.
     pub q_teacher_feat: Option<Vec<f32>>,
     pub boxes: Vec<Box3d>,
+    /// Loss cell edge (m) of the voxels and of Q.
+    pub loss_cell: f64,
 }
 
 pub const Q_VIS: u8 = 0;
@@ -129,7 +132,17 @@ impl ViewDump {
         } else {
             Vec::new()
         };
+        let loss_cell = if r.has("meta/loss_cell") {
+            let (v, _) = r.floats("meta/loss_cell", None)?;
+            match v.first() {
+                Some(&c) if c.is_finite() && c > 0.0 => c as f64,
+                _ => return Err(Error::data(path, format!("key meta/loss_cell: {v:?}, expected one positive cell size (m)"))),
+            }
+        } else {
+            LEGACY_LOSS_CELL
+        };
         let d = ViewDump {
+            loss_cell,
             points: r.rows::<5>(&k("points"))?,
             visible: r.ints(&k("visible"))?.iter().map(|&v| v != 0).collect(),
             voxel_xyz: r.rows::<3>(&k("voxel_xyz"))?,
@@ -173,17 +186,18 @@ impl ViewDump {
     }
 
     /// For each Q_unobs row, the pseudo-instance it extends: the instance of the nearest instance
-    /// voxel within `reach` m (Chebyshev), else −1. `reach` = (ks/2)·0.2 m matches the dilation.
+    /// voxel within `reach` m (Chebyshev), else −1. `reach` = (ks/2) loss cells matches the dilation.
     pub fn ghost_instance(&self, reach: f64) -> Vec<i64> {
         use std::collections::HashMap;
-        let cell = |p: &[f32; 3]| -> [i64; 3] { std::array::from_fn(|i| (p[i] as f64 / VOXEL).floor() as i64) };
+        let cell_m = self.loss_cell;
+        let cell = |p: &[f32; 3]| -> [i64; 3] { std::array::from_fn(|i| (p[i] as f64 / cell_m).floor() as i64) };
         let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
         for (j, p) in self.voxel_xyz.iter().enumerate() {
             if self.instance[j] >= 0 {
                 grid.entry(cell(p)).or_default().push(j);
             }
         }
-        let r = (reach / VOXEL).ceil() as i64 + 1;
+        let r = (reach / cell_m).ceil() as i64 + 1;
         self.q_centres
             .iter()
             .zip(&self.q_kind)
@@ -199,7 +213,7 @@ impl ViewDump {
                             for &j in grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]).into_iter().flatten() {
                                 let v = self.voxel_xyz[j];
                                 let d = (0..3).map(|i| (v[i] - q[i]).abs() as f64).fold(0.0, f64::max);
-                                if d <= reach + 0.5 * VOXEL + 1e-6 && d < best.0 {
+                                if d <= reach + 0.5 * cell_m + 1e-6 && d < best.0 {
                                     best = (d, self.instance[j]);
                                 }
                             }
