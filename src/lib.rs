@@ -12,6 +12,8 @@ pub mod geom;
 pub mod nn;
 pub mod ssl;
 pub mod tasks;
+#[doc(hidden)]
+pub mod testing;
 pub mod train;
 pub mod util;
 pub mod viz;

@@ -1,16 +1,20 @@
-//! Seeded mutation fuzzing of the Waymo TFRecord / Frame / range image / Objects parsers and the MCAP
-//! reader and point-cloud decoders, on stable Rust (no cargo-fuzz).
+//! Seeded mutation fuzzing on stable Rust (no cargo-fuzz) of every reader of outside bytes: the Waymo
+//! TFRecord / Frame / range image / Objects parsers, the MCAP reader and point-cloud decoders
+//! (protobuf and JSON-encoded foxglove.PointCloud, PointCloud2), nuScenes JSON tables, `.pcd.bin`,
+//! `.npz`, safetensors checkpoints (optimizer state) and pretraining dumps, YAML configs and nuScenes
+//! results JSON.
 //!
-//! Inputs: the real files under `$GHOSTPOINT_SHARED` (skipped with a message when unset) plus a synthetic
-//! Waymo segment with range images (always). Mutations: bit flips, random bytes, truncation at a random
+//! Count-based and machine-independent: every target runs a fixed number of cases from fixed seeds
+//! (`GHOSTPOINT_FUZZ_SCALE=N` multiplies the counts for a longer run, e.g. 20). Inputs: the real files
+//! of the shared data folder (`ghostpoint::testing::shared_dir`) plus generated ones (always). Mutations: bit flips, random bytes, truncation at a random
 //! offset, and hostile length fields written at the offsets where the formats keep lengths (TFRecord
 //! length with a *valid* length CRC, MCAP record lengths, chunk record-lengths and uncompressed sizes,
 //! string lengths), set to `u64::MAX`, `u32::MAX`, or just past the end of the file.
 //!
 //! Checked for every case: no panic (`catch_unwind`, reporting target, seed and mutation), no hang
-//! (each case under 2 s), and no single allocation larger than `64 × input size + 2 MiB` (a tracking
-//! global allocator; 64× is the decompression bound the readers enforce). The whole run stays within
-//! a ~15 s budget split between the targets.
+//! (each case under 2 s), no single allocation larger than `64 × input size + 2 MiB` (a tracking
+//! global allocator; 64× is the decompression bound the readers enforce), and rejections that name the
+//! file (and, for the binary formats, where in it).
 use ghostpoint::data::mcap::{self, decode::CloudKind, McapFile};
 use ghostpoint::data::waymo::{self, range_image::Matrix, tfrecord, WaymoFrame};
 use ghostpoint::util::rng::Rng;
@@ -18,6 +22,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
+
+mod common;
 
 struct Tracking;
 static MAX_ALLOC: AtomicUsize = AtomicUsize::new(0);
@@ -104,23 +110,42 @@ fn mutate(rng: &mut Rng, clean: &[u8], lengths: &[(usize, usize)]) -> (Vec<u8>, 
 /// What a target does with one input: `Err` carries the rejection message.
 type Parse<'a> = &'a dyn Fn(&[u8]) -> Result<(), String>;
 
-/// Run mutations of one input through `parse` within `budget`. When `names` is set, every rejection
-/// must mention it (the file name) and where in the file (`byte`, `bytes` or `topic`).
+/// What a rejection must say.
+#[derive(Clone, Copy)]
+enum Names<'a> {
+    /// Nothing checked (in-memory decoders without a file).
+    Any,
+    /// The file name.
+    File(&'a str),
+    /// The file name and where in it (`byte`, `bytes` or `topic`).
+    FileAndOffset(&'a str),
+}
+
+/// Cases per target: `base` × `GHOSTPOINT_FUZZ_SCALE` (default 1).
+fn cases(base: u64) -> u64 {
+    let scale = std::env::var("GHOSTPOINT_FUZZ_SCALE").ok().and_then(|v| v.parse::<u64>().ok()).unwrap_or(1).max(1);
+    base * scale
+}
+
+/// A stable id of a target name (the seeds must not depend on anything but the name).
+fn target_id(target: &str) -> u64 {
+    target.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+}
+
+/// Run `n` seeded mutations of one input through `parse`; `names` says what a rejection must mention.
+#[allow(clippy::too_many_arguments)]
 fn fuzz(
     report: &mut Report,
     target: &str,
     clean: &[u8],
     lengths: &[(usize, usize)],
-    budget: Duration,
-    names: Option<&str>,
+    n: u64,
+    names: Names,
     parse: Parse,
 ) {
-    let start = Instant::now();
     let (cases0, errors0) = (report.cases, report.errors);
-    let mut seed = 0u64;
-    while start.elapsed() < budget {
-        seed += 1;
-        let mut rng = Rng::derived(0x5eed, &[seed, target.len() as u64]);
+    for seed in 1..=n {
+        let mut rng = Rng::derived(0x5eed, &[seed, target_id(target)]);
         let (bytes, what) = mutate(&mut rng, clean, lengths);
         MAX_ALLOC.store(0, Ordering::Relaxed);
         let t = Instant::now();
@@ -140,10 +165,15 @@ fn fuzz(
             Ok(Ok(())) => {}
             Ok(Err(msg)) => {
                 report.errors += 1;
-                if let Some(n) = names {
-                    if !msg.contains(n) || !(msg.contains("byte") || msg.contains("topic") || msg.contains("bytes")) {
-                        report.failures.push(format!("{target} seed {seed} ({what}): error does not say where: {msg}"));
+                let ok = match names {
+                    Names::Any => true,
+                    Names::File(f) => msg.contains(f),
+                    Names::FileAndOffset(f) => {
+                        msg.contains(f) && (msg.contains("byte") || msg.contains("topic") || msg.contains("bytes"))
                     }
+                };
+                if !ok {
+                    report.failures.push(format!("{target} seed {seed} ({what}): error does not say where: {msg}"));
                 }
             }
         }
@@ -157,8 +187,8 @@ fn fuzz(
     report.per_target.push(format!("{target}: {} cases, {} rejected", report.cases - cases0, report.errors - errors0));
 }
 
-fn shared() -> Option<PathBuf> {
-    std::env::var_os("GHOSTPOINT_SHARED").map(|s| PathBuf::from(s).join("data/real"))
+fn shared(test: &str) -> Option<PathBuf> {
+    ghostpoint::testing::shared_path(test, "data/real")
 }
 
 /// Offsets of the TFRecord length fields (8 bytes) of a clean file.
@@ -240,7 +270,7 @@ fn fuzz_all_parsers() {
     let mut report = Report::default();
     let dir = std::env::temp_dir().join(format!("gp-fuzz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let per = Duration::from_millis(1200);
+    let per = cases(400);
 
     // Waymo: a synthetic segment with range images (always available).
     let frame = prost::Message::encode_to_vec(&waymo::synthetic::synthetic_frame("fuzz", 1, 0.0, 120));
@@ -249,8 +279,8 @@ fn fuzz_all_parsers() {
     assert!(parse_tfrecord(&hostile_tfrecord(&seg, u64::MAX - 3))
         .unwrap_err()
         .contains("fuzz.tfrecord: tfrecord record at byte 0"));
-    fuzz(&mut report, "synthetic tfrecord", &seg, &tfrecord_lengths(&seg), per, Some("fuzz.tfrecord"), &parse_tfrecord);
-    fuzz(&mut report, "synthetic frame payload", &frame, &[], per, Some("fuzz.tfrecord"), &parse_frame);
+    fuzz(&mut report, "synthetic tfrecord", &seg, &tfrecord_lengths(&seg), per, Names::FileAndOffset("fuzz.tfrecord"), &parse_tfrecord);
+    fuzz(&mut report, "synthetic frame payload", &frame, &[], per, Names::FileAndOffset("fuzz.tfrecord"), &parse_frame);
     // MatrixFloat behind zlib: mutate the decompressed matrix, recompress, decode and convert.
     let mut ri = Matrix::zeros(16, 64, 4);
     for (i, v) in ri.data.iter_mut().enumerate() {
@@ -264,7 +294,7 @@ fn fuzz_all_parsers() {
         extrinsic: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
         inclinations: (0..16).map(|i| 0.1 - 0.02 * i as f64).collect(),
     };
-    fuzz(&mut report, "range image matrix", &raw, &[], per, None, &|b| {
+    fuzz(&mut report, "range image matrix", &raw, &[], per, Names::Any, &|b| {
         let mut enc = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
         let _ = std::io::Write::write_all(&mut enc, b);
         let z = enc.finish().unwrap_or_default();
@@ -274,8 +304,8 @@ fn fuzz_all_parsers() {
             .map_err(|e| e.to_string())
     });
 
-    match shared() {
-        None => eprintln!("skipping real-file fuzzing: GHOSTPOINT_SHARED unset"),
+    match shared("fuzz_all_parsers (real files)") {
+        None => {}
         Some(root) => {
             let val = std::fs::read(root.join("waymo/mmdet3d_tests/waymo_format/validation/val.tfrecord")).unwrap();
             assert_eq!(parse_tfrecord(&val), Ok(()));
@@ -283,10 +313,10 @@ fn fuzz_all_parsers() {
                 let e = parse_tfrecord(&hostile_tfrecord(&val, len)).unwrap_err();
                 assert!(e.contains("byte 0") && e.contains("truncated"), "hostile length {len}: {e}");
             }
-            fuzz(&mut report, "val.tfrecord", &val, &tfrecord_lengths(&val), per, Some("fuzz.tfrecord"), &parse_tfrecord);
-            fuzz(&mut report, "val.tfrecord payload", &val[12..val.len() - 4], &[], per, Some("fuzz.tfrecord"), &parse_frame);
+            fuzz(&mut report, "val.tfrecord", &val, &tfrecord_lengths(&val), per, Names::FileAndOffset("fuzz.tfrecord"), &parse_tfrecord);
+            fuzz(&mut report, "val.tfrecord payload", &val[12..val.len() - 4], &[], per, Names::FileAndOffset("fuzz.tfrecord"), &parse_frame);
             let gt = std::fs::read(root.join("waymo/mmdet3d_tests/waymo_format/gt.bin")).unwrap();
-            fuzz(&mut report, "gt.bin", &gt, &[], Duration::from_millis(500), None, &|b| {
+            fuzz(&mut report, "gt.bin", &gt, &[], cases(300), Names::Any, &|b| {
                 prost::Message::decode(b)
                     .map(|o: waymo::proto::Objects| drop(waymo::objects::summarize(&o)))
                     .map_err(|e| e.to_string())
@@ -303,16 +333,17 @@ fn fuzz_all_parsers() {
                 let short = name.rsplit('/').next().unwrap_or(name);
                 let clouds = name.contains("generated");
                 assert_eq!(parse_mcap(&dir, &clean, clouds), Ok(()), "{name}");
-                fuzz(&mut report, short, &clean, &lengths, per, Some("fuzz.mcap"), &|b| parse_mcap(&dir, b, clouds));
+                fuzz(&mut report, short, &clean, &lengths, per, Names::FileAndOffset("fuzz.mcap"), &|b| parse_mcap(&dir, b, clouds));
                 // The point-cloud decoders directly on mutated message bytes (bypassing chunk CRCs).
                 let f = McapFile::open(root.join(name)).unwrap();
                 if let Ok((c, kind)) = mcap::decode::point_cloud_channel(&f, None) {
                     let msg = f.read_message(&f.messages[&c.id][0]).unwrap();
-                    fuzz(&mut report, &format!("{short} message"), &msg, &[], per, None, &|b| kind.decode(b).map(drop));
+                    fuzz(&mut report, &format!("{short} message"), &msg, &[], per, Names::Any, &|b| kind.decode(b).map(drop));
                 }
             }
         }
     }
+    fuzz_generated_files(&mut report, &dir);
     std::fs::remove_dir_all(&dir).unwrap();
     eprintln!(
         "fuzz: {} cases, {} rejected with an error, {} failures; largest single allocation {:.1}x max(input, 4 KiB) ({})",
@@ -326,7 +357,120 @@ fn fuzz_all_parsers() {
         eprintln!("  {t}");
     }
     assert!(report.failures.is_empty(), "{} failures:\n{}", report.failures.len(), report.failures.join("\n"));
-    assert!(report.cases > 100 && report.errors > 0);
+    assert!(report.cases >= 1500 && report.errors > 0, "{} cases", report.cases);
+}
+
+/// A JSON-encoded foxglove.PointCloud MCAP (lz4 chunks) written with the `mcap` crate.
+fn json_cloud_mcap(path: &Path) {
+    use ghostpoint::data::mcap::{foxglove, write};
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let opts = ::mcap::WriteOptions::new().compression(Some(::mcap::Compression::Lz4)).chunk_size(Some(4096));
+    let mut w = opts.create(file).unwrap();
+    let js = w.add_schema("foxglove.PointCloud", "jsonschema", b"{}").unwrap();
+    let ch = w.add_channel(js, "/cloud_json", "json", &Default::default()).unwrap();
+    for k in 0..4u64 {
+        let pts: Vec<[f32; 5]> = (0..30).map(|i| [i as f32 * 0.1, k as f32, 0.5, 0.2, 0.0]).collect();
+        let pc = write::point_cloud_message("lidar", k as i64, &pts);
+        let fields: Vec<String> =
+            pc.fields.iter().map(|f| format!(r#"{{"name":"{}","offset":{},"type":7}}"#, f.name, f.offset)).collect();
+        let json = format!(
+            r#"{{"timestamp":{{"sec":0,"nsec":{k}}},"frame_id":"lidar","point_stride":20,"fields":[{}],"data":"{}"}}"#,
+            fields.join(","),
+            foxglove::base64_encode(&pc.data)
+        );
+        let h = ::mcap::records::MessageHeader { channel_id: ch, sequence: k as u32, log_time: k * 10, publish_time: k * 10 };
+        w.write_to_known_channel(&h, json.as_bytes()).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// The readers of files the project writes or users hand-edit, on generated inputs (always run).
+fn fuzz_generated_files(report: &mut Report, dir: &Path) {
+    use ghostpoint::data::nuscenes::db::NuScenesDb;
+    let n = cases(300);
+    // nuScenes JSON tables: a hand-made tree with one table mutated at a time.
+    let root = common::tiny_tree(&dir.join("nus"));
+    assert!(NuScenesDb::load(&root, "v1.0-test").is_ok());
+    for table in ["sample_annotation", "ego_pose", "calibrated_sensor", "sample_data"] {
+        let p = root.join(format!("v1.0-test/{table}.json"));
+        let clean = std::fs::read(&p).unwrap();
+        let file = format!("{table}.json");
+        // A broken link is reported at the row that holds it, in whichever table that is.
+        fuzz(report, &file, &clean, &[], n, Names::File("v1.0-test/"), &|b| {
+            std::fs::write(&p, b).map_err(|e| e.to_string())?;
+            NuScenesDb::load(&root, "v1.0-test").map(drop).map_err(|e| e.to_string())
+        });
+        std::fs::write(&p, &clean).unwrap();
+    }
+    // .pcd.bin: 5 floats a point.
+    let pts: Vec<[f32; 5]> = (0..200).map(|i| [i as f32 * 0.3, -(i as f32), 1.0, 0.5, 0.0]).collect();
+    let pcd = ghostpoint::data::pcd::encode(&pts);
+    fuzz(report, "pcd.bin", &pcd, &[], n, Names::File("fuzz.pcd.bin"), &|b| {
+        let mut out = Vec::new();
+        ghostpoint::data::pcd::decode_into(Path::new("fuzz.pcd.bin"), b, &mut out).map(drop).map_err(|e| e.to_string())
+    });
+    // .npz (lidarseg / panoptic labels): a zip with one deflated .npy.
+    let npz = ghostpoint::util::npz::npz_u16(&(0..500u16).collect::<Vec<_>>()).unwrap();
+    let np = dir.join("fuzz.npz");
+    fuzz(report, "npz", &npz, &[], n, Names::File("fuzz.npz"), &|b| {
+        std::fs::write(&np, b).map_err(|e| e.to_string())?;
+        ghostpoint::util::npz::read_npz_u16(&np).map(drop).map_err(|e| e.to_string())
+    });
+    // A checkpoint's optimizer state (safetensors) after two AdamW steps.
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let lin = tch::nn::linear(vs.root() / "lin", 4, 3, Default::default());
+    let mut opt = ghostpoint::train::adamw::AdamW::new(Default::default());
+    for _ in 0..2 {
+        let x = tch::Tensor::ones([2, 4], (tch::Kind::Float, tch::Device::Cpu));
+        tch::nn::Module::forward(&lin, &x).sum(tch::Kind::Float).backward();
+        opt.step(&vs, 1e-3, &[]);
+    }
+    let op = dir.join("optim.safetensors");
+    opt.save(&op).unwrap();
+    let clean = std::fs::read(&op).unwrap();
+    fuzz(report, "optim.safetensors", &clean, &[(0, 8)], n, Names::File("optim.safetensors"), &|b| {
+        std::fs::write(&op, b).map_err(|e| e.to_string())?;
+        ghostpoint::train::adamw::AdamW::new(Default::default()).load(&op, tch::Device::Cpu).map_err(|e| e.to_string())
+    });
+    // YAML configs: the tiny pretraining config, mutated.
+    let yaml = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml")).unwrap();
+    let yp = dir.join("fuzz.yaml");
+    fuzz(report, "pretrain yaml", &yaml, &[], n, Names::Any, &|b| {
+        std::fs::write(&yp, b).map_err(|e| e.to_string())?;
+        ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&yp), &[]).map(drop).map_err(|e| {
+            let m = e.to_string();
+            if e.exit_code() == 2 {
+                m
+            } else {
+                format!("not a config error (exit {}): {m}", e.exit_code())
+            }
+        })
+    });
+    // nuScenes results JSON.
+    let results = serde_json::json!({
+        "meta": {"use_lidar": true, "use_camera": false, "use_radar": false, "use_map": false, "use_external": false},
+        "results": {"s0": [{"sample_token": "s0", "translation": [1.0, 2.0, 0.5], "size": [1.8, 4.2, 1.6],
+            "rotation": [1.0, 0.0, 0.0, 0.0], "velocity": [0.0, 0.0], "detection_name": "car",
+            "detection_score": 0.9, "attribute_name": "vehicle.parked"}]}
+    })
+    .to_string()
+    .into_bytes();
+    let rp = dir.join("fuzz_results.json");
+    let tokens = vec!["s0".to_string()];
+    std::fs::write(&rp, &results).unwrap();
+    ghostpoint::eval::nuscenes::results::load_results(&rp, tokens.iter(), 500).expect("clean results load");
+    fuzz(report, "results json", &results, &[], n, Names::File("fuzz_results.json"), &|b| {
+        std::fs::write(&rp, b).map_err(|e| e.to_string())?;
+        ghostpoint::eval::nuscenes::results::load_results(&rp, tokens.iter(), 500).map(drop).map_err(|e| e.to_string())
+    });
+    // JSON-encoded foxglove.PointCloud MCAP.
+    let jp = dir.join("json_cloud.mcap");
+    json_cloud_mcap(&jp);
+    let clean = std::fs::read(&jp).unwrap();
+    assert_eq!(parse_mcap(dir, &clean, true), Ok(()));
+    fuzz(report, "json foxglove mcap", &clean, &mcap_lengths(&clean), n, Names::FileAndOffset("fuzz.mcap"), &|b| {
+        parse_mcap(dir, b, true)
+    });
 }
 
 /// Decode throughput (points/s) of each format; `cargo test --release --test fuzz_formats -- --ignored
@@ -373,10 +517,7 @@ fn decode_throughput() {
         out.clear();
         waymo::range_image::range_image_to_points(&m, &geom, None, 1, 0, &mut out, p).unwrap();
     });
-    let Some(root) = shared() else {
-        eprintln!("skipping MCAP throughput: GHOSTPOINT_SHARED unset");
-        return;
-    };
+    let Some(root) = shared("decode_throughput (MCAP)") else { return };
     for name in
         ["nuscenes_demo_LIDAR_TOP_ros2_PointCloud2_zstd.mcap", "nuscenes_demo_LIDAR_TOP_foxglove_PointCloud_protobuf_lz4.mcap"]
     {

@@ -276,10 +276,7 @@ fn unwritable_output_and_bad_specs_are_errors() {
 /// rotated extrinsic still put every return into its own pixel at the simulated point.
 #[test]
 fn real_top_calibration_round_trips() {
-    let Some(shared) = std::env::var_os("GHOSTPOINT_SHARED") else {
-        eprintln!("skipping: GHOSTPOINT_SHARED unset");
-        return;
-    };
+    let Some(shared) = ghostpoint::testing::shared_dir("real_top_calibration") else { return };
     let base = common::scratch("waymo-synth-real-calib");
     let spec = WaymoTreeSpec::new(base.join("tree"), sim(9, 1, 0.5))
         .with_calibration_from(&PathBuf::from(shared).join(SHARED_CALIBRATION_FRAME))

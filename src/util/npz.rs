@@ -161,7 +161,12 @@ pub fn zip_entry(path: &Path, zip: &[u8], name: &str) -> Result<Vec<u8>> {
         let data = match method {
             0 => comp.to_vec(),
             8 => {
-                let mut d = Vec::with_capacity(usize_.min(1 << 28));
+                // Deflate expands at most ~1032:1; a larger declared size is a corrupt header, and the
+                // buffer grows with what actually inflates (never pre-sized from the header alone).
+                if usize_ > csize.saturating_mul(1032).saturating_add(1024) {
+                    return Err(bad(&format!("entry {name}: declared size {usize_} impossible for {csize} deflated bytes")));
+                }
+                let mut d = Vec::with_capacity(usize_.min(csize.saturating_mul(4)).min(1 << 26));
                 DeflateDecoder::new(comp)
                     .take(usize_ as u64 + 1)
                     .read_to_end(&mut d)

@@ -2,15 +2,10 @@
 #![allow(dead_code)]
 use std::path::PathBuf;
 
-/// The shared data folder from GHOSTPOINT_SHARED, or None (and a visible skip message).
+/// The shared data folder (`ghostpoint::testing::shared_dir`: GHOSTPOINT_SHARED, else ../shared),
+/// or None with a visible skip message; under CI=true a missing folder fails.
 pub fn shared(test: &str) -> Option<PathBuf> {
-    match std::env::var("GHOSTPOINT_SHARED") {
-        Ok(p) if !p.is_empty() => Some(PathBuf::from(p)),
-        _ => {
-            eprintln!("SKIPPED {test}: GHOSTPOINT_SHARED is unset (scripts/test and .ci/run export it)");
-            None
-        }
-    }
+    ghostpoint::testing::shared_dir(test)
 }
 
 /// A fresh scratch directory under the target dir.

@@ -29,13 +29,7 @@ mod tests {
     use std::path::PathBuf;
 
     fn shared(rel: &str) -> Option<PathBuf> {
-        match std::env::var_os("GHOSTPOINT_SHARED") {
-            Some(s) => Some(PathBuf::from(s).join("data/real").join(rel)),
-            None => {
-                eprintln!("skipping: GHOSTPOINT_SHARED unset");
-                None
-            }
-        }
+        crate::testing::shared_path(rel, &format!("data/real/{rel}"))
     }
 
     const PCD: &str = "nuscenes/mmdet3d_demo/n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin";

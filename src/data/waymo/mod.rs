@@ -25,13 +25,7 @@ mod tests {
     use std::path::PathBuf;
 
     fn shared(rel: &str) -> Option<PathBuf> {
-        match std::env::var_os("GHOSTPOINT_SHARED") {
-            Some(s) => Some(PathBuf::from(s).join("data/real/waymo").join(rel)),
-            None => {
-                eprintln!("skipping: GHOSTPOINT_SHARED unset");
-                None
-            }
-        }
+        crate::testing::shared_path(rel, &format!("data/real/waymo/{rel}"))
     }
 
     #[test]

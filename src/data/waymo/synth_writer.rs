@@ -626,10 +626,7 @@ mod tests {
     /// extrinsic are taken over and written back unchanged (to float rounding of the rotation).
     #[test]
     fn real_calibration_is_taken_over() {
-        let Some(root) = std::env::var_os("GHOSTPOINT_SHARED") else {
-            eprintln!("skipping: GHOSTPOINT_SHARED unset");
-            return;
-        };
+        let Some(root) = crate::testing::shared_dir("real_calibration_is_taken_over") else { return };
         let p = PathBuf::from(root).join(SHARED_CALIBRATION_FRAME);
         let spec = WaymoTreeSpec::new("/x", SynthConfig::default()).with_calibration_from(&p).unwrap();
         let rec = tfrecord::read_record_at(&p, 0).unwrap();
