@@ -139,3 +139,46 @@ fn measure_opt(
     })
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::super::encoder::ViewInstances;
+    use super::*;
+    use crate::data::transforms::ViewTransform;
+    use crate::geom::boxes::Box3d;
+
+    /// One box centred at (10, 0, 0) of 4 × 2 × 2 m; the object's returns at x = 9.0 … 10.0 (centroid
+    /// 9.5: 0.5 m short of the centre); its pseudo-instance has voxels at x = 9.1, 9.5, 9.9; Q_unobs
+    /// has one query inside the box next to the instance (x = 10.1) and one far outside. By hand:
+    /// Q_unobs in boxes 1/2, visible centroid error 0.5 m, with the hallucinated voxel
+    /// (9.1 + 9.5 + 9.9 + 10.1) / 4 = 9.65 → 0.35 m.
+    #[test]
+    fn centroid_errors_and_share_in_boxes_by_hand() {
+        let points: Vec<[f32; 5]> = (0..=10).map(|i| [9.0 + 0.1 * i as f32, 0.0, 0.0, 0.0, 0.0]).collect();
+        let views = vec![ViewInput {
+            points,
+            grid: vec![],
+            origin: [0; 3],
+            visible: vec![],
+            transform: ViewTransform::default(),
+            boxes: vec![Box3d::new([10.0, 0.0, 0.0], [4.0, 2.0, 2.0], 0.0)],
+        }];
+        let grid = LossGrid { voxel: 0.05, stride: 4 };
+        let t_xyz = [[9.1, 0.0, 0.0], [9.5, 0.0, 0.0], [9.9, 0.0, 0.0]];
+        let t_grid: Vec<[i64; 3]> = t_xyz.iter().map(|p| grid.cell_of(*p, [0; 3])).collect();
+        let inst = Instances { views: vec![ViewInstances { rows: vec![0, 1, 2], instances: vec![vec![0, 1, 2]] }], ..Default::default() };
+        let q = QuerySet {
+            centres: vec![[9.5, 0.0, 0.0], [10.1, 0.0, 0.0], [20.0, 0.0, 0.0]],
+            kind: vec![QKind::Vis, QKind::Unobs, QKind::Unobs],
+            view: vec![0, 0, 0],
+            ..Default::default()
+        };
+        let m = measure(&views, &inst, &t_xyz, &t_grid, &q, 5, grid);
+        assert_eq!((m.unobs_in_box, m.objects), (Some(0.5), Some(1)));
+        assert!((m.visible_centroid_err.unwrap() - 0.5).abs() < 1e-5, "{m:?}");
+        assert!((m.halluc_centroid_err.unwrap() - 0.35).abs() < 1e-5, "{m:?}");
+        // Without boxes nothing is measured.
+        let none = vec![ViewInput { boxes: vec![], ..views[0].clone() }];
+        assert_eq!(measure(&none, &inst, &t_xyz, &t_grid, &q, 5, grid), Quality::default());
+    }
+}
