@@ -260,7 +260,7 @@ fn train_loop(
             let lr = cfg.optim.lr_at(step, total);
             let m = ema_momentum(step, total, cfg.ssl.ema_base);
             let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, micro]);
-            let want_dump = cfg.dump_every > 0 && (step + 1) % cfg.dump_every == 0 && micro % accum == 0;
+            let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
             let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, branches, &mut rng, want_dump)?;
             if !st.dump.is_empty() {
                 write_dump(&run, step + 1, std::mem::take(&mut st.dump))?;
@@ -296,7 +296,7 @@ fn train_loop(
             };
             run.log_metrics(&row)?;
             bar.inc(1);
-            if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
+            if cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every) {
                 save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
             }
             if state.step >= total {

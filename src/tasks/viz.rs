@@ -532,7 +532,8 @@ pub fn pretrain_plots(rows: &[PretrainRow], val: &[serde_json::Map<String, Value
         })
         .collect();
     let one = |name: &str, g: Getter| vec![(name.to_string(), g)];
-    let panels: Vec<(&str, &str, Vec<(String, Getter)>)> = vec![
+    type Panel = (&'static str, &'static str, Vec<(String, Getter)>);
+    let panels: Vec<Panel> = vec![
         ("Loss terms", "loss", losses),
         ("Learning rate", "lr", one("lr", Box::new(|r| Some(r.lr)))),
         ("EMA momentum", "momentum", one("momentum", Box::new(|r| Some(r.momentum)))),

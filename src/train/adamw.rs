@@ -209,7 +209,7 @@ mod tests {
             .map(|(name, init)| {
                 let shape: Vec<i64> = init["shape"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap()).collect();
                 let t = Tensor::from_slice(&f64s(&init["values"])).view(shape.as_slice());
-                (name.clone(), vs.root().var_copy(&name, &t))
+                (name.clone(), vs.root().var_copy(name, &t))
             })
             .collect();
         let b = fx["betas"].as_array().unwrap();

@@ -163,7 +163,7 @@ pub fn optimizer_step(vs: &VarStore, opt: &mut AdamW, lr: f64, lr_scale: &[(&str
 pub fn accumulate(loss: &Tensor, accum: u64, micro: &mut u64) -> bool {
     (loss / accum as f64).backward();
     *micro += 1;
-    *micro % accum == 0
+    micro.is_multiple_of(accum)
 }
 
 /// The NaN stop: a non-finite loss ends the run with an error naming the step, the terms and the

@@ -44,7 +44,7 @@ impl CrossMatch {
         t_xyz: &[[f32; 3]],
         radius: f64,
     ) -> Result<CrossMatch> {
-        if views.len() % 2 != 0 {
+        if !views.len().is_multiple_of(2) {
             return Err(Error::runtime(format!(
                 "cross-view terms need the views in pairs of the same scan, got {} views",
                 views.len()

@@ -46,8 +46,8 @@ pub fn step_dump(
     let dg_all = tch::no_grad(|| student.off.forward(h));
     let t_h = teacher_features_on_q(t, q, unobs_all);
     let mut out = vec![("meta/loss_cell".to_string(), Tensor::from_slice(&[grid.cell() as f32]))];
-    for b in 0..views.len().min(2) {
-        let (rows, instances) = (&inst.views[b].rows, &inst.views[b].instances);
+    for (b, (v, vi)) in views.iter().zip(&inst.views).take(2).enumerate() {
+        let (rows, instances) = (&vi.rows, &vi.instances);
         let mut ins = vec![-1i64; rows.len()];
         for (j, members) in instances.iter().enumerate() {
             for &v in members {
@@ -57,7 +57,6 @@ pub fn step_dump(
         let rows_t = t_i64(&rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev);
         let qrows: Vec<i64> = (0..q.len()).filter(|&i| q.view[i] == b).map(|i| i as i64).collect();
         let qr = t_i64(&qrows, dev);
-        let v = &views[b];
         let pts: Vec<f32> = v.points.iter().flatten().copied().collect();
         let vis: Vec<u8> = v.visible.iter().map(|&x| x as u8).collect();
         let vvis: Vec<u8> = rows.iter().map(|&i| join.is_visible(i) as u8).collect();

@@ -178,13 +178,13 @@ pub fn sem_term(zt: &Tensor, pi: &Tensor, unobs: &[bool], cfg: &SslConfig) -> Te
     let mut l = Tensor::zeros([], (Kind::Float, dev));
     if !occ.is_empty() {
         let oi = t_i64(&occ, dev);
-        l = l + form(&zt.index_select(0, &oi), &pi.index_select(0, &oi)) * (occ.len() as f64 / n);
+        l += form(&zt.index_select(0, &oi), &pi.index_select(0, &oi)) * (occ.len() as f64 / n);
     }
     if !un.is_empty() {
         let ui = t_i64(&un, dev);
         let kk = pi.size()[1];
         let uniform = Tensor::full([un.len() as i64, kk], -(kk as f64).ln(), (Kind::Float, dev));
-        l = l + row_kl(&uniform, &pi.index_select(0, &ui), cfg.tau_student) * (un.len() as f64 / n);
+        l += row_kl(&uniform, &pi.index_select(0, &ui), cfg.tau_student) * (un.len() as f64 / n);
     }
     l
 }
