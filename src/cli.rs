@@ -332,6 +332,10 @@ pub struct EvalNuscenesArgs {
     /// A devkit-style detection config JSON (default: detection_cvpr_2019).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Also break the metrics down: `visibility` writes metrics_by_visibility.json beside the summary
+    /// (AP per GT visibility level 1–4; predictions matched to another level's boxes are ignored).
+    #[arg(long, value_enum)]
+    pub by: Option<crate::tasks::eval::Breakdown>,
 }
 
 #[derive(Args, Debug)]

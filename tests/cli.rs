@@ -144,12 +144,23 @@ fn eval_nuscenes_on_perfect_and_degraded_results() {
                 res.to_str().unwrap(),
                 "--out",
                 out.to_str().unwrap(),
+                "--by",
+                "visibility",
             ])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
         let car = &m["label_aps"]["car"];
+        // AP by visibility: the synthetic tree writes visibility tokens; perfect results are perfect in
+        // every bucket that has cars.
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("metrics_by_visibility.json")).unwrap()).unwrap();
+        let buckets: Vec<&str> = ["1", "2", "3", "4"].into_iter().filter(|t| v[*t]["n_gt"]["car"].as_u64().unwrap_or(0) > 0).collect();
+        assert!(buckets.len() >= 2, "cars in at least two visibility levels: {v}");
+        for t in &buckets {
+            let ap = v[*t]["label_aps"]["car"]["0.5"].as_f64().unwrap();
+            assert!(if shift == 0.0 { (ap - 1.0).abs() < 1e-9 } else { ap == 0.0 }, "bucket {t}: {ap}");
+        }
         if shift == 0.0 {
             assert!(m["mean_ap"].as_f64().unwrap() > 0.5, "{}", m["mean_ap"]);
             assert!((car["0.5"].as_f64().unwrap() - 1.0).abs() < 1e-9);

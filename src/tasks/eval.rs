@@ -30,7 +30,7 @@ pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth
             let Some(class) = DetClass::from_category(cat) else { continue };
             let v = box_velocity(db, ai);
             let attr = a.attribute_tokens.first().map(|t| db.attribute[db.idx.attribute[t]].name.clone()).unwrap_or_default();
-            boxes.push(nus::ground_truth_box(
+            let mut b = nus::ground_truth_box(
                 &sample.token,
                 a.translation,
                 a.size,
@@ -40,7 +40,10 @@ pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth
                 a.num_radar_pts,
                 class,
                 &attr,
-            ));
+            );
+            // Visibility tokens are "1" … "4" in the devkit's visibility.json; others count in no bucket.
+            b.visibility = a.visibility_token.parse::<u8>().ok().filter(|v| (1..=4).contains(v));
+            boxes.push(b);
         }
         gt.samples.insert(sample.token.clone(), info);
         if !boxes.is_empty() {
@@ -50,7 +53,16 @@ pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth
     Ok(gt)
 }
 
-/// `ghostpoint eval nuscenes`: writes metrics_summary.json and metrics_details.json into `out_dir`.
+/// A breakdown of `eval nuscenes` beside the overall metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Breakdown {
+    /// AP per ground-truth visibility level (`metrics_by_visibility.json`; see
+    /// [`nus::metrics::evaluate_by_visibility`] for how matches across buckets count).
+    Visibility,
+}
+
+/// `ghostpoint eval nuscenes`: writes metrics_summary.json and metrics_details.json into `out_dir`
+/// (and `metrics_by_visibility.json` with `by`).
 pub fn eval_nuscenes(
     dataroot: &Path,
     version: &str,
@@ -58,6 +70,7 @@ pub fn eval_nuscenes(
     results: &Path,
     config: Option<&Path>,
     out_dir: &Path,
+    by: Option<Breakdown>,
 ) -> Result<nus::Evaluation> {
     let db = NuScenesDb::load(dataroot, version)?;
     let gt = nuscenes_ground_truth(&db, split)?;
@@ -65,7 +78,16 @@ pub fn eval_nuscenes(
         Some(p) => DetectionConfig::from_json_file(p)?,
         None => DetectionConfig::default(),
     };
-    nus::evaluate_file(&gt, results, &cfg, out_dir)
+    cfg.check().map_err(|(k, m)| Error::config(k, m))?;
+    let sub = nus::results::load_results(results, gt.samples.keys(), cfg.max_boxes_per_sample)?;
+    let ev = nus::evaluate(&gt, &sub, &cfg)?;
+    nus::write_outputs(out_dir, &ev)?;
+    if by == Some(Breakdown::Visibility) {
+        let buckets = nus::metrics::evaluate_by_visibility(&gt, &sub, &cfg)?;
+        let bytes = nus::metrics::by_visibility_json(&buckets).map_err(|e| Error::runtime(format!("json: {e}")))?;
+        crate::util::fsx::write_atomic(out_dir.join("metrics_by_visibility.json"), &bytes)?;
+    }
+    Ok(ev)
 }
 
 /// Waymo `Objects` → evaluation boxes (Waymo's box: length along the heading, width across).

@@ -155,12 +155,27 @@ pub fn sorted_predictions<'a>(preds: &'a EvalBoxes, sample_order: &[String], cla
 /// Match and accumulate one class at one distance threshold. `sorted_preds` comes from
 /// [`sorted_predictions`]; `gt` is the filtered ground truth.
 pub fn accumulate(gt: &EvalBoxes, sorted_preds: &[&EvalBox], class: DetClass, dist_th: f64) -> MetricData {
+    accumulate_counted(gt, sorted_preds, class, dist_th, &|_| true)
+}
+
+/// [`accumulate`] for a subset of the ground truth (the boxes `counted` accepts, e.g. one visibility
+/// bucket), the way Waymo scores its difficulty levels: predictions are matched against *all* ground
+/// truth of the class as usual; a match to a counted box is a true positive, a match to an uncounted
+/// box is ignored (neither TP nor FP), an unmatched prediction is a false positive, and recall is over
+/// the counted boxes. With every box counted this is [`accumulate`] exactly.
+pub fn accumulate_counted(
+    gt: &EvalBoxes,
+    sorted_preds: &[&EvalBox],
+    class: DetClass,
+    dist_th: f64,
+    counted: &dyn Fn(&EvalBox) -> bool,
+) -> MetricData {
     // GT of this class per sample, in list order, with their "taken" flags.
     let mut gt_of: HashMap<&str, (Vec<&EvalBox>, Vec<bool>)> = HashMap::new();
     let mut npos = 0usize;
     for (token, boxes) in gt {
         let v: Vec<&EvalBox> = boxes.iter().filter(|b| b.detection_name == class).collect();
-        npos += v.len();
+        npos += v.iter().filter(|b| counted(b)).count();
         if !v.is_empty() {
             let n = v.len();
             gt_of.insert(token.as_str(), (v, vec![false; n]));
@@ -189,12 +204,15 @@ pub fn accumulate(gt: &EvalBoxes, sorted_preds: &[&EvalBox], class: DetClass, di
                 }
             }
         }
-        conf.push(pred.detection_score);
         match best {
             Some(k) if min_dist < dist_th => {
                 let (gts, taken) = gt_of.get_mut(pred.sample_token.as_str()).expect("a match implies the sample has GT");
                 taken[k] = true;
                 let g = gts[k];
+                if !counted(g) {
+                    continue;
+                }
+                conf.push(pred.detection_score);
                 tp.push(true);
                 errs[TpMetric::Trans.index()].push(center_distance(g, pred));
                 errs[TpMetric::Vel.index()].push(velocity_l2(g, pred));
@@ -203,7 +221,10 @@ pub fn accumulate(gt: &EvalBoxes, sorted_preds: &[&EvalBox], class: DetClass, di
                 errs[TpMetric::Attr.index()].push(1.0 - attr_acc(g, pred));
                 match_conf.push(pred.detection_score);
             }
-            _ => tp.push(false),
+            _ => {
+                conf.push(pred.detection_score);
+                tp.push(false);
+            }
         }
     }
     if match_conf.is_empty() {

@@ -52,6 +52,7 @@ fn load_scenario() -> GroundTruth {
                     detection_name: DetClass::from_name(&b.detection_name).unwrap(),
                     detection_score: -1.0,
                     attribute_name: b.attribute_name,
+                    visibility: None,
                 })
                 .collect();
             (t, v)

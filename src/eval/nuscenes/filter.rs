@@ -103,6 +103,7 @@ mod tests {
             detection_name: class,
             detection_score: -1.0,
             attribute_name: String::new(),
+            visibility: None,
         }
     }
 

@@ -14,7 +14,7 @@
 //!   `metrics_details.json` maps `"{class}:{threshold}"` to the eight 101-point curves. Threshold
 //!   keys are Python float reprs (`"0.5"`, `"1.0"`). NaN values are written as `null` (the devkit
 //!   writes Python's `NaN` token; see [`crate::eval::pyjson`]).
-use super::accumulate::{accumulate, sorted_predictions, MetricData};
+use super::accumulate::{accumulate_counted, sorted_predictions, MetricData};
 use super::filter::{add_center_dist, filter_eval_boxes, FilterStats};
 use super::results::{check_box, describe_token_mismatch};
 use super::{DetectionConfig, EvalBoxes, GroundTruth, ResultsMeta, Submission, TpMetric};
@@ -123,9 +123,17 @@ pub struct Evaluation {
     pub pred_filter: FilterStats,
 }
 
-/// Run the full evaluation. Fails if the submission's samples are not exactly the ground truth's,
-/// or if a box is malformed (named by sample token and index).
-pub fn evaluate(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Result<Evaluation> {
+/// The ground truth and predictions after the devkit's checks and filters.
+struct Prepared {
+    gt: EvalBoxes,
+    pred: EvalBoxes,
+    gt_filter: FilterStats,
+    pred_filter: FilterStats,
+}
+
+/// The devkit's load + filter steps: fails if the submission's samples are not exactly the ground
+/// truth's, or if a box is malformed (named by sample token and index).
+fn prepare(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Result<Prepared> {
     cfg.check().map_err(|(k, m)| Error::config(k, m))?;
     let got: BTreeSet<&String> = sub.boxes.keys().collect();
     if let Some(msg) = describe_token_mismatch(gt.samples.keys(), &got) {
@@ -151,15 +159,24 @@ pub fn evaluate(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Re
     add_center_dist(&mut gt_boxes, &gt.samples);
     add_center_dist(&mut pred_boxes, &gt.samples);
     let (gt_f, gt_filter) = filter_eval_boxes(gt_boxes, &gt.samples, cfg);
-    let (pred_f, pred_filter) = filter_eval_boxes(pred_boxes, &gt.samples, cfg);
+    let (pred, pred_filter) = filter_eval_boxes(pred_boxes, &gt.samples, cfg);
+    Ok(Prepared { gt: gt_f, pred, gt_filter, pred_filter })
+}
 
+/// Per class and threshold: accumulate (over the GT boxes `counted` accepts), AP and TP errors.
+fn metrics_of(
+    p: &Prepared,
+    sample_order: &[String],
+    cfg: &DetectionConfig,
+    counted: &(dyn Fn(&super::EvalBox) -> bool + Sync),
+) -> (DetectionMetrics, Vec<(DetClass, f64, MetricData)>) {
     let start = std::time::Instant::now();
     let classes: Vec<DetClass> = cfg.classes().collect();
     let per_class: Vec<Vec<MetricData>> = classes
         .par_iter()
         .map(|&c| {
-            let sorted = sorted_predictions(&pred_f, &sub.sample_order, c);
-            cfg.dist_ths.iter().map(|&t| accumulate(&gt_f, &sorted, c, t)).collect()
+            let sorted = sorted_predictions(&p.pred, sample_order, c);
+            cfg.dist_ths.iter().map(|&t| accumulate_counted(&p.gt, &sorted, c, t, counted)).collect()
         })
         .collect();
     let mut label_aps = BTreeMap::new();
@@ -176,7 +193,68 @@ pub fn evaluate(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Re
         }
     }
     let metrics = DetectionMetrics { cfg: cfg.clone(), label_aps, label_tp_errors, eval_time: start.elapsed().as_secs_f64() };
-    Ok(Evaluation { metrics, details, meta: sub.meta, gt_filter, pred_filter })
+    (metrics, details)
+}
+
+/// Run the full evaluation. Fails if the submission's samples are not exactly the ground truth's,
+/// or if a box is malformed (named by sample token and index).
+pub fn evaluate(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Result<Evaluation> {
+    let p = prepare(gt, sub, cfg)?;
+    let (metrics, details) = metrics_of(&p, &sub.sample_order, cfg, &|_| true);
+    Ok(Evaluation { metrics, details, meta: sub.meta, gt_filter: p.gt_filter, pred_filter: p.pred_filter })
+}
+
+/// The nuScenes visibility levels (`visibility.json`): token and level name.
+pub const VISIBILITY_LEVELS: [(u8, &str); 4] = [(1, "v0-40"), (2, "v40-60"), (3, "v60-80"), (4, "v80-100")];
+
+/// The metrics of one visibility bucket.
+#[derive(Debug, Clone, Serialize)]
+pub struct BucketMetrics {
+    /// Visibility token ("1" … "4") and level name.
+    pub visibility: String,
+    pub level: &'static str,
+    /// Ground-truth boxes of the bucket after the devkit's filters, by class.
+    pub n_gt: BTreeMap<&'static str, usize>,
+    pub mean_ap: f64,
+    /// class → threshold (Python float repr) → AP, as `metrics_summary.json`'s `label_aps`.
+    pub label_aps: BTreeMap<&'static str, BTreeMap<String, f64>>,
+    pub nd_score: f64,
+}
+
+/// AP by ground-truth visibility: for each bucket, [`accumulate_counted`] over that bucket's boxes
+/// (predictions matched to boxes of other buckets are ignored, unmatched ones are false positives),
+/// after the devkit's filters. GT boxes without a visibility token count in no bucket.
+pub fn evaluate_by_visibility(gt: &GroundTruth, sub: &Submission, cfg: &DetectionConfig) -> Result<Vec<BucketMetrics>> {
+    let p = prepare(gt, sub, cfg)?;
+    Ok(VISIBILITY_LEVELS
+        .iter()
+        .map(|&(token, level)| {
+            let (m, _) = metrics_of(&p, &sub.sample_order, cfg, &move |b| b.visibility == Some(token));
+            let mut n_gt = BTreeMap::new();
+            for b in p.gt.values().flatten().filter(|b| b.visibility == Some(token)) {
+                *n_gt.entry(b.detection_name.name()).or_insert(0) += 1;
+            }
+            let label_aps = m
+                .label_aps
+                .iter()
+                .map(|(c, aps)| (c.name(), cfg.dist_ths.iter().zip(aps).map(|(t, ap)| (py_float_repr(*t), *ap)).collect()))
+                .collect();
+            BucketMetrics { visibility: token.to_string(), level, n_gt, mean_ap: m.mean_ap(), label_aps, nd_score: m.nd_score() }
+        })
+        .collect())
+}
+
+/// `metrics_by_visibility.json`: an object keyed by visibility token, plus how matching is defined.
+pub fn by_visibility_json(buckets: &[BucketMetrics]) -> serde_json::Result<Vec<u8>> {
+    let mut entries: Vec<(String, serde_json::Value)> =
+        buckets.iter().map(|b| Ok((b.visibility.clone(), serde_json::to_value(b)?))).collect::<serde_json::Result<_>>()?;
+    entries.push((
+        "matching".into(),
+        serde_json::Value::String(
+            "per bucket: predictions are matched against all ground truth of the class after the devkit's filters; a match to a box of the bucket is a TP, a match to a box of another bucket is ignored, an unmatched prediction is a FP; recall is over the bucket's boxes".into(),
+        ),
+    ));
+    to_vec_pretty(&Ordered(entries))
 }
 
 /// Serialize `(key, value)` pairs as a JSON object in the given order.

@@ -79,6 +79,9 @@ pub struct EvalBox {
     pub detection_score: f64,
     /// One of [`ATTRIBUTE_NAMES`] or `""`.
     pub attribute_name: String,
+    /// nuScenes visibility token of a ground-truth box (1: 0–40 %, 2: 40–60 %, 3: 60–80 %,
+    /// 4: 80–100 %); None for predictions and for GT without one.
+    pub visibility: Option<u8>,
 }
 
 impl EvalBox {

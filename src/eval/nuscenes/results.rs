@@ -156,6 +156,7 @@ fn validate(raw: RawBox, key_token: &str) -> std::result::Result<EvalBox, String
         detection_name,
         detection_score,
         attribute_name,
+        visibility: None,
     })
 }
 
@@ -335,6 +336,7 @@ mod tests {
             detection_name: DetClass::Car,
             detection_score: score,
             attribute_name: "vehicle.moving".into(),
+            visibility: None,
         }
     }
 

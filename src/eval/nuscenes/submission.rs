@@ -84,6 +84,7 @@ pub fn prediction_from_lidar(
         detection_name: class,
         detection_score: score,
         attribute_name: default_attribute(class, velocity).to_string(),
+        visibility: None,
     }
 }
 
@@ -111,6 +112,7 @@ pub fn ground_truth_box(
         detection_name: class,
         detection_score: -1.0,
         attribute_name: attribute_name.to_string(),
+        visibility: None,
     }
 }
 

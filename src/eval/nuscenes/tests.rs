@@ -18,6 +18,7 @@ fn gt_box(token: &str, class: DetClass, xy: [f64; 2], attr: &str) -> EvalBox {
         detection_name: class,
         detection_score: -1.0,
         attribute_name: attr.into(),
+        visibility: None,
     }
 }
 
@@ -336,4 +337,41 @@ fn timing_val_sized() {
         ev.metrics.eval_time
     );
     eprint!("{}", render_summary(&ev.metrics));
+}
+
+/// AP by visibility: GT car A (visibility 1) at x = 10 and B (visibility 4) at x = 20; predictions
+/// 0.95 on B, 0.9 on A, 0.7 far from both. In bucket 1 the prediction on B is ignored (not a false
+/// positive), so bucket 1 scores exactly as if B and its prediction were absent, and bucket 4 as if A
+/// and its prediction were absent; counting B's prediction as a false positive of bucket 1 would
+/// score lower.
+#[test]
+fn visibility_buckets_ignore_matches_to_other_buckets() {
+    let cfg = DetectionConfig::default();
+    let mut a = gt_box("s", DetClass::Car, [10.0, 0.0], "vehicle.parked");
+    a.visibility = Some(1);
+    let mut b = gt_box("s", DetClass::Car, [20.0, 0.0], "vehicle.parked");
+    b.visibility = Some(4);
+    let far = {
+        let mut p = pred_of(&a, 0.7);
+        p.translation = [40.0, 0.0, 1.0];
+        p
+    };
+    let (pa, pb) = (pred_of(&a, 0.9), pred_of(&b, 0.95));
+    let (gt, sub) = one_sample(vec![a.clone(), b.clone()], vec![pb.clone(), pa.clone(), far.clone()]);
+    let by = metrics::evaluate_by_visibility(&gt, &sub, &cfg).unwrap();
+    let car = |m: &metrics::BucketMetrics| m.label_aps["car"].values().copied().collect::<Vec<f64>>();
+    let plain = |g: Vec<EvalBox>, p: Vec<EvalBox>| {
+        let (gt, sub) = one_sample(g, p);
+        evaluate(&gt, &sub, &cfg).unwrap().metrics.label_aps[&DetClass::Car].clone()
+    };
+    assert_eq!((by[0].visibility.as_str(), by[0].level, by[0].n_gt["car"]), ("1", "v0-40", 1));
+    assert_eq!(car(&by[0]), plain(vec![a.clone()], vec![pa.clone(), far.clone()]));
+    assert_eq!(car(&by[3]), plain(vec![b.clone()], vec![pb.clone(), far.clone()]));
+    let naive = plain(vec![a.clone()], vec![pb, pa, far]);
+    assert!(car(&by[0]).iter().zip(&naive).all(|(x, y)| x > y), "{:?} vs {naive:?}", car(&by[0]));
+    // Buckets without ground truth have none, and every AP of theirs is 0.
+    assert!(by[1].n_gt.is_empty() && by[1].label_aps["car"].values().all(|&v| v == 0.0));
+    // The file: one object per token plus the matching rule.
+    let v: serde_json::Value = serde_json::from_slice(&metrics::by_visibility_json(&by).unwrap()).unwrap();
+    assert!(v["1"]["mean_ap"].is_number() && v["4"]["label_aps"]["car"]["2.0"].is_number() && v["matching"].is_string(), "{v}");
 }
