@@ -87,6 +87,10 @@ pub struct Quality {
     /// hallucinated (Q_unobs) voxels to the box centre.
     #[serde(rename = "halluc.halluc_centroid_err")]
     pub halluc_centroid_err: Option<f64>,
+    /// Voxel-weighted purity of the pseudo-instances against the ground-truth boxes: Σ_i max_b
+    /// |I_i ∩ B_b| / Σ_i |I_i| (voxels outside every box are impure). PointINS and GhostPoint alike.
+    #[serde(rename = "halluc.instance_purity")]
+    pub instance_purity: Option<f64>,
 }
 
 /// Milliseconds of the parts of one step.

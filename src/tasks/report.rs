@@ -50,6 +50,7 @@ pub struct PretrainSummary {
     pub visible_centroid_err: Option<f64>,
     pub halluc_centroid_err: Option<f64>,
     pub unobs_in_box: Option<f64>,
+    pub instance_purity: Option<f64>,
     /// Mean seconds a step (every timed part).
     pub step_s: Option<f64>,
 }
@@ -65,6 +66,7 @@ impl PretrainSummary {
             visible_centroid_err: mean(&|r| r.quality.visible_centroid_err),
             halluc_centroid_err: mean(&|r| r.quality.halluc_centroid_err),
             unobs_in_box: mean(&|r| r.quality.unobs_in_box),
+            instance_purity: mean(&|r| r.quality.instance_purity),
             step_s: mean(&|r| Some(r.timings.total_ms() / 1e3).filter(|v| *v > 0.0)),
         })
     }
@@ -432,9 +434,9 @@ pub fn render(runs: &[Run], files_dir: &Path, files_rel: &str, report_dir: &Path
         let _ = writeln!(md, "## Pretraining runs\n");
         let _ = writeln!(
             md,
-            "| run | method | config | seed | steps | loss.total | sem_vis | geo_vis | sem / geo cross-view | sem_nvis | geo_nvis | Q vis / mask / unobs | centroid err visible → halluc. (m) | Q_unobs in boxes | s / step | images |"
+            "| run | method | config | seed | steps | loss.total | sem_vis | geo_vis | sem / geo cross-view | sem_nvis | geo_nvis | Q vis / mask / unobs | centroid err visible → halluc. (m) | Q_unobs in boxes | instance purity | s / step | images |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for r in &pre {
             let Some(sum) = &r.pretrain else { continue };
             let (l, c) = (&sum.last.losses, &sum.last.counts);
@@ -444,7 +446,7 @@ pub fn render(runs: &[Run], files_dir: &Path, files_rel: &str, report_dir: &Path
             imgs.extend(existing_pngs(&r.dir).iter().map(|p| format!("[{}]({})", short_name(p, &r.dir), rel(p))));
             let _ = writeln!(
                 md,
-                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} / {} / {} | {} → {} | {} | {} | {} |",
+                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} / {} / {} | {} → {} | {} | {} | {} | {} |",
                 r.name,
                 method_name(&r.method),
                 r.config,
@@ -463,6 +465,7 @@ pub fn render(runs: &[Run], files_dir: &Path, files_rel: &str, report_dir: &Path
                 m(sum.visible_centroid_err, 2),
                 m(sum.halluc_centroid_err, 2),
                 m(sum.unobs_in_box, 2),
+                m(sum.instance_purity, 2),
                 m(sum.step_s, 1),
                 imgs.join(" · ")
             );

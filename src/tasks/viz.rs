@@ -564,7 +564,14 @@ pub fn pretrain_plots(rows: &[PretrainRow], val: &[serde_json::Map<String, Value
                 ("halluc_centroid_err".into(), Box::new(|r: &PretrainRow| r.quality.halluc_centroid_err)),
             ],
         ),
-        ("Q_unobs inside GT boxes", "fraction", one("unobs_in_box", Box::new(|r| r.quality.unobs_in_box))),
+        (
+            "Against GT boxes",
+            "fraction",
+            vec![
+                ("Q_unobs in boxes".into(), Box::new(|r: &PretrainRow| r.quality.unobs_in_box) as Getter),
+                ("instance purity".into(), Box::new(|r: &PretrainRow| r.quality.instance_purity)),
+            ],
+        ),
         ("Gradient norm", "norm", one("grad_norm", Box::new(|r| Some(r.grad_norm)))),
         ("Time per step", "ms", times),
     ];

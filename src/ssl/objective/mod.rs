@@ -246,6 +246,8 @@ pub fn ssl_loss_parts(
     st.counts.n_instances = inst.views.iter().map(|v| v.instances.len()).sum();
     st.counts.n_boxes = inst.n_boxes;
     st.counts.mean_pit_magnitude = inst.mean_pit_magnitude;
+    let purity = quality::instance_purity(views, &inst, &t.xyz);
+    st.quality.instance_purity = purity;
     if branches.geo.is_on() {
         let f_geo = detach_if(&s.f, branches.geo);
         let o_s = student.off.forward(&f_geo);
@@ -296,7 +298,7 @@ pub fn ssl_loss_parts(
     st.timings.predictor_ms = ms(t0);
     // 6. Diagnostics.
     let t0 = Instant::now();
-    st.quality = quality::measure(views, &inst, &t.xyz, &t.grid, &q, cfg.neighbourhood.ks, grid);
+    st.quality = crate::ssl::metrics::Quality { instance_purity: purity, ..quality::measure(views, &inst, &t.xyz, &t.grid, &q, cfg.neighbourhood.ks, grid) };
     st.timings.quality_ms = ms(t0);
     if dump {
         st.dump = dump::step_dump(student, views, &t, &join, &inst, &q, &h, targets.unobs_all.as_ref(), grid);

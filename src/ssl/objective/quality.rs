@@ -136,9 +136,32 @@ fn measure_opt(
         objects: Some(n),
         visible_centroid_err: (n > 0).then(|| e_vis / n as f64),
         halluc_centroid_err: (n > 0).then(|| e_hal / n as f64),
+        instance_purity: None,
     })
 }
 
+
+/// Voxel-weighted purity of the pseudo-instances against the views' ground-truth boxes (None without
+/// boxes or without instances): each instance counts the voxels inside its best box.
+pub fn instance_purity(views: &[ViewInput], inst: &Instances, t_xyz: &[[f32; 3]]) -> Option<f64> {
+    let (mut pure, mut all) = (0usize, 0usize);
+    for (v, vi) in views.iter().zip(&inst.views) {
+        if v.boxes.is_empty() {
+            continue;
+        }
+        for ins in &vi.instances {
+            let best = v
+                .boxes
+                .iter()
+                .map(|b| ins.iter().filter(|&&j| b.contains(t_xyz[vi.rows[j]].map(|x| x as f64))).count())
+                .max()
+                .unwrap_or(0);
+            pure += best;
+            all += ins.len();
+        }
+    }
+    (all > 0).then(|| pure as f64 / all as f64)
+}
 
 #[cfg(test)]
 mod tests {
@@ -177,8 +200,14 @@ mod tests {
         assert_eq!((m.unobs_in_box, m.objects), (Some(0.5), Some(1)));
         assert!((m.visible_centroid_err.unwrap() - 0.5).abs() < 1e-5, "{m:?}");
         assert!((m.halluc_centroid_err.unwrap() - 0.35).abs() < 1e-5, "{m:?}");
+        // Purity: all three instance voxels lie in the box; a second instance of two voxels outside halves it.
+        assert_eq!(instance_purity(&views, &inst, &t_xyz), Some(1.0));
+        let two = Instances { views: vec![ViewInstances { rows: vec![0, 1, 2, 3, 4], instances: vec![vec![0, 1, 2], vec![3, 4]] }], ..Default::default() };
+        let xyz5 = [t_xyz[0], t_xyz[1], t_xyz[2], [30.0, 0.0, 0.0], [30.2, 0.0, 0.0]];
+        assert_eq!(instance_purity(&views, &two, &xyz5), Some(3.0 / 5.0));
         // Without boxes nothing is measured.
         let none = vec![ViewInput { boxes: vec![], ..views[0].clone() }];
         assert_eq!(measure(&none, &inst, &t_xyz, &t_grid, &q, 5, grid), Quality::default());
+        assert_eq!(instance_purity(&none, &inst, &t_xyz), None);
     }
 }
