@@ -19,21 +19,9 @@ pub fn measure(
     ks: usize,
     grid: LossGrid,
 ) -> Quality {
-    measure_opt(views, inst, t_xyz, t_grid, q, ks, grid).unwrap_or_default()
-}
-
-fn measure_opt(
-    views: &[ViewInput],
-    inst: &Instances,
-    t_xyz: &[[f32; 3]],
-    t_grid: &[[i64; 3]],
-    q: &QuerySet,
-    ks: usize,
-    grid: LossGrid,
-) -> Option<Quality> {
     let (q_centres, q_kind, q_view) = (&q.centres, &q.kind, &q.view);
     if views.iter().all(|v| v.boxes.is_empty()) {
-        return None;
+        return Quality::default();
     }
     // Every containment test below is behind a bounding-sphere pre-filter (exact: a point in a box
     // is within its half-diagonal of the centre), and the dilation test behind the instance's cell
@@ -56,7 +44,7 @@ fn measure_opt(
         }
     }
     if unobs == 0 {
-        return None;
+        return Quality::default();
     }
     let r = (ks / 2) as i64;
     let (mut n, mut e_vis, mut e_hal) = (0usize, 0f64, 0f64);
@@ -131,13 +119,13 @@ fn measure_opt(
             n += 1;
         }
     }
-    Some(Quality {
+    Quality {
         unobs_in_box: Some(inside as f64 / unobs as f64),
         objects: Some(n),
         visible_centroid_err: (n > 0).then(|| e_vis / n as f64),
         halluc_centroid_err: (n > 0).then(|| e_hal / n as f64),
         instance_purity: None,
-    })
+    }
 }
 
 
