@@ -60,6 +60,10 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // Test hook for the panic → exit code 1 path (tests/cli.rs); no command panics on purpose.
+    if std::env::var_os("GHOSTPOINT_TEST_PANIC").is_some() {
+        panic!("GHOSTPOINT_TEST_PANIC is set");
+    }
     match cli.command {
         Command::Synth(a) if a.format == SynthFormat::Waymo => {
             let sim = synth_config(&a)?;
@@ -237,11 +241,35 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// Whether a closed stdout should end the command quietly (the default SIGPIPE action, exit status
+/// 128 + 13 = 141 in shells, as `cat` and `ls` do). Training commands keep ignoring SIGPIPE so that a
+/// closed pipe never kills a run between checkpoints; their few stdout lines then fail quietly.
+fn dies_on_closed_stdout(cmd: &Command) -> bool {
+    !matches!(cmd, Command::Pretrain(_) | Command::Probe(_) | Command::Finetune(_))
+}
+
 fn main() {
     let cli = Cli::parse();
     init_logging(cli.verbose);
-    if let Err(e) = run(cli) {
-        eprintln!("error: {e}");
-        std::process::exit(e.exit_code());
+    if dies_on_closed_stdout(&cli.command) {
+        // SAFETY: setting a signal's disposition to the default is async-signal-safe and has no
+        // preconditions; Rust's runtime set it to SIG_IGN before main.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
+    // A panic on the main thread is a bug: the hook prints where, this turns it into exit code 1 and
+    // a one-line message instead of Rust's silent 101.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(cli))) {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            eprintln!("error: {e}");
+            std::process::exit(e.exit_code());
+        }
+        Err(panic) => {
+            let msg = ghostpoint::data::loader::panic_message(panic.as_ref());
+            eprintln!("error: internal error (a bug; please report it with the command line): {msg}");
+            std::process::exit(1);
+        }
     }
 }

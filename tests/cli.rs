@@ -205,3 +205,37 @@ fn eval_waymo_on_the_real_ground_truth() {
     // Waymo accumulates AP in float32, as its C++ does: 1 up to rounding.
     assert!((m["breakdowns"]["OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"]["mAP"].as_f64().unwrap() - 1.0).abs() < 1e-6);
 }
+
+/// `inspect … | head` with the reader gone: the program ends by SIGPIPE (status 141 in a shell), as
+/// `cat` does, with nothing on stderr. Before, `println!` panicked with "failed printing to stdout".
+#[test]
+fn closed_stdout_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = common::scratch("cli-closed-stdout");
+    let pcd = dir.join("a.pcd.bin");
+    let pts: Vec<[f32; 5]> = (0..100).map(|i| [i as f32, 1.0, 2.0, 3.0, 0.0]).collect();
+    std::fs::write(&pcd, ghostpoint::data::pcd::encode(&pts)).unwrap();
+    for json in [false, true] {
+        let mut cmd = gp();
+        cmd.args(["inspect", pcd.to_str().unwrap()]);
+        if json {
+            cmd.arg("--json");
+        }
+        let mut child =
+            cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.signal(), Some(13), "SIGPIPE expected; status {:?}, stderr {stderr}", out.status);
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+}
+
+/// A panic on the main thread exits with 1 and an "internal error" line, never Rust's 101.
+#[test]
+fn main_thread_panic_exits_with_one() {
+    let out = gp().args(["model", "--config", "tiny"]).env("GHOSTPOINT_TEST_PANIC", "1").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("error: internal error") && stderr.contains("GHOSTPOINT_TEST_PANIC"), "{stderr}");
+}

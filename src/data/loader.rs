@@ -135,14 +135,8 @@ impl<T: Send + 'static> Loader<T> {
                 if shared.stop.load(Ordering::SeqCst) {
                     return;
                 }
-                let result: Result<Vec<T>> = batches[b]
-                    .iter()
-                    .map(|&i| {
-                        let mut rng = Rng::derived(seed, &[epoch, i as u64]);
-                        let scan = source.load(i)?;
-                        prepare(scan, &mut rng)
-                    })
-                    .collect();
+                let result: Result<Vec<T>> =
+                    batches[b].iter().map(|&i| load_one(source.as_ref(), prepare.as_ref(), seed, epoch, i)).collect();
                 let mut st = shared.state.lock().unwrap_or_else(|e| e.into_inner());
                 st.results.insert(b, result);
                 shared.cv.notify_all();
@@ -150,6 +144,33 @@ impl<T: Send + 'static> Loader<T> {
         }
         EpochIter { shared, handles, cursor: skip, total: nb, wait_ns: 0 }
     }
+}
+
+/// Load and prepare scan `i` on a worker. An error or a panic becomes an error naming the scan, so it
+/// reaches the consumer (which then unwinds normally and cleans up) instead of killing the worker.
+fn load_one<T>(source: &dyn ScanSource, prepare: &(dyn Fn(Scan, &mut Rng) -> Result<T> + Send + Sync), seed: u64, epoch: u64, i: usize) -> Result<T> {
+    let run = || {
+        let mut rng = Rng::derived(seed, &[epoch, i as u64]);
+        let scan = source.load(i)?;
+        prepare(scan, &mut rng)
+    };
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)) {
+        Ok(Ok(item)) => Ok(item),
+        Ok(Err(e)) => Err(Error::data(format!("scan {}", source.id(i)), e.to_string())),
+        Err(panic) => Err(Error::data(
+            format!("scan {}", source.id(i)),
+            format!("loading or preparing it panicked (a bug; please report): {}", panic_message(panic.as_ref())),
+        )),
+    }
+}
+
+/// The message of a caught panic payload.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "non-string panic payload".to_string())
 }
 
 struct State<T> {
@@ -196,7 +217,12 @@ impl<T> Iterator for EpochIter<T> {
                 self.wait_ns += t0.elapsed().as_nanos() as u64;
                 return Some(r);
             }
-            st = self.shared.cv.wait(st).unwrap_or_else(|e| e.into_inner());
+            // Workers catch their panics, so this is a backstop: never wait for a batch no one will post.
+            if self.handles.iter().all(|h| h.is_finished()) {
+                self.cursor = self.total;
+                return Some(Err(Error::runtime(format!("loader: every worker exited before batch {} was ready", self.cursor))));
+            }
+            st = self.shared.cv.wait_timeout(st, std::time::Duration::from_millis(200)).unwrap_or_else(|e| e.into_inner()).0;
         }
     }
 }
@@ -233,7 +259,8 @@ pub struct View {
 /// Augment, then grid-sample at `grid` metres (random representative per voxel).
 pub fn prepare_view(mut scan: Scan, augs: &[Augment], grid: f32, rng: &mut Rng) -> Result<View> {
     let transform = augment(&mut scan, augs, rng);
-    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid, Some(rng));
+    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid, Some(rng))
+        .map_err(|e| Error::data(&scan.id, e.to_string()))?;
     let points = gs.kept.iter().map(|&i| scan.points[i]).collect();
     let semantic = scan.semantic.as_ref().map(|s| gs.kept.iter().map(|&i| s[i]).collect());
     Ok(View {
@@ -307,5 +334,56 @@ mod tests {
         let mut it = l.epoch(0, 0);
         assert!(it.next().is_some());
         drop(it);
+    }
+
+    /// A scan whose loading panics (id 7) or errors (id 999) arrives at the consumer as an error naming
+    /// it, batches after it still arrive, and the epoch ends. Before, the panicking worker died without
+    /// posting and `next()` waited forever.
+    #[test]
+    fn worker_panics_and_errors_reach_the_consumer_naming_the_scan() {
+        struct Panicky;
+        impl ScanSource for Panicky {
+            fn describe(&self) -> String {
+                "panicky".into()
+            }
+            fn len(&self) -> usize {
+                1000
+            }
+            fn id(&self, i: usize) -> String {
+                format!("tok{i}")
+            }
+            fn load(&self, i: usize) -> Result<Scan> {
+                match i {
+                    7 => panic!("boom at {i}"),
+                    999 => Err(Error::data("f.pcd.bin", "truncated")),
+                    _ => Ok(Scan { id: i.to_string(), ..Default::default() }),
+                }
+            }
+        }
+        for workers in [1, 3] {
+            let cfg = LoaderConfig { batch_size: 1, workers, prefetch: 2, shuffle: false, drop_last: false };
+            let l = Loader::new(Arc::new(Panicky), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id))).with_subset(vec![1, 7, 2, 999, 3]);
+            let (tx, rx) = std::sync::mpsc::channel();
+            std::thread::spawn(move || {
+                let r: Vec<std::result::Result<Vec<String>, String>> = l.epoch(0, 0).map(|b| b.map_err(|e| e.to_string())).collect();
+                let _ = tx.send(r);
+            });
+            let r = rx.recv_timeout(std::time::Duration::from_secs(20)).expect("the loader hung");
+            assert_eq!(r.len(), 5);
+            assert_eq!(r[0], Ok(vec!["1".to_string()]));
+            let e = r[1].as_ref().unwrap_err();
+            assert!(e.contains("scan tok7") && e.contains("panicked") && e.contains("boom at 7"), "{e}");
+            assert_eq!(r[2], Ok(vec!["2".to_string()]));
+            let e = r[3].as_ref().unwrap_err();
+            assert!(e.contains("scan tok999") && e.contains("f.pcd.bin: truncated"), "{e}");
+            assert_eq!(r[4], Ok(vec!["3".to_string()]));
+        }
+    }
+
+    #[test]
+    fn prepare_view_rejects_an_infinite_point_naming_the_scan() {
+        let scan = Scan { id: "s1".into(), points: vec![[0.0, 0.0, 0.0, 0.0, 0.0], [f32::INFINITY, 0.0, 0.0, 0.0, 0.0]], ..Default::default() };
+        let e = prepare_view(scan, &[], 0.05, &mut Rng::new(1)).unwrap_err().to_string();
+        assert!(e.contains("s1") && e.contains("point 1"), "{e}");
     }
 }

@@ -1,5 +1,6 @@
 //! nuScenes `.pcd.bin` point files: little-endian float32 rows of `x, y, z, intensity, ring`
-//! (20 bytes a point), in the LiDAR frame. Reading validates the size, drops non-finite points with
+//! (20 bytes a point), in the LiDAR frame. Reading validates the size, drops non-finite points (and
+//! points beyond ±4096 m) with
 //! a counted warning, and never panics on a bad file.
 use crate::error::{Error, IoContext, Result};
 use std::io::Read;
@@ -14,7 +15,8 @@ pub const PCD_STRIDE: usize = PCD_FLOATS * 4;
 pub struct PcdStats {
     /// Points in the file.
     pub points: usize,
-    /// Rows dropped because a value was NaN or infinite.
+    /// Rows dropped because a value was NaN or infinite, or x / y / z lay beyond
+    /// ±[`MAX_COORD_M`](crate::geom::voxel::MAX_COORD_M) (e.g. 1e30).
     pub non_finite: usize,
 }
 
@@ -38,13 +40,18 @@ pub fn decode_into(path: &Path, bytes: &[u8], out: &mut Vec<[f32; PCD_FLOATS]>) 
         for (k, v) in p.iter_mut().enumerate() {
             *v = f32::from_le_bytes([row[4 * k], row[4 * k + 1], row[4 * k + 2], row[4 * k + 3]]);
         }
-        if p.iter().all(|v| v.is_finite()) {
+        if row_kept(&p) {
             out.push(p);
         } else {
             non_finite += 1;
         }
     }
     Ok(PcdStats { points: n, non_finite })
+}
+
+/// Whether a decoded row is kept: every value finite and x, y, z within ±4096 m.
+pub fn row_kept(p: &[f32; PCD_FLOATS]) -> bool {
+    p.iter().all(|v| v.is_finite()) && crate::geom::voxel::plausible([p[0], p[1], p[2]])
 }
 
 /// Read a `.pcd.bin` file, appending its finite rows to `out`.
@@ -79,11 +86,17 @@ mod tests {
 
     #[test]
     fn roundtrip_truncation_and_non_finite() {
-        let pts = vec![[1.0, 2.0, 3.0, 40.0, 5.0], [f32::NAN, 0.0, 0.0, 0.0, 0.0], [-1.0, 0.5, 0.25, 255.0, 31.0]];
+        let pts = vec![
+            [1.0, 2.0, 3.0, 40.0, 5.0],
+            [f32::NAN, 0.0, 0.0, 0.0, 0.0],
+            [-1.0, 0.5, 0.25, 255.0, 31.0],
+            [1e30, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, f32::INFINITY, 0.0, 0.0],
+        ];
         let bytes = encode(&pts);
         let mut out = Vec::new();
         let st = decode_into(Path::new("x.pcd.bin"), &bytes, &mut out).unwrap();
-        assert_eq!(st, PcdStats { points: 3, non_finite: 1 });
+        assert_eq!(st, PcdStats { points: 5, non_finite: 3 });
         assert_eq!(out, vec![pts[0], pts[2]]);
         let err = decode_into(Path::new("cut.pcd.bin"), &bytes[..bytes.len() - 3], &mut out).unwrap_err().to_string();
         assert!(err.contains("cut.pcd.bin") && err.contains("not a multiple of 20"), "{err}");

@@ -102,16 +102,20 @@ pub fn gaussian_radius(h: f64, w: f64, o: f64) -> f64 {
 }
 
 /// Draw a Gaussian of `radius` at integer centre (cx, cy) into `hm` (H × W row-major), merging
-/// with element-wise max; σ = (2r + 1)/6, values below f32 epsilon × peak are zeroed.
+/// with element-wise max; σ = (2r + 1)/6, values below f32 epsilon × peak are zeroed. Only the cells
+/// inside the grid are visited, so the cost is bounded by the grid whatever the radius (which is
+/// clamped to `width + height`, beyond which the disc covers the whole grid anyway).
 pub fn draw_gaussian(hm: &mut [f32], width: usize, height: usize, cx: i64, cy: i64, radius: i64) {
+    let (wi, hi) = (width as i64, height as i64);
+    let radius = radius.clamp(0, wi + hi);
+    if cx < 0 || cy < 0 || cx >= wi || cy >= hi {
+        return;
+    }
     let d = (2 * radius + 1) as f64;
     let sigma = d / 6.0;
-    for dy in -radius..=radius {
-        for dx in -radius..=radius {
+    for dy in (-radius).max(-cy)..=radius.min(hi - 1 - cy) {
+        for dx in (-radius).max(-cx)..=radius.min(wi - 1 - cx) {
             let (x, y) = (cx + dx, cy + dy);
-            if x < 0 || y < 0 || x >= width as i64 || y >= height as i64 {
-                continue;
-            }
             let g = (-((dx * dx + dy * dy) as f64) / (2.0 * sigma * sigma)).exp();
             let g = if g < f64::from(f32::EPSILON) { 0.0 } else { g } as f32;
             let c = &mut hm[y as usize * width + x as usize];
@@ -161,11 +165,14 @@ pub fn assign(
                 if ix < 0 || iy < 0 || ix >= w as i64 || iy >= h as i64 {
                     continue;
                 }
-                let (lc, wc) = (b.size[0] / grid.cell, b.size[1] / grid.cell);
-                if lc <= 0.0 || wc <= 0.0 {
+                // Sizes are validated where annotations are read; here a non-positive or non-finite one
+                // is skipped rather than drawn, and a huge one only costs the cells of the grid.
+                if !b.size.iter().all(|v| v.is_finite() && *v > 0.0) {
                     continue;
                 }
-                let r = (gaussian_radius(wc, lc, min_overlap) as i64).max(min_radius);
+                let (lc, wc) = (b.size[0] / grid.cell, b.size[1] / grid.cell);
+                let r = gaussian_radius(wc, lc, min_overlap).min((w + h) as f64) as i64;
+                let r = r.max(min_radius);
                 draw_gaussian(&mut t.heatmap[ci * w * h..(ci + 1) * w * h], w, h, ix, iy, r);
                 let yaw = wrap_angle(b.yaw);
                 // Unknown velocities stay NaN: the L1 loss masks non-finite targets (as OpenPCDet).
@@ -215,6 +222,23 @@ mod tests {
         let yaw = wrap_angle(3.5);
         assert!((r[6] as f64 - yaw.sin()).abs() < 1e-6 && (r[7] as f64 - yaw.cos()).abs() < 1e-6);
         assert_eq!((r[8], r[9]), (1.0, -2.0));
+        // Hostile sizes: before, 1e30 m overflowed `2 * radius + 1` (a panic) and 1e5 m looped over
+        // ~2.5e10 cells for hours. Now a huge box fills the grid at once; NaN / zero / negative are skipped.
+        let t0 = std::time::Instant::now();
+        for size in [[1e30, 1e30, 1.0], [1e5, 1e5, 1.0]] {
+            let huge = Box3d::new([0.0, 0.0, 0.0], size, 0.0);
+            let t = assign(&[(huge, BoxLabel::NuScenes(DetClass::Car))], &nuscenes_groups(), &grid, 0.1, 2, 500);
+            assert_eq!(t[0].index, vec![64 * 128 + 64]);
+            // σ = (2 · 256 + 1) / 6 ≈ 85.5 cells: the corner cell (64, 64) away keeps exp(−8192 / 14620) ≈ 0.57.
+            let corner = t[0].heatmap[0] as f64;
+            let s = (2.0 * 256.0 + 1.0) / 6.0;
+            assert!((corner - (-(64.0f64 * 64.0 * 2.0) / (2.0 * s * s)).exp()).abs() < 1e-6, "{corner}");
+        }
+        assert!(t0.elapsed().as_secs_f64() < 5.0);
+        for size in [[f64::NAN, 2.0, 1.0], [0.0, 2.0, 1.0], [-4.0, 2.0, 1.0], [4.0, f64::INFINITY, 1.0]] {
+            let bad = Box3d::new([0.0, 0.0, 0.0], size, 0.0);
+            assert!(assign(&[(bad, BoxLabel::NuScenes(DetClass::Car))], &nuscenes_groups(), &grid, 0.1, 2, 500)[0].index.is_empty());
+        }
         // Outside the grid: skipped.
         let far = Box3d::new([100.0, 0.0, 0.0], [4.0, 2.0, 1.5], 0.0);
         assert!(assign(&[(far, BoxLabel::NuScenes(DetClass::Car))], &nuscenes_groups(), &grid, 0.1, 2, 500)[0].index.is_empty());

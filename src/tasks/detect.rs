@@ -177,15 +177,16 @@ pub struct ScanMeta {
 }
 
 /// Grid-sample `scan` (already augmented) at `grid` metres (`model.encoder.grid_size`) with absolute
-/// cells; None if too few points.
-pub fn sample_points(scan: &Scan, grid: f64, rng: &mut Rng) -> Option<(Vec<Point>, Vec<[i32; 3]>)> {
-    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid as f32, Some(rng));
+/// cells; None if too few points; an error naming the scan for implausible coordinates.
+pub fn sample_points(scan: &Scan, grid: f64, rng: &mut Rng) -> Result<Option<(Vec<Point>, Vec<[i32; 3]>)>> {
+    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid as f32, Some(rng))
+        .map_err(|e| Error::data(&scan.id, e.to_string()))?;
     if gs.kept.len() < 16 {
-        return None;
+        return Ok(None);
     }
     let o = gs.origin;
     let grid = gs.grid_coord.iter().map(|g| [g[0] + o[0] as i32, g[1] + o[1] as i32, g[2] + o[2] as i32]).collect();
-    Some((gs.kept.iter().map(|&i| scan.points[i]).collect(), grid))
+    Ok(Some((gs.kept.iter().map(|&i| scan.points[i]).collect(), grid)))
 }
 
 fn range_only(model: &DetectorConfig) -> Vec<Augment> {
@@ -206,7 +207,7 @@ pub fn prepare_sample(
         None => 0,
     };
     augment(&mut scan, augs, rng);
-    let Some((points, grid)) = sample_points(&scan, cfg.encoder.grid_size, rng) else { return Ok(None) };
+    let Some((points, grid)) = sample_points(&scan, cfg.encoder.grid_size, rng)? else { return Ok(None) };
     let labelled: Vec<(crate::geom::boxes::Box3d, BoxLabel)> =
         scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(|l| (a.bbox, l))).collect();
     let h = &cfg.head;

@@ -132,7 +132,8 @@ pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mu
         .map(|_| {
             let mut s = scan.clone();
             let transform = augment(&mut s, &cfg.augments, rng);
-            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng));
+            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng))
+                .map_err(|e| Error::data(&scan.id, e.to_string()))?;
             if gs.kept.len() < 64 {
                 return Err(Error::data(&scan.id, format!("only {} occupied voxels after grid sampling", gs.kept.len())));
             }

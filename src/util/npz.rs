@@ -48,11 +48,11 @@ pub fn parse_npy<'a>(path: &Path, bytes: &'a [u8], descr: &str, elem: usize) -> 
         return Err(Error::data(path, format!("expected a 1-D array, shape is ({shape})")));
     }
     let data = &bytes[start + hlen..];
-    if data.len() != dims[0] * elem {
-        return Err(Error::data(
-            path,
-            format!("array of {} elements needs {} bytes, file has {}", dims[0], dims[0] * elem, data.len()),
-        ));
+    let need = dims[0]
+        .checked_mul(elem)
+        .ok_or_else(|| Error::data(path, format!("declared shape ({}) × {elem} bytes overflows", dims[0])))?;
+    if data.len() != need {
+        return Err(Error::data(path, format!("array of {} elements needs {need} bytes, file has {}", dims[0], data.len())));
     }
     Ok((dims[0], data))
 }
@@ -217,5 +217,9 @@ mod tests {
         broken[mid] ^= 0xff;
         assert!(zip_entry(p, &broken, "data.npy").is_err());
         assert!(parse_npy(p, &npy, "<f4", 4).is_err());
+        // A declared length whose byte count overflows usize: an error, not an overflow panic.
+        let huge = npy_bytes("<u2", usize::MAX, &[0, 0]);
+        let e = parse_npy(p, &huge, "<u2", 2).unwrap_err().to_string();
+        assert!(e.contains("t.npz") && e.contains("overflows"), "{e}");
     }
 }

@@ -121,7 +121,7 @@ pub struct Cloud {
     pub ring: Option<Vec<u8>>,
     /// Per-point time field as stored (units are the sensor driver's), when present.
     pub time: Option<Vec<f64>>,
-    /// Points skipped for non-finite coordinates.
+    /// Points skipped for non-finite coordinates or coordinates beyond ±4096 m.
     pub skipped_non_finite: usize,
     pub frame_id: String,
     /// Header / message timestamp, nanoseconds.
@@ -186,7 +186,7 @@ pub fn decode(layout: &Layout, data: &[u8]) -> Result<Cloud, String> {
                 let rd = |f: &Field| f.kind.read(&p[f.offset as usize..], big) as f32;
                 (rd(x), rd(y), rd(z), inten.map_or(0.0, rd))
             };
-            if !(px.is_finite() && py.is_finite() && pz.is_finite()) {
+            if !crate::geom::voxel::plausible([px, py, pz]) {
                 out.skipped_non_finite += 1;
                 continue;
             }

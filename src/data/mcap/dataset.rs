@@ -147,16 +147,22 @@ impl ScanSource for McapDataset {
             let Some(motion) = e.tf.motion(&frame, e.clouds[j].log_time as i64, key_t as i64) else { continue };
             let m = motion.to_affine_f32();
             let dt = (key_t.saturating_sub(e.clouds[j].log_time) as f64 * 1e-9) as f32;
-            for p in &sweep.points {
+            for (i, p) in sweep.points.iter().enumerate() {
                 let q = [
                     m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
                     m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
                     m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
                 ];
-                scan.points.push([q[0], q[1], q[2], p[3], dt]);
+                // Applied after the reader's finite filter: a far or non-finite transform drops the point.
+                if crate::geom::voxel::plausible(q) {
+                    scan.points.push([q[0], q[1], q[2], p[3], dt]);
+                    if let (Some(r), Some(&v)) = (scan.ring.as_mut(), sweep.ring.as_ref().and_then(|s| s.get(i))) {
+                        r.push(v);
+                    }
+                }
             }
             match (scan.ring.as_mut(), sweep.ring) {
-                (Some(r), Some(s)) => r.extend(s),
+                (Some(_), Some(_)) => {}
                 _ => scan.ring = None,
             }
         }

@@ -223,8 +223,29 @@ impl PointCloud {
                     p[r] = row[0] * q[0] + row[1] * q[1] + row[2] * q[2] + row[3];
                 }
             }
+            // The pose is applied after the decoder's filter: a far or non-finite one drops points here.
+            let keep: Vec<bool> = c.points.iter().map(|p| crate::geom::voxel::plausible([p[0], p[1], p[2]])).collect();
+            let dropped = keep.iter().filter(|k| !**k).count();
+            if dropped > 0 {
+                retain_by(&mut c.points, &keep);
+                if let Some(r) = c.ring.as_mut() {
+                    retain_by(r, &keep);
+                }
+                if let Some(t) = c.time.as_mut() {
+                    retain_by(t, &keep);
+                }
+                c.skipped_non_finite += dropped;
+            }
         }
         Ok(c)
+    }
+}
+
+/// Keep the elements of `v` whose flag in `keep` is set (same length, or `v` is left as is).
+fn retain_by<T>(v: &mut Vec<T>, keep: &[bool]) {
+    if v.len() == keep.len() {
+        let mut k = keep.iter();
+        v.retain(|_| *k.next().unwrap_or(&true));
     }
 }
 

@@ -99,6 +99,11 @@ pub fn merge(
             let x = m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3];
             let y = m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3];
             let z = m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3];
+            // A sweep's pose can carry it out of range; the keyframe stays row-aligned with its labels.
+            if !s.is_key && !crate::geom::voxel::plausible([x, y, z]) {
+                stats.non_finite += 1;
+                continue;
+            }
             out.push([x, y, z, p[3] * (1.0 / 255.0), s.dt]);
             ring.push(p[4].clamp(0.0, 255.0) as u8);
         }
@@ -106,7 +111,7 @@ pub fn merge(
     Ok(stats)
 }
 
-/// Decode rows, recording which rows were dropped as non-finite (for label alignment).
+/// Decode rows, recording which rows were dropped as non-finite or out of range (for label alignment).
 fn decode_rows(
     path: &std::path::Path,
     bytes: &[u8],
@@ -117,8 +122,11 @@ fn decode_rows(
     if st.non_finite > 0 {
         if let Some(d) = dropped {
             for (i, row) in bytes.chunks_exact(pcd::PCD_STRIDE).enumerate() {
-                let finite = row.chunks_exact(4).all(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite());
-                if !finite {
+                let mut p = [0f32; PCD_FLOATS];
+                for (k, b) in row.chunks_exact(4).enumerate() {
+                    p[k] = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                }
+                if !pcd::row_kept(&p) {
                     d.push(i);
                 }
             }

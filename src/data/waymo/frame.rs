@@ -284,10 +284,15 @@ pub fn merge_sweeps(scan: &mut Scan, key: &WaymoFrame, sweeps: &[WaymoFrame]) {
         scan.points.reserve(s.points.len());
         for p in &s.points {
             let q = range_image::apply(&m, [p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64]);
-            scan.points.push([q[0] as f32, q[1] as f32, q[2] as f32, p.intensity.tanh(), dt]);
-        }
-        if let Some(ring) = scan.ring.as_mut() {
-            ring.extend(s.points.iter().map(|p| p.row.min(255) as u8));
+            let q = [q[0] as f32, q[1] as f32, q[2] as f32];
+            // Poses are validated when read, so this drops only points a far pose carries out of range.
+            if !crate::geom::voxel::plausible(q) {
+                continue;
+            }
+            scan.points.push([q[0], q[1], q[2], p.intensity.tanh(), dt]);
+            if let Some(ring) = scan.ring.as_mut() {
+                ring.push(p.row.min(255) as u8);
+            }
         }
     }
 }

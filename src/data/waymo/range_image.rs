@@ -15,7 +15,8 @@
 //! * Sensor-frame point: `r · (cos az cos incl, sin az cos incl, sin incl)`, then `E` to the vehicle frame.
 //!   With a pixel pose `P = [Rz(yaw) Ry(pitch) Rx(roll) | t]` the vehicle-frame point is taken to the
 //!   global frame with `P` and back into the frame's vehicle frame with the inverse of the frame pose.
-//! * Pixels with range ≤ 0 are no return and are dropped.
+//! * Pixels with range ≤ 0 are no return and are dropped, as are non-finite ranges and points beyond
+//!   ±4096 m (`geom::voxel::MAX_COORD_M`).
 //!
 //! The arithmetic is done in f64 (Waymo's is f32), so results agree to float32 rounding.
 use crate::data::waymo::proto::{self, MatrixFloat, MatrixShape};
@@ -250,8 +251,8 @@ pub fn range_image_to_points(
         for (col, &(sa, ca)) in azimuths.iter().enumerate() {
             let px = ri.at(row, col);
             let range = px[0];
-            // No return (range <= 0) or NaN.
-            if range.is_nan() || range <= 0.0 {
+            // No return (range <= 0), NaN or infinite.
+            if !range.is_finite() || range <= 0.0 {
                 continue;
             }
             let r = range as f64;
@@ -261,8 +262,13 @@ pub fn range_image_to_points(
                 let pose = pose_from_rpy_xyz(pp.poses.at(row, col));
                 p = apply(w2f, apply(&pose, p));
             }
+            let xyz = [p[0] as f32, p[1] as f32, p[2] as f32];
+            // A huge finite range, extrinsic or pixel pose puts the point out of range: dropped.
+            if !crate::geom::voxel::plausible(xyz) {
+                continue;
+            }
             out.push(LidarPoint {
-                xyz: [p[0] as f32, p[1] as f32, p[2] as f32],
+                xyz,
                 range,
                 intensity: px[1],
                 elongation: px[2],

@@ -45,7 +45,8 @@ pub fn synthetic_scan(rng: &mut Rng, beams: usize, azimuths: usize, max_range: f
             }
         }
     }
-    let gs = grid_sample(xyz.iter().copied(), super::Ptv3Config::default().grid_size as f32, Some(rng));
+    let gs = grid_sample(xyz.iter().copied(), super::Ptv3Config::default().grid_size as f32, Some(rng))
+        .expect("the synthetic scan lies within the plausible range"); // invariant: ray hits within 100 m
     let points = gs.kept.iter().map(|&i| [xyz[i][0], xyz[i][1], xyz[i][2], extra[i][0], extra[i][1]]).collect();
     SynthScan { points, grid: gs.grid_coord }
 }
