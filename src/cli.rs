@@ -227,9 +227,12 @@ pub struct PretrainArgs {
     /// Run directory (default runs/pretrain-<UTC stamp>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the run in DIR from its latest checkpoint.
+    /// Continue the run in DIR from its latest valid checkpoint (from step 0 if it has none yet).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Start a new run in a non-empty --run-dir, deleting what it holds.
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Args, Debug)]
@@ -252,9 +255,12 @@ pub struct DetectArgs {
     /// Run directory (default runs/<probe|finetune>-<UTC stamp>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the run in DIR from ckpt/last.
+    /// Continue the run in DIR from its latest valid checkpoint (ckpt/LATEST; from step 0 if none yet).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Start a new run in a non-empty --run-dir, deleting what it holds.
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Args, Debug)]

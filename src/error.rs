@@ -16,6 +16,9 @@ pub enum Error {
     /// A libtorch failure.
     #[error("torch error: {0}")]
     Torch(#[from] tch::TchError),
+    /// A training run stopped by SIGINT / SIGTERM after writing its checkpoint: exit code 128 + signal.
+    #[error("{msg}")]
+    Interrupted { signal: i32, msg: String },
     /// A runtime failure that is neither of the above (diverged loss, internal invariant, ...).
     #[error("{0}")]
     Runtime(String),
@@ -36,10 +39,12 @@ impl Error {
     pub fn runtime(msg: impl Into<String>) -> Self {
         Error::Runtime(msg.into())
     }
-    /// Process exit code: 2 usage/config, 1 everything else.
+    /// Process exit code: 2 usage/config, 128 + signal for an interrupted run (130 SIGINT, 143 SIGTERM),
+    /// 1 everything else.
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Config { .. } => 2,
+            Error::Interrupted { signal, .. } => 128 + signal,
             _ => 1,
         }
     }

@@ -54,7 +54,7 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
     }
     let cfg: tasks::detect::DetectConfig = ghostpoint::config::load(Some(&a.config), &overrides)?;
     let args = tasks::detect::DetectArgs { protocol, encoder: a.encoder.clone() };
-    let dir = tasks::detect::run(cfg, args, a.run_dir.as_deref(), a.resume.as_deref())?;
+    let dir = tasks::detect::run(cfg, args, a.run_dir.as_deref(), a.resume.as_deref(), a.force)?;
     println!("{} finished: {} (eval/, ckpt/, metrics.jsonl, val.jsonl, label_subset.json)", protocol.name(), dir.display());
     Ok(())
 }
@@ -112,7 +112,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Pretrain(a) => {
             let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &a.overrides)?;
-            let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref())?;
+            let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref(), a.force)?;
             println!("pretraining finished: {} (encoder.safetensors, metrics.jsonl, ckpt/)", dir.display());
         }
         Command::Probe(a) => detect(&a, tasks::detect::Protocol::Probe)?,
@@ -262,6 +262,10 @@ fn main() {
     // a one-line message instead of Rust's silent 101.
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(cli))) {
         Ok(Ok(())) => {}
+        Ok(Err(e @ ghostpoint::Error::Interrupted { .. })) => {
+            eprintln!("{e}");
+            std::process::exit(e.exit_code());
+        }
         Ok(Err(e)) => {
             eprintln!("error: {e}");
             std::process::exit(e.exit_code());

@@ -96,8 +96,8 @@ fn finetune_validates_writes_official_files_resumes_and_predicts() {
     assert_eq!(subset["sample_tokens"].as_array().unwrap().len(), 4);
     let info = json(&a.join("run.json"));
     assert_eq!((info["method"].as_str(), info["protocol"].as_str()), (Some("scratch"), Some("finetune")));
-    for f in ["ckpt/last/model.safetensors", "ckpt/last/optim.safetensors", "ckpt/best/model.safetensors"] {
-        assert!(a.join(f).exists(), "{f}");
+    for (pointer, f) in [("LATEST", "model.safetensors"), ("LATEST", "optim.safetensors"), ("BEST", "model.safetensors")] {
+        assert!(common::checkpoint_file(&a, pointer, f).exists(), "{pointer} {f}");
     }
 
     // Time-sliced: stop after 2 steps, resume to 4: the same losses as the straight run.
@@ -131,7 +131,7 @@ fn finetune_validates_writes_official_files_resumes_and_predicts() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("x.txt"), "{}", String::from_utf8_lossy(&bad.stderr));
 }
 
-/// The encoder tensors of a run's `ckpt/last`, and of a fresh detector loaded with `encoder`.
+/// The encoder tensors of a run's latest checkpoint, and of a fresh detector loaded with `encoder`.
 fn encoder_tensors(run: &Path, encoder: Option<&Path>) -> (Vec<(String, tch::Tensor)>, Vec<(String, tch::Tensor)>) {
     let cfg: DetectConfig = ghostpoint::config::load(Some(&run.join("config.yaml")), &[]).unwrap();
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
@@ -142,7 +142,7 @@ fn encoder_tensors(run: &Path, encoder: Option<&Path>) -> (Vec<(String, tch::Ten
     let mut init: Vec<(String, tch::Tensor)> =
         vs.variables().into_iter().filter(|(n, _)| n.starts_with("encoder.")).collect();
     init.sort_by(|x, y| x.0.cmp(&y.0));
-    let mut trained: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(run.join("ckpt/last/model.safetensors"))
+    let mut trained: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(common::checkpoint_file(run, "LATEST", "model.safetensors"))
         .unwrap()
         .into_iter()
         .filter(|(n, _)| n.starts_with("encoder."))

@@ -86,14 +86,16 @@ fn ghostpoint_runs_resumes_bit_identically_and_exports_the_encoder() {
     );
     assert!(last["n_instances"].as_u64().unwrap() > 0);
     assert!(a.join("encoder.safetensors").exists() && a.join("ckpt/step_4/state.json").exists());
-    // Resume: b starts from a's step-2 checkpoint and must reproduce a's steps 3 and 4 exactly.
-    std::fs::create_dir_all(b.join("ckpt")).unwrap();
-    let src = a.join("ckpt/step_2");
-    let dst = b.join("ckpt/step_2");
-    std::fs::create_dir_all(&dst).unwrap();
-    for f in ["model.safetensors", "teacher.safetensors", "optim.safetensors", "state.json"] {
-        std::fs::copy(src.join(f), dst.join(f)).unwrap();
-    }
+    assert_eq!(std::fs::read_to_string(a.join("ckpt/LATEST")).unwrap(), "step_4\n");
+    assert!(ghostpoint::train::ckpt::validate(&a.join("ckpt/step_2")).unwrap());
+    // Resume: b starts from a's step-2 checkpoint and must reproduce a's steps 3 and 4 exactly. A
+    // corrupted step_3 beside it (newer, and named by LATEST) is refused and step_2 used instead.
+    common::copy_checkpoint(&a.join("ckpt/step_2"), &b.join("ckpt/step_2"));
+    common::copy_checkpoint(&a.join("ckpt/step_2"), &b.join("ckpt/step_3"));
+    let torn = b.join("ckpt/step_3/model.safetensors");
+    let len = std::fs::metadata(&torn).unwrap().len();
+    std::fs::OpenOptions::new().write(true).open(&torn).unwrap().set_len(len / 2).unwrap();
+    std::fs::write(b.join("ckpt/LATEST"), "step_3\n").unwrap();
     pretrain(&root, &b, &["optim.max_steps=4", "checkpoint_every=2"], true);
     let rb = rows(&b);
     assert_eq!(rb.len(), 2);
@@ -274,7 +276,8 @@ fn a_diverging_run_stops_with_a_clear_error_and_keeps_its_checkpoint() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("loss is") && err.contains("last good checkpoint"), "{err}");
-    assert!(run.join("ckpt/step_1/model.safetensors").exists());
+    let latest = std::fs::read_to_string(run.join("ckpt/LATEST")).unwrap();
+    assert!(ghostpoint::train::ckpt::validate(&run.join("ckpt").join(latest.trim())).unwrap(), "{latest}");
 }
 
 #[test]

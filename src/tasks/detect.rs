@@ -28,9 +28,10 @@ use crate::geom::voxel::grid_sample;
 use crate::nn::ptv3::PointBatch;
 use crate::tasks::pretrain::DataSource;
 use crate::train::adamw::AdamW;
+use crate::train::ckpt;
 use crate::train::kit::{check_finite, detection_optim, optimizer_step, write_checkpoint, OptimConfig, TrainState};
 use crate::util::rng::Rng;
-use crate::util::rundir::{RunDir, RunInfo};
+use crate::util::rundir::{Mode, RunDir, RunInfo};
 use crate::util::{fsx, progress};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -460,36 +461,51 @@ fn encoder_method(encoder: Option<&Path>, protocol: Protocol) -> (String, Option
     }
 }
 
-fn save_checkpoint(dir: &Path, vs: &VarStore, opt: Option<&AdamW>, state: &DetState) -> Result<()> {
-    write_checkpoint(dir, &[("model.safetensors", vs)], opt, state)
+/// Write `ckpt/step_N` for the current step (LATEST points at it; BEST too when `best`).
+fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &DetState, best: bool) -> Result<()> {
+    write_checkpoint(&run.join("ckpt"), state.train.step, best, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
 /// Train a detector; returns the run directory.
-pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: Option<&Path>) -> Result<PathBuf> {
+///
+/// Run directories follow pretraining's rules (fresh / `force` / `resume`, locked; on resume only the
+/// settings of `RESUME_MAY_CHANGE` may differ and nothing is rewritten before the checkpoint loads).
+pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     cfg.validate()?;
+    let mode = Mode::from_flags(resume.is_some(), force)?;
+    let device = crate::util::device::parse_device(&cfg.device)?;
+    let run = RunDir::open_training(args.protocol.name(), resume.or(run_dir), mode)?;
+    crate::util::signal::install();
+    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
+    let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
     if cfg.threads > 0 {
         tch::set_num_threads(cfg.threads);
     }
-    let device = crate::util::device::parse_device(&cfg.device)?;
-    let run = RunDir::create(args.protocol.name(), resume.or(run_dir))?;
-    run.write_config(&cfg)?;
+    if new_run {
+        run.write_config(&cfg)?;
+    }
     let train_src = cfg.train.open()?;
     let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol);
-    let mut info = RunInfo::new(args.protocol.name());
-    info.method = Some(method.clone());
-    info.protocol = Some(args.protocol.name().into());
-    info.label_fraction = Some(cfg.label_fraction);
-    info.dataset = Some(train_src.describe());
-    info.parent_run = parent;
-    run.write_info(&info)?;
+    if new_run || !run.join("run.json").exists() {
+        let mut info = RunInfo::new(args.protocol.name());
+        info.method = Some(method.clone());
+        info.protocol = Some(args.protocol.name().into());
+        info.label_fraction = Some(cfg.label_fraction);
+        info.dataset = Some(train_src.describe());
+        info.parent_run = parent;
+        run.write_info(&info)?;
+    }
 
-    // Labelled subset (label efficiency), recorded by scan id.
+    // Labelled subset (label efficiency), recorded by scan id (the same on resume: seed and fraction
+    // cannot change).
     let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
     let ids: Vec<String> = subset.iter().map(|&i| train_src.id(i)).collect();
-    fsx::write_json_atomic(
-        run.join("label_subset.json"),
-        &json!({"fraction": cfg.label_fraction, "seed": cfg.seed, "of": train_src.len(), "count": ids.len(), "sample_tokens": ids}),
-    )?;
+    if new_run || !run.join("label_subset.json").exists() {
+        fsx::write_json_atomic(
+            run.join("label_subset.json"),
+            &json!({"fraction": cfg.label_fraction, "seed": cfg.seed, "of": train_src.len(), "count": ids.len(), "sample_tokens": ids}),
+        )?;
+    }
     tracing::info!("{} on {} labelled scans of {} ({method} encoder)", args.protocol.name(), subset.len(), train_src.describe());
 
     // One pass over the labelled scans: GT database and per-scan classes (CBGS).
@@ -547,11 +563,22 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = DetState { train: TrainState::new(total, cfg.seed), best_score: None, best_step: None };
     if let Some(r) = resume {
-        let ck = r.join("ckpt/last");
-        vs.load(ck.join("model.safetensors")).map_err(|e| Error::data(ck.join("model.safetensors"), e.to_string()))?;
-        opt.load(&ck.join("optim.safetensors"), device)?;
-        state = fsx::read_json(ck.join("state.json"))?;
-        tracing::info!("resumed from {} at step {}", ck.display(), state.train.step);
+        // The newest valid checkpoint (LATEST, else older ones, else a pre-manifest `ckpt/last`); none
+        // at all (killed before the first): start from step 0 in the same directory.
+        match ckpt::find(&r.join("ckpt"), ckpt::LATEST, Some("last"))? {
+            Some(found) => {
+                let ck = found.dir;
+                ckpt::load_exact(&mut vs, &ck.join("model.safetensors"))?;
+                opt.load(&ck.join("optim.safetensors"), device)?;
+                state = fsx::read_json(ck.join("state.json"))?;
+                eprintln!("resuming from {} at step {}", ck.display(), state.train.step);
+            }
+            None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
+        }
+        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.train.step)?;
+        crate::util::rundir::trim_jsonl(&run.join("val.jsonl"), state.train.step)?;
+        run.write_config(&cfg)?;
+        run.record_resume(state.train.step, &changed)?;
     }
     let frozen = args.protocol == Protocol::Probe;
     let lr_scale: Vec<(&str, f64)> = if frozen { vec![] } else { vec![("encoder.", cfg.optim.encoder_lr_scale)] };
@@ -562,19 +589,22 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let mut micro = state.train.step * accum;
     let mut skipped = 0usize;
     let start_step = state.train.step;
-    let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir, vs: &VarStore| -> Result<Option<Validation>> {
-        let Some(val) = &val else { return Ok(None) };
+    let mut saved_at = None;
+    // Validate; returns the validation and whether it is the best so far (the caller's checkpoint
+    // then becomes BEST).
+    let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir| -> Result<(Option<Validation>, bool)> {
+        let Some(val) = &val else { return Ok((None, false)) };
         let v = validate(det, val, &cfg, device)?;
         let mut row = v.row.clone();
         row["step"] = json!(state.train.step);
         append_jsonl(&run.join("val.jsonl"), &row)?;
-        if state.best_score.is_none_or(|b| v.score > b) {
+        let best = state.best_score.is_none_or(|b| v.score > b);
+        if best {
             state.best_score = Some(v.score);
             state.best_step = Some(state.train.step);
-            save_checkpoint(&run.join("ckpt/best"), vs, None, state)?;
         }
         tracing::info!("validation at step {}: {}", state.train.step, v.row);
-        Ok(Some(v))
+        Ok((Some(v), best))
     };
     'outer: while state.train.step < total {
         let mut it = loader.epoch(state.train.epoch, state.train.batch_in_epoch);
@@ -624,19 +654,27 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             }))?;
             bar.set_message(format!("loss {lv:.3} hm {hm:.3} box {bx:.3}"));
             bar.inc(1);
-            if cfg.checkpoint_every > 0 && state.train.step % cfg.checkpoint_every == 0 {
-                save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+            let val_now = cfg.val_every > 0 && state.train.step % cfg.val_every == 0 && state.train.step < total;
+            let best = val_now && bar.suspend(|| do_validate(&det, &mut state, &run))?.1;
+            if val_now || (cfg.checkpoint_every > 0 && state.train.step % cfg.checkpoint_every == 0) {
+                save_checkpoint(&run, &vs, &opt, &state, best)?;
+                saved_at = Some(state.train.step);
             }
-            if cfg.val_every > 0 && state.train.step % cfg.val_every == 0 && state.train.step < total {
-                bar.suspend(|| do_validate(&det, &mut state, &run, &vs))?;
-                save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+            if let Some(sig) = crate::util::signal::pending() {
+                bar.finish_and_clear();
+                if saved_at != Some(state.train.step) {
+                    save_checkpoint(&run, &vs, &opt, &state, false)?;
+                }
+                return Err(crate::util::signal::interrupted(sig, state.train.step, &run.path));
             }
             if state.train.step >= total {
                 break 'outer;
             }
             if cfg.stop_after.is_some_and(|n| state.train.step - start_step >= n) {
                 bar.finish_and_clear();
-                save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+                if saved_at != Some(state.train.step) {
+                    save_checkpoint(&run, &vs, &opt, &state, false)?;
+                }
                 println!("stopped after {} steps at step {} of {total} (stop_after); continue with --resume {}", state.train.step - start_step, state.train.step, run.path.display());
                 return Ok(run.path.clone());
             }
@@ -648,8 +686,8 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     if skipped > 0 {
         tracing::warn!("{skipped} training scan(s) had fewer than 16 voxels in range and were skipped");
     }
-    let final_val = do_validate(&det, &mut state, &run, &vs)?;
-    save_checkpoint(&run.join("ckpt/last"), &vs, Some(&opt), &state)?;
+    let (final_val, best) = do_validate(&det, &mut state, &run)?;
+    save_checkpoint(&run, &vs, &opt, &state, best)?;
     if let Some(v) = &final_val {
         write_validation(&run.join("eval"), v)?;
         if let Some((_, ev)) = &v.nuscenes {
@@ -668,15 +706,20 @@ fn append_jsonl(path: &Path, row: &serde_json::Value) -> Result<()> {
     writeln!(f, "{row}").map_err(|e| Error::io(path, e))
 }
 
-/// Load a trained detector from a run directory (`config.yaml` + `ckpt/<which>/model.safetensors`).
+/// Load a trained detector from a run directory: `config.yaml` + the model of the checkpoint `which`
+/// names (`last`: `ckpt/LATEST`, `best`: `ckpt/BEST`; pre-manifest `ckpt/last` / `ckpt/best` too).
 pub fn load_detector(run_dir: &Path, which: &str, device: Device) -> Result<(DetectConfig, VarStore, Detector)> {
     let cfg: DetectConfig = crate::config::load(Some(&run_dir.join("config.yaml")), &[])?;
     let mut vs = VarStore::new(device);
     let det = Detector::new(&vs.root(), &cfg.model)?;
-    let path = run_dir.join("ckpt").join(which).join("model.safetensors");
-    if !path.exists() {
-        return Err(Error::data(&path, format!("no {which} checkpoint (expected ckpt/{which}/model.safetensors in the run directory)")));
-    }
-    vs.load(&path).map_err(|e| Error::data(&path, e.to_string()))?;
+    let pointer = match which {
+        "last" => ckpt::LATEST,
+        "best" => ckpt::BEST,
+        _ => return Err(Error::config("--which", format!("{which:?}: expected last | best"))),
+    };
+    let root = run_dir.join("ckpt");
+    let found = ckpt::find(&root, pointer, Some(which))?
+        .ok_or_else(|| Error::data(&root, format!("no {which} checkpoint (ckpt/{pointer} names none)")))?;
+    ckpt::load_exact(&mut vs, &found.dir.join("model.safetensors"))?;
     Ok((cfg, vs, det))
 }

@@ -17,11 +17,12 @@ use crate::ssl::metrics::PretrainRow;
 use crate::ssl::model::SslNet;
 use crate::ssl::objective::{ssl_loss, LossGrid, ViewInput};
 use crate::train::adamw::AdamW;
+use crate::train::ckpt;
 use crate::train::ema::{copy_into, ema_update};
 use crate::train::kit::{accumulate, check_finite, optimizer_step, write_checkpoint, OptimConfig, TrainState};
 use crate::train::schedule::ema_momentum;
 use crate::util::rng::Rng;
-use crate::util::rundir::{RunDir, RunInfo};
+use crate::util::rundir::{Mode, RunDir, RunInfo};
 use crate::util::{fsx, progress};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -154,23 +155,9 @@ pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mu
         .collect()
 }
 
-fn latest_checkpoint(run: &Path) -> Option<PathBuf> {
-    let rd = std::fs::read_dir(run.join("ckpt")).ok()?;
-    rd.flatten()
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()
-                .and_then(|n| n.strip_prefix("step_"))
-                .and_then(|n| n.parse::<u64>().ok())
-                .map(|s| (s, e.path()))
-        })
-        .max_by_key(|(s, _)| *s)
-        .map(|(_, p)| p)
-}
-
 fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, state: &TrainState) -> Result<()> {
-    let dir = run.join(format!("ckpt/step_{}", state.step));
-    write_checkpoint(&dir, &[("model.safetensors", vs_s), ("teacher.safetensors", vs_t)], Some(opt), state)
+    let stores = [("model.safetensors", vs_s), ("teacher.safetensors", vs_t)];
+    write_checkpoint(&run.join("ckpt"), state.step, false, &stores, Some(opt), state).map(|_| ())
 }
 
 /// Write a step dump atomically to `dumps/step_N.safetensors`.
@@ -184,18 +171,30 @@ fn write_dump(run: &RunDir, step: u64, dump: Vec<(String, tch::Tensor)>) -> Resu
 }
 
 /// Run pretraining; returns the run directory.
-pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>) -> Result<PathBuf> {
+///
+/// A new run needs an absent or empty `run_dir` (`force`: its contents are deleted); `resume`
+/// continues one (see [`RunDir::check_resume_config`] for what may change); the directory is locked
+/// for the run's duration. On resume nothing is rewritten before the checkpoint has loaded.
+pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
+    let mode = Mode::from_flags(resume.is_some(), force)?;
+    let device = crate::util::device::parse_device(&cfg.device)?;
+    let run = RunDir::open_training("pretrain", resume.or(run_dir), mode)?;
+    crate::util::signal::install();
+    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
+    let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
     if cfg.threads > 0 {
         tch::set_num_threads(cfg.threads);
     }
-    let device = crate::util::device::parse_device(&cfg.device)?;
-    let run = RunDir::create("pretrain", resume.or(run_dir))?;
-    run.write_config(&cfg)?;
+    if new_run {
+        run.write_config(&cfg)?;
+    }
     let source = cfg.data.open()?;
-    let mut info = RunInfo::new("pretrain");
-    info.method = Some(format!("{:?}", cfg.ssl.method).to_lowercase());
-    info.dataset = Some(source.describe());
-    run.write_info(&info)?;
+    if new_run || !run.join("run.json").exists() {
+        let mut info = RunInfo::new("pretrain");
+        info.method = Some(format!("{:?}", cfg.ssl.method).to_lowercase());
+        info.dataset = Some(source.describe());
+        run.write_info(&info)?;
+    }
     tracing::info!("pretraining {:?} on {}", cfg.ssl.method, source.describe());
 
     // Data: each scan becomes two masked views on a loader worker.
@@ -216,15 +215,25 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>) -
     vs_t.freeze();
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = TrainState::new(total, cfg.seed);
+    let mut vs_s = vs_s;
     if let Some(r) = resume {
-        let ck = latest_checkpoint(r).ok_or_else(|| Error::data(r, "no ckpt/step_N checkpoint to resume from"))?;
-        let mut vs_s_mut = vs_s;
-        vs_s_mut.load(ck.join("model.safetensors")).map_err(|e| Error::data(ck.join("model.safetensors"), e.to_string()))?;
-        vs_t.load(ck.join("teacher.safetensors")).map_err(|e| Error::data(ck.join("teacher.safetensors"), e.to_string()))?;
-        opt.load(&ck.join("optim.safetensors"), device)?;
-        state = fsx::read_json(ck.join("state.json"))?;
-        tracing::info!("resumed from {} at step {}", ck.display(), state.step);
-        return train_loop(cfg, run, loader, vs_s_mut, vs_t, student, teacher, opt, state);
+        // The newest valid checkpoint (LATEST, else older ones); none at all (killed before the
+        // first): start from step 0 in the same directory.
+        match ckpt::find(&r.join("ckpt"), ckpt::LATEST, None)? {
+            Some(found) => {
+                let ck = found.dir;
+                ckpt::load_exact(&mut vs_s, &ck.join("model.safetensors"))?;
+                ckpt::load_exact(&mut vs_t, &ck.join("teacher.safetensors"))?;
+                opt.load(&ck.join("optim.safetensors"), device)?;
+                let saved: TrainState = fsx::read_json(ck.join("state.json"))?;
+                state = TrainState { total_steps: state.total_steps, ..saved };
+                eprintln!("resuming from {} at step {}", ck.display(), state.step);
+            }
+            None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
+        }
+        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+        run.write_config(&cfg)?;
+        run.record_resume(state.step, &changed)?;
     }
     train_loop(cfg, run, loader, vs_s, vs_t, student, teacher, opt, state)
 }
@@ -248,6 +257,7 @@ fn train_loop(
     bar.set_position(state.step);
     // Micro-batch counter, continued across resumes: the step RNG is derived from (seed, step, micro).
     let mut micro = state.step * accum;
+    let mut saved_at = None;
     'outer: while state.step < total {
         let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
         loop {
@@ -299,6 +309,14 @@ fn train_loop(
             bar.inc(1);
             if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
                 save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+                saved_at = Some(state.step);
+            }
+            if let Some(sig) = crate::util::signal::pending() {
+                bar.finish_and_clear();
+                if saved_at != Some(state.step) {
+                    save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+                }
+                return Err(crate::util::signal::interrupted(sig, state.step, &run.path));
             }
             if state.step >= total {
                 break 'outer;
@@ -308,7 +326,9 @@ fn train_loop(
         state.batch_in_epoch = 0;
     }
     bar.finish_and_clear();
-    save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+    if saved_at != Some(state.step) {
+        save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+    }
     // The EMA teacher's encoder is the pretrained backbone (Pointcept names and layouts).
     teacher.encoder.save_pointcept(&run.join("encoder.safetensors"))?;
     let _ = &student;

@@ -4,6 +4,7 @@
 use crate::config::{check_positive, check_range};
 use crate::error::{Error, Result};
 use crate::train::adamw::{clip_grad_norm, AdamW, AdamWConfig};
+use crate::train::ckpt;
 use crate::train::schedule::warmup_cosine;
 use crate::util::fsx;
 use serde::{Deserialize, Serialize};
@@ -178,10 +179,17 @@ pub fn check_finite(loss: f64, step: u64, terms: &str, ckpt: &Path) -> Result<()
     )))
 }
 
-/// Write a checkpoint directory atomically: each (file name, store), the optimizer state
-/// (`optim.safetensors`) and `state.json`.
-pub fn write_checkpoint<S: Serialize>(dir: &Path, stores: &[(&str, &VarStore)], opt: Option<&AdamW>, state: &S) -> Result<()> {
-    fsx::write_dir_atomic(dir, |d| {
+/// Write the checkpoint of `step` under `ckpt_root` (`run/ckpt`) crash-safely (see [`ckpt`]): each
+/// (file name, store), the optimizer state and `state.json`; `best` also points `BEST` at it.
+pub fn write_checkpoint<S: Serialize>(
+    ckpt_root: &Path,
+    step: u64,
+    best: bool,
+    stores: &[(&str, &VarStore)],
+    opt: Option<&AdamW>,
+    state: &S,
+) -> Result<std::path::PathBuf> {
+    ckpt::write_step(ckpt_root, step, best, |d| {
         for (name, vs) in stores {
             vs.save(d.join(name))?;
         }

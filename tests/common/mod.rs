@@ -204,3 +204,18 @@ pub fn small_world() -> PathBuf {
     }
     base
 }
+
+/// Copy a checkpoint step directory (every file, manifest included).
+pub fn copy_checkpoint(src: &std::path::Path, dst: &std::path::Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dst.join(e.file_name())).unwrap();
+    }
+}
+
+/// A file of the checkpoint `pointer` (`LATEST`, `BEST`) of a run directory names.
+pub fn checkpoint_file(run: &std::path::Path, pointer: &str, file: &str) -> PathBuf {
+    let name = std::fs::read_to_string(run.join("ckpt").join(pointer)).unwrap_or_else(|e| panic!("{}: {e}", run.display()));
+    run.join("ckpt").join(name.trim()).join(file)
+}

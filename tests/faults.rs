@@ -1,0 +1,193 @@
+//! Fault tests: a micro pretraining run (tiny model, one libtorch thread, a checkpoint every step)
+//! killed with SIGKILL at scripted points — while it starts, during steps and during checkpoint
+//! writes — always resumes from a valid checkpoint and ends with weights and metrics rows
+//! (`time.*` aside) bit-identical to an uninterrupted run; SIGTERM / SIGINT stop it with 143 / 130,
+//! a checkpoint and a message saying how to resume; run directories refuse reuse without `--resume`.
+mod common;
+use ghostpoint::train::ckpt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const STEPS: u64 = 3;
+
+fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
+    let mut a: Vec<String> =
+        vec!["pretrain".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into()];
+    for s in [
+        format!("data.dataroot={}", root.display()),
+        "data.version=v1.0-synth".into(),
+        "data.split=train".into(),
+        "ssl.method=dos".into(),
+        "ssl.neighbourhood.max_q=256".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=1".into(),
+        "loader.workers=1".into(),
+        format!("optim.max_steps={STEPS}"),
+        "checkpoint_every=1".into(),
+    ] {
+        a.push("--set".into());
+        a.push(s);
+    }
+    a.push(if resume { "--resume" } else { "--run-dir" }.into());
+    a.push(run.display().to_string());
+    a
+}
+
+fn spawn(root: &Path, run: &Path, resume: bool) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+        .args(args(root, run, resume))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn finish(root: &Path, run: &Path, resume: bool) -> String {
+    let out = spawn(root, run, resume).wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{err}");
+    err
+}
+
+/// Metrics rows without their timings.
+fn rows(run: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
+    text.lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().retain(|k, _| !k.starts_with("time."));
+            v
+        })
+        .collect()
+}
+
+fn tensors(path: &Path) -> Vec<(String, tch::Tensor)> {
+    let mut t = tch::Tensor::read_safetensors(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    t.sort_by(|a, b| a.0.cmp(&b.0));
+    t
+}
+
+fn assert_same_tensors(a: &Path, b: &Path) {
+    let (ta, tb) = (tensors(a), tensors(b));
+    assert_eq!(ta.len(), tb.len(), "{}", a.display());
+    for ((na, xa), (nb, xb)) in ta.iter().zip(&tb) {
+        assert_eq!(na, nb);
+        assert!(xa.equal(xb), "{na} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+/// Whether a kill left a torn write behind (a temporary step directory or pointer file).
+fn torn_write(run: &Path) -> bool {
+    std::fs::read_dir(run.join("ckpt"))
+        .map(|rd| rd.flatten().any(|e| e.file_name().to_string_lossy().ends_with(".tmp")))
+        .unwrap_or(false)
+}
+
+fn latest_step(run: &Path) -> Option<u64> {
+    let found = ckpt::find(&run.join("ckpt"), ckpt::LATEST, None).unwrap_or_else(|e| panic!("no valid checkpoint after a kill: {e}"))?;
+    assert!(found.validated);
+    let state: serde_json::Value = serde_json::from_slice(&std::fs::read(found.dir.join("state.json")).unwrap()).unwrap();
+    state["step"].as_u64()
+}
+
+fn wait_for_rows(run: &Path, n: usize, limit: Duration) {
+    let t0 = Instant::now();
+    while rows(run).len() < n {
+        assert!(t0.elapsed() < limit, "no progress in {limit:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn killed_at_scripted_points_resumes_bit_identically() {
+    let root = common::small_world();
+    let base = common::scratch("faults-kill");
+    let (reference, killed) = (base.join("reference"), base.join("killed"));
+    let t0 = Instant::now();
+    finish(&root, &reference, false);
+    let straight = t0.elapsed();
+    let want = rows(&reference);
+    assert_eq!(want.len() as u64, STEPS);
+
+    // Kill points spread over one uninterrupted run's duration (start-up, steps, checkpoint writes),
+    // in a scripted order (a fixed stride through the span, so each try stops somewhere else).
+    std::fs::create_dir_all(&killed).unwrap();
+    let span = straight.as_secs_f64();
+    let (mut kills, mut torn, mut progress) = (0, 0, vec![]);
+    for i in 0..24u64 {
+        let frac = ((i * 7) % 24) as f64 / 24.0;
+        let delay = Duration::from_secs_f64(0.05 + frac * span * 0.9);
+        let mut child = spawn(&root, &killed, true);
+        std::thread::sleep(delay);
+        let done = child.try_wait().unwrap().is_some();
+        if !done {
+            child.kill().unwrap();
+            kills += 1;
+        }
+        let _ = child.wait();
+        torn += torn_write(&killed) as usize;
+        // After every kill the newest checkpoint is valid (or there is none yet).
+        progress.push(latest_step(&killed));
+        if done {
+            break;
+        }
+    }
+    assert!(kills >= 20, "only {kills} kills ({progress:?})");
+    eprintln!("{kills} SIGKILLs survived ({torn} during checkpoint writes); checkpoints after each: {progress:?}");
+
+    // SIGTERM after a step: exit 143, a checkpoint at that step, a message naming --resume.
+    if latest_step(&killed).unwrap_or(0) < STEPS {
+        let before = rows(&killed).len();
+        let child = spawn(&root, &killed, true);
+        wait_for_rows(&killed, before + 1, Duration::from_secs(120));
+        unsafe {
+            libc::kill(child.id() as i32, libc::SIGTERM);
+        }
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        if rows(&killed).len() as u64 <= STEPS && out.status.code() != Some(0) {
+            assert_eq!(out.status.code(), Some(143), "{err}");
+            assert!(err.contains("SIGTERM") && err.contains("--resume"), "{err}");
+            assert_eq!(latest_step(&killed), Some(rows(&killed).last().unwrap()["step"].as_u64().unwrap()));
+            assert!(!torn_write(&killed));
+        }
+    }
+    finish(&root, &killed, true);
+    assert_eq!(rows(&killed), want, "metrics rows differ from the uninterrupted run");
+    for f in ["model.safetensors", "teacher.safetensors", "optim.safetensors"] {
+        assert_same_tensors(&reference.join(format!("ckpt/step_{STEPS}/{f}")), &killed.join(format!("ckpt/step_{STEPS}/{f}")));
+    }
+    assert_same_tensors(&reference.join("encoder.safetensors"), &killed.join("encoder.safetensors"));
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn run_directories_refuse_reuse_and_changed_configs() {
+    let root = common::small_world();
+    let base = common::scratch("faults-rundir");
+    let run: PathBuf = base.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("notes.txt"), "mine").unwrap();
+    // A non-empty directory without --resume: refused (exit 2), nothing touched.
+    let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(args(&root, &run, false)).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("not empty") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read_to_string(run.join("notes.txt")).unwrap(), "mine");
+    // Resume with a changed seed: refused before anything is written.
+    let mut a = args(&root, &run, true);
+    std::fs::remove_file(run.join("notes.txt")).unwrap();
+    finish(&root, &run, false);
+    let config = std::fs::read(run.join("config.yaml")).unwrap();
+    let metrics = std::fs::read(run.join("metrics.jsonl")).unwrap();
+    a.splice(3..3, ["--set".to_string(), "seed=5".to_string()]);
+    let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(&a).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("seed") && err.contains("config.yaml"), "{err}");
+    assert_eq!(std::fs::read(run.join("config.yaml")).unwrap(), config);
+    assert_eq!(std::fs::read(run.join("metrics.jsonl")).unwrap(), metrics);
+    let _ = std::fs::remove_dir_all(&base);
+}
