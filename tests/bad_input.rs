@@ -114,3 +114,84 @@ fn unknown_split_and_version_are_clear() {
     let e = err_of(NuScenesDb::load(&root, "v9"));
     assert!(e.contains("v9"), "{e}");
 }
+
+/// Set `table[row][key] = value` in a tiny tree's JSON table.
+fn poke(root: &Path, table: &str, row: usize, key: &str, value: serde_json::Value) {
+    let p = root.join(format!("v1.0-test/{table}.json"));
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    v[row][key] = value;
+    std::fs::write(&p, serde_json::to_vec(&v).unwrap()).unwrap();
+}
+
+/// Zero quaternions and degenerate / huge box sizes: an error naming the table, row, token and key.
+/// Before, a zero quaternion became a NaN pose silently and sizes were never checked.
+#[test]
+fn hostile_geometry_names_table_row_and_key() {
+    let cases: [(&str, usize, &str, serde_json::Value, &str); 6] = [
+        ("ego_pose", 1, "rotation", serde_json::json!([0.0, 0.0, 0.0, 0.0]), "ego1"),
+        ("calibrated_sensor", 0, "rotation", serde_json::json!([0.0, 0.0, 0.0, 0.0]), "row 0"),
+        ("sample_annotation", 0, "rotation", serde_json::json!([0.0, 0.0, 0.0, 0.0]), "row 0"),
+        ("sample_annotation", 0, "size", serde_json::json!([0.0, 4.5, 1.6]), "size"),
+        ("sample_annotation", 0, "size", serde_json::json!([1.9, -4.5, 1.6]), "size"),
+        ("sample_annotation", 0, "size", serde_json::json!([1.9, 4.5, 1e9]), "at most 100"),
+    ];
+    for (i, (table, row, key, value, also)) in cases.into_iter().enumerate() {
+        let root = common::tiny_tree(&common::scratch(&format!("tiny-hostile-{i}")));
+        poke(&root, table, row, key, value);
+        let e = err_of(NuScenesDb::load(&root, "v1.0-test"));
+        assert!(e.contains(&format!("{table}.json")) && e.contains(&format!("row {row}")) && e.contains(key) && e.contains(also), "{e}");
+    }
+}
+
+#[test]
+fn waymo_poses_objects_files_and_eval_sizes_are_validated() {
+    use ghostpoint::data::waymo::frame::check_rigid;
+    let id = [[1.0, 0.0, 0.0, 5.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    assert!(check_rigid(&id).is_ok());
+    let mut zero = [[0.0; 4]; 4];
+    zero[3][3] = 1.0;
+    assert!(check_rigid(&zero).unwrap_err().contains("orthonormal"));
+    let mut scaled = id;
+    scaled[0][0] = 2.0;
+    assert!(check_rigid(&scaled).unwrap_err().contains("orthonormal"));
+    let mut mirrored = id;
+    mirrored[2][2] = -1.0;
+    assert!(check_rigid(&mirrored).unwrap_err().contains("determinant"));
+    let mut nan = id;
+    nan[1][3] = f64::NAN;
+    assert!(check_rigid(&nan).unwrap_err().contains("non-finite"));
+    let mut far = id;
+    far[0][3] = 1e9;
+    assert!(check_rigid(&far).unwrap_err().contains("1e7"));
+
+    let dir = common::scratch("waymo-objects-bad");
+    let empty = dir.join("empty.bin");
+    std::fs::write(&empty, b"").unwrap();
+    let e = err_of(ghostpoint::data::waymo::objects::read_objects(&empty));
+    assert!(e.contains("empty.bin") && e.contains("not a Waymo Objects file"), "{e}");
+    let text = dir.join("notes.bin");
+    std::fs::write(&text, b"\x28\x01").unwrap(); // valid protobuf: unknown field 5 = 1, so no objects
+    let e = err_of(ghostpoint::data::waymo::objects::read_objects(&text));
+    assert!(e.contains("notes.bin") && e.contains("not a Waymo Objects file"), "{e}");
+
+    // An eval box of length 0 or negative height: named by object index and field.
+    for (size, field) in [([0.0, 2.0, 1.5], "length"), ([4.0, 2.0, -1.0], "height")] {
+        let ann = ghostpoint::data::scan::Annotation {
+            bbox: ghostpoint::geom::boxes::Box3d::new([1.0, 2.0, 0.0], size, 0.0),
+            label: Some(ghostpoint::data::scan::BoxLabel::Waymo(ghostpoint::data::classes::WaymoType::Vehicle)),
+            category: "TYPE_VEHICLE".into(),
+            instance: "a".into(),
+            num_lidar_pts: 10,
+            attribute: String::new(),
+            difficulty: 1,
+        };
+        let objs = ghostpoint::data::waymo::proto::Objects {
+            objects: vec![ghostpoint::data::waymo::objects::object_from_annotation("ctx", 7, &ann, 0.5)],
+            ..Default::default()
+        };
+        let p = dir.join(format!("pred-{field}.bin"));
+        ghostpoint::data::waymo::objects::write_objects(&p, &objs).unwrap();
+        let e = err_of(ghostpoint::tasks::eval::waymo_boxes(&p, true));
+        assert!(e.contains(&format!("pred-{field}.bin")) && e.contains("object 0") && e.contains(&format!("box.{field}")), "{e}");
+    }
+}

@@ -78,6 +78,22 @@ fn assert_same_tensors(a: &Path, b: &Path) {
     }
 }
 
+/// Seconds from start to the first metrics row of a finished run (start-up plus one step), from
+/// the files' times: the config is written at start-up, the row after the step.
+fn span_to_first_row(run: &Path) -> f64 {
+    let t = |p: PathBuf| std::fs::metadata(p).unwrap().modified().unwrap();
+    let first_ckpt = t(run.join("ckpt/step_1/manifest.json"));
+    first_ckpt.duration_since(t(run.join("run.json"))).unwrap().as_secs_f64() + 1.0
+}
+
+/// Whether process `pid` is writing a checkpoint right now (its temporary step directory exists).
+fn writing_checkpoint(run: &Path, pid: u32) -> bool {
+    let tag = format!(".{pid}.tmp");
+    std::fs::read_dir(run.join("ckpt"))
+        .map(|rd| rd.flatten().any(|e| e.file_name().to_string_lossy().starts_with(".step_") && e.file_name().to_string_lossy().ends_with(&tag)))
+        .unwrap_or(false)
+}
+
 /// Whether a kill left a torn write behind (a temporary step directory or pointer file).
 fn torn_write(run: &Path) -> bool {
     std::fs::read_dir(run.join("ckpt"))
@@ -105,37 +121,46 @@ fn killed_at_scripted_points_resumes_bit_identically() {
     let root = common::small_world();
     let base = common::scratch("faults-kill");
     let (reference, killed) = (base.join("reference"), base.join("killed"));
-    let t0 = Instant::now();
     finish(&root, &reference, false);
-    let straight = t0.elapsed();
     let want = rows(&reference);
     assert_eq!(want.len() as u64, STEPS);
 
-    // Kill points spread over one uninterrupted run's duration (start-up, steps, checkpoint writes),
-    // in a scripted order (a fixed stride through the span, so each try stops somewhere else).
+    // Scripted kill points. Two of three tries are killed after a fixed delay spread over start-up
+    // and the first step (data loading, checkpoint loading, forward, backward); every third is killed
+    // while it writes a checkpoint: as soon as its temporary step directory `.step_N.<pid>.tmp`
+    // appears, plus 0–240 ms. Tries go on until 20 processes have been killed.
     std::fs::create_dir_all(&killed).unwrap();
-    let span = straight.as_secs_f64();
-    let (mut kills, mut torn, mut progress) = (0, 0, vec![]);
-    for i in 0..24u64 {
-        let frac = ((i * 7) % 24) as f64 / 24.0;
-        let delay = Duration::from_secs_f64(0.05 + frac * span * 0.9);
+    let first_step = span_to_first_row(&reference);
+    let (mut kills, mut in_ckpt, mut tries, mut progress) = (0, 0, 0u64, vec![]);
+    while kills < 20 && tries < 60 {
+        let i = tries;
+        tries += 1;
         let mut child = spawn(&root, &killed, true);
-        std::thread::sleep(delay);
+        let pid = child.id();
+        let during_ckpt = i % 3 == 2 && latest_step(&killed).unwrap_or(0) < STEPS;
+        if during_ckpt {
+            let t0 = Instant::now();
+            while !writing_checkpoint(&killed, pid) && child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(90) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            std::thread::sleep(Duration::from_millis((i * 40) % 280));
+        } else {
+            let frac = ((i * 7) % 20) as f64 / 20.0;
+            std::thread::sleep(Duration::from_secs_f64(0.1 + frac * first_step));
+        }
         let done = child.try_wait().unwrap().is_some();
         if !done {
+            in_ckpt += writing_checkpoint(&killed, pid) as usize;
             child.kill().unwrap();
             kills += 1;
         }
         let _ = child.wait();
-        torn += torn_write(&killed) as usize;
-        // After every kill the newest checkpoint is valid (or there is none yet).
-        progress.push(latest_step(&killed));
-        if done {
-            break;
-        }
+        // After every kill the checkpoint LATEST resolves to is valid (or there is none yet).
+        progress.push(latest_step(&killed).unwrap_or(0));
     }
-    assert!(kills >= 20, "only {kills} kills ({progress:?})");
-    eprintln!("{kills} SIGKILLs survived ({torn} during checkpoint writes); checkpoints after each: {progress:?}");
+    assert!(kills >= 20, "only {kills} kills in {tries} tries ({progress:?})");
+    assert!(in_ckpt >= 3, "only {in_ckpt} kills landed in a checkpoint write ({progress:?})");
+    eprintln!("{kills} SIGKILLs in {tries} tries survived, {in_ckpt} during checkpoint writes; step after each: {progress:?}");
 
     // SIGTERM after a step: exit 143, a checkpoint at that step, a message naming --resume.
     if latest_step(&killed).unwrap_or(0) < STEPS {

@@ -81,9 +81,12 @@ pub fn waymo_boxes(path: &Path, prediction: bool) -> Result<Vec<WaymoEvalBox>> {
         let get = |v: Option<f64>, name: &str| {
             v.filter(|x| x.is_finite()).ok_or_else(|| bad(&format!("missing or non-finite box.{name}")))
         };
+        let size = |v: Option<f64>, name: &str| {
+            get(v, name).and_then(|x| if x > 0.0 { Ok(x) } else { Err(bad(&format!("box.{name} = {x} must be positive"))) })
+        };
         let bbox = Box3d::new(
             [get(b.center_x, "center_x")?, get(b.center_y, "center_y")?, get(b.center_z, "center_z")?],
-            [get(b.length, "length")?, get(b.width, "width")?, get(b.height, "height")?],
+            [size(b.length, "length")?, size(b.width, "width")?, size(b.height, "height")?],
             get(b.heading, "heading")?,
         );
         let score = o.score.unwrap_or(1.0);

@@ -257,7 +257,8 @@ fn train_loop(
     bar.set_position(state.step);
     // Micro-batch counter, continued across resumes: the step RNG is derived from (seed, step, micro).
     let mut micro = state.step * accum;
-    let mut saved_at = None;
+    // A resumed run's state is its loaded checkpoint: not written again at the same step.
+    let mut saved_at = (state.step > 0).then_some(state.step);
     'outer: while state.step < total {
         let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
         loop {

@@ -101,6 +101,34 @@ fn link(idx: &Index, token: &str, dir: &Path, table: &str, row: &str, key: &str,
     })
 }
 
+/// Largest accepted box edge, metres (nuScenes' longest objects, trailers and buses, are under 20 m).
+pub const MAX_BOX_SIZE_M: f64 = 100.0;
+
+/// A row's `rotation` must be a quaternion of finite, non-zero norm (it is normalised when used; a zero
+/// quaternion would become NaN) and its `translation` finite.
+fn check_pose(dir: &Path, table: &str, i: usize, token: &str, q: [f64; 4], t: [f64; 3]) -> Result<()> {
+    let bad = |key: &str, msg: String| Error::data(dir.join(format!("{table}.json")), format!("row {i} (token {token}): {key} {msg}"));
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !(norm.is_finite() && norm > 1e-6) {
+        return Err(bad("rotation", format!("{q:?} is not a rotation quaternion (norm {norm})")));
+    }
+    if !t.iter().all(|v| v.is_finite()) {
+        return Err(bad("translation", format!("{t:?} is not finite")));
+    }
+    Ok(())
+}
+
+/// A box `size` must be finite, positive and at most [`MAX_BOX_SIZE_M`] on every edge.
+fn check_size(dir: &Path, i: usize, token: &str, size: [f64; 3]) -> Result<()> {
+    if size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= MAX_BOX_SIZE_M) {
+        return Ok(());
+    }
+    Err(Error::data(
+        dir.join("sample_annotation.json"),
+        format!("row {i} (token {token}): size {size:?} must be finite, positive and at most {MAX_BOX_SIZE_M} m"),
+    ))
+}
+
 /// Resolve an optional prev/next link ("" = none).
 fn opt_link(idx: &Index, token: &str, dir: &Path, table: &str, row: &str, key: &str) -> Result<()> {
     if !token.is_empty() {
@@ -152,6 +180,18 @@ impl NuScenesDb {
             sample_data: index_of(&sample_data, "sample_data", &dir, |r| &r.token)?,
             sample_annotation: index_of(&sample_annotation, "sample_annotation", &dir, |r| &r.token)?,
         };
+
+        // Geometry the loader turns into poses and boxes.
+        for (i, r) in ego_pose.iter().enumerate() {
+            check_pose(&dir, "ego_pose", i, &r.token, r.rotation, r.translation)?;
+        }
+        for (i, r) in calibrated_sensor.iter().enumerate() {
+            check_pose(&dir, "calibrated_sensor", i, &r.token, r.rotation, r.translation)?;
+        }
+        for (i, r) in sample_annotation.iter().enumerate() {
+            check_pose(&dir, "sample_annotation", i, &r.token, r.rotation, r.translation)?;
+            check_size(&dir, i, &r.token, r.size)?;
+        }
 
         // Links the loader follows.
         for s in &scene {

@@ -97,7 +97,37 @@ fn mat4(t: &Transform, path: &Path, what: &str) -> Result<Mat4> {
     for (i, v) in t.transform.iter().enumerate() {
         m[i / 4][i % 4] = *v;
     }
+    check_rigid(&m).map_err(|msg| Error::data(path, format!("{what}: {msg}")))?;
     Ok(m)
+}
+
+/// A pose / extrinsic must be rigid: finite, rotation block orthonormal with determinant +1 (to 1e-3),
+/// bottom row (0, 0, 0, 1), translation within ±1e7 m.
+pub fn check_rigid(m: &Mat4) -> std::result::Result<(), String> {
+    if !m.iter().flatten().all(|v| v.is_finite()) {
+        return Err("transform has non-finite values".into());
+    }
+    if m[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(format!("bottom row {:?} is not (0, 0, 0, 1)", m[3]));
+    }
+    for a in 0..3 {
+        for b in 0..3 {
+            let dot: f64 = (0..3).map(|k| m[k][a] * m[k][b]).sum();
+            let want = if a == b { 1.0 } else { 0.0 };
+            if (dot - want).abs() > 1e-3 {
+                return Err(format!("rotation block is not orthonormal (columns {a}·{b} = {dot})"));
+            }
+        }
+    }
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    if (det - 1.0).abs() > 1e-3 {
+        return Err(format!("rotation block has determinant {det}, not +1"));
+    }
+    if !(0..3).all(|r| m[r][3].abs() <= 1e7) {
+        return Err(format!("translation ({}, {}, {}) is beyond ±1e7 m", m[0][3], m[1][3], m[2][3]));
+    }
+    Ok(())
 }
 
 /// Decode only the framing-level proto (no range image decompression).

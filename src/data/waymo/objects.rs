@@ -17,7 +17,22 @@ use std::path::Path;
 pub fn read_objects(path: impl AsRef<Path>) -> Result<Objects> {
     let path = path.as_ref();
     let bytes = crate::util::fsx::read(path)?;
-    proto::decode(&bytes, path, "Objects")
+    if bytes.is_empty() {
+        return Err(crate::Error::data(path, "empty file: not a Waymo Objects file (an empty submission still has a field)"));
+    }
+    let objs: Objects = proto::decode(&bytes, path, "Objects")?;
+    // Protobuf decodes many arbitrary byte strings; a real Objects file names the frame of each object.
+    if objs.objects.is_empty() || objs.objects.iter().any(|o| o.context_name.is_none() || o.object.is_none()) {
+        let i = objs.objects.iter().position(|o| o.context_name.is_none() || o.object.is_none());
+        return Err(crate::Error::data(
+            path,
+            match i {
+                Some(i) => format!("not a Waymo Objects file: object {i} has no context_name or label"),
+                None => "not a Waymo Objects file: it decodes to no objects".to_string(),
+            },
+        ));
+    }
+    Ok(objs)
 }
 
 /// Serialize `Objects` (field order and presence as read).
