@@ -233,6 +233,10 @@ pub struct PretrainArgs {
     /// Start a new run in a non-empty --run-dir, deleting what it holds.
     #[arg(long)]
     pub force: bool,
+    /// A bad scan (unreadable, truncated, empty, non-finite): `error` stops naming it (default),
+    /// `skip` leaves it out, listed in RUN/skipped_scans.jsonl (= --set loader.on_bad_scan=…).
+    #[arg(long, value_parser = ["error", "skip"])]
+    pub on_bad_scan: Option<String>,
 }
 
 #[derive(Args, Debug)]
@@ -261,6 +265,10 @@ pub struct DetectArgs {
     /// Start a new run in a non-empty --run-dir, deleting what it holds.
     #[arg(long)]
     pub force: bool,
+    /// A bad scan (unreadable, truncated, empty, non-finite): `error` stops naming it (default),
+    /// `skip` leaves it out, listed in RUN/skipped_scans.jsonl (= --set loader.on_bad_scan=…).
+    #[arg(long, value_parser = ["error", "skip"])]
+    pub on_bad_scan: Option<String>,
 }
 
 #[derive(Args, Debug)]

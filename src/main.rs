@@ -52,6 +52,9 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
     if let Some(f) = a.label_fraction {
         overrides.push(format!("label_fraction={f}"));
     }
+    if let Some(p) = &a.on_bad_scan {
+        overrides.push(format!("loader.on_bad_scan={p}"));
+    }
     let cfg: tasks::detect::DetectConfig = ghostpoint::config::load(Some(&a.config), &overrides)?;
     let args = tasks::detect::DetectArgs { protocol, encoder: a.encoder.clone() };
     let dir = tasks::detect::run(cfg, args, a.run_dir.as_deref(), a.resume.as_deref(), a.force)?;
@@ -111,7 +114,11 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Pretrain(a) => {
-            let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &a.overrides)?;
+            let mut overrides = a.overrides.clone();
+            if let Some(p) = &a.on_bad_scan {
+                overrides.push(format!("loader.on_bad_scan={p}"));
+            }
+            let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &overrides)?;
             let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref(), a.force)?;
             println!("pretraining finished: {} (encoder.safetensors, metrics.jsonl, ckpt/)", dir.display());
         }

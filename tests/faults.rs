@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const STEPS: u64 = 3;
+const STEPS: u64 = 4;
 
 fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
     let mut a: Vec<String> =
@@ -20,6 +20,8 @@ fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
         "data.split=train".into(),
         "ssl.method=dos".into(),
         "ssl.neighbourhood.max_q=256".into(),
+        // 0.25 m voxels (1 m loss cells): a ~2 s step on the shared CPU.
+        "model.grid_size=0.25".into(),
         "threads=1".into(),
         "device=cpu".into(),
         "loader.batch_size=1".into(),
@@ -35,17 +37,12 @@ fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
     a
 }
 
-fn spawn(root: &Path, run: &Path, resume: bool) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
-        .args(args(root, run, resume))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+fn spawn(root: &Path, run: &Path, resume: bool, stderr: Stdio) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(args(root, run, resume)).stdout(Stdio::null()).stderr(stderr).spawn().unwrap()
 }
 
 fn finish(root: &Path, run: &Path, resume: bool) -> String {
-    let out = spawn(root, run, resume).wait_with_output().unwrap();
+    let out = spawn(root, run, resume, Stdio::piped()).wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "{err}");
     err
@@ -83,7 +80,7 @@ fn assert_same_tensors(a: &Path, b: &Path) {
 fn span_to_first_row(run: &Path) -> f64 {
     let t = |p: PathBuf| std::fs::metadata(p).unwrap().modified().unwrap();
     let first_ckpt = t(run.join("ckpt/step_1/manifest.json"));
-    first_ckpt.duration_since(t(run.join("run.json"))).unwrap().as_secs_f64() + 1.0
+    first_ckpt.duration_since(t(run.join("run.json"))).unwrap().as_secs_f64() + 1.5
 }
 
 /// Whether process `pid` is writing a checkpoint right now (its temporary step directory exists).
@@ -135,7 +132,7 @@ fn killed_at_scripted_points_resumes_bit_identically() {
     while kills < 20 && tries < 60 {
         let i = tries;
         tries += 1;
-        let mut child = spawn(&root, &killed, true);
+        let mut child = spawn(&root, &killed, true, Stdio::null());
         let pid = child.id();
         let during_ckpt = i % 3 == 2 && latest_step(&killed).unwrap_or(0) < STEPS;
         if during_ckpt {
@@ -165,7 +162,7 @@ fn killed_at_scripted_points_resumes_bit_identically() {
     // SIGTERM after a step: exit 143, a checkpoint at that step, a message naming --resume.
     if latest_step(&killed).unwrap_or(0) < STEPS {
         let before = rows(&killed).len();
-        let child = spawn(&root, &killed, true);
+        let child = spawn(&root, &killed, true, Stdio::piped());
         wait_for_rows(&killed, before + 1, Duration::from_secs(120));
         unsafe {
             libc::kill(child.id() as i32, libc::SIGTERM);
@@ -214,5 +211,96 @@ fn run_directories_refuse_reuse_and_changed_configs() {
     assert!(err.contains("seed") && err.contains("config.yaml"), "{err}");
     assert_eq!(std::fs::read(run.join("config.yaml")).unwrap(), config);
     assert_eq!(std::fs::read(run.join("metrics.jsonl")).unwrap(), metrics);
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+fn copy_tree(src: &Path, dst: &Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        let to = dst.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&e.path(), &to);
+        } else {
+            std::fs::copy(e.path(), &to).unwrap();
+        }
+    }
+}
+
+/// A copy of the small world with the keyframes of scans 0–4 (in source order) truncated, empty,
+/// all-NaN, all-1e30 and missing; returns the tree and those five file names.
+fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
+    use ghostpoint::data::nuscenes::source::{NuScenesSource, NuScenesView};
+    use ghostpoint::data::source::ScanSource;
+    let root = common::scratch(name).join("w");
+    copy_tree(&common::small_world(), &root);
+    let view = NuScenesView { dataroot: root.clone(), version: "v1.0-synth".into(), split: "train".into(), sweeps: 1, point_labels: false };
+    let src = NuScenesSource::open(view).unwrap();
+    assert!(src.len() >= 8, "{}", src.len());
+    let files: Vec<PathBuf> = (0..5).map(|i| root.join(&src.db.lidar_of(src.samples[i]).unwrap().filename)).collect();
+    let bytes = std::fs::read(&files[0]).unwrap();
+    std::fs::write(&files[0], &bytes[..bytes.len() - 9]).unwrap();
+    std::fs::write(&files[1], b"").unwrap();
+    let n = bytes.len() / 20;
+    std::fs::write(&files[2], ghostpoint::data::pcd::encode(&vec![[f32::NAN, 0.0, 0.0, 1.0, 0.0]; n])).unwrap();
+    std::fs::write(&files[3], ghostpoint::data::pcd::encode(&vec![[1e30, 2.0, 0.0, 1.0, 0.0]; n])).unwrap();
+    std::fs::remove_file(&files[4]).unwrap();
+    (root, files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect())
+}
+
+fn pretrain_on(root: &Path, run: &Path, policy: &str) -> std::process::Output {
+    let mut a: Vec<String> =
+        vec!["pretrain".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into()];
+    for s in [
+        format!("data.dataroot={}", root.display()),
+        "data.version=v1.0-synth".into(),
+        "data.split=train".into(),
+        "ssl.method=dos".into(),
+        "ssl.neighbourhood.max_q=256".into(),
+        "model.grid_size=0.25".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=1".into(),
+        "loader.shuffle=false".into(),
+        "optim.max_steps=1".into(),
+    ] {
+        a.push("--set".into());
+        a.push(s);
+    }
+    a.extend(["--on-bad-scan".into(), policy.into(), "--run-dir".into(), run.display().to_string()]);
+    Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(a).output().unwrap()
+}
+
+/// `--on-bad-scan error` stops at the first bad scan naming its file (exit 1); `skip` trains on the
+/// rest and lists the five bad ones, each with its file and what was wrong. Before, an empty scan
+/// aborted pretraining and a 1e30 point panicked a loader worker (a hang).
+#[test]
+fn corrupted_dataset_errors_name_the_file_and_skip_lists_them() {
+    let (root, files) = corrupted_world("faults-corrupt");
+    let base = common::scratch("faults-corrupt-runs");
+    let out = pretrain_on(&root, &base.join("error"), "error");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains(&files[0]) && err.contains("truncated"), "{err}");
+
+    let out = pretrain_on(&root, &base.join("skip"), "skip");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let listed: Vec<serde_json::Value> = std::fs::read_to_string(base.join("skip/skipped_scans.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(listed.len(), 5, "{listed:?}");
+    let why = ["truncated", "empty scan", "empty scan", "empty scan", "No such file"];
+    for (i, row) in listed.iter().enumerate() {
+        let e = row["error"].as_str().unwrap();
+        assert_eq!(row["step"], 1);
+        assert!(e.contains(why[i]), "scan {i}: {e}");
+        if i != 1 && i != 2 && i != 3 {
+            assert!(e.contains(&files[i]), "scan {i} names its file: {e}");
+        }
+    }
+    assert_eq!(rows(&base.join("skip")).len(), 1);
     let _ = std::fs::remove_dir_all(&base);
 }

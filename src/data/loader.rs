@@ -30,11 +30,36 @@ pub struct LoaderConfig {
     pub shuffle: bool,
     /// Drop the last incomplete batch.
     pub drop_last: bool,
+    /// A bad scan (unreadable, truncated, empty or non-finite): `error` stops the run naming it, `skip`
+    /// leaves it out of its batch, counted and listed (`Loader::take_skipped`).
+    pub on_bad_scan: OnBadScan,
+}
+
+/// What the loader does with a scan that fails to load or prepare.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OnBadScan {
+    #[default]
+    Error,
+    Skip,
+}
+
+/// A scan left out under `on_bad_scan: skip`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SkippedScan {
+    pub epoch: u64,
+    pub scan: String,
+    pub error: String,
+}
+
+/// The error for a scan without points (a bad scan: empty, or every point non-finite).
+pub fn empty_scan_error(scan: &Scan) -> Error {
+    Error::data(format!("scan {}", scan.id), format!("empty scan: no (finite) points, in {}", scan.scene))
 }
 
 impl Default for LoaderConfig {
     fn default() -> Self {
-        LoaderConfig { batch_size: 2, workers: 0, prefetch: 4, shuffle: true, drop_last: false }
+        LoaderConfig { batch_size: 2, workers: 0, prefetch: 4, shuffle: true, drop_last: false, on_bad_scan: OnBadScan::Error }
     }
 }
 
@@ -60,16 +85,23 @@ pub struct Loader<T> {
     prepare: Prepare<T>,
     /// Optional subset of source indices (label fractions); None = all.
     subset: Option<Vec<usize>>,
+    /// Scans skipped under `on_bad_scan: skip`, not yet taken by the consumer.
+    skipped: Arc<Mutex<Vec<SkippedScan>>>,
 }
 
 impl<T: Send + 'static> Loader<T> {
     pub fn new(source: Arc<dyn ScanSource>, cfg: LoaderConfig, seed: u64, prepare: Prepare<T>) -> Loader<T> {
-        Loader { source, cfg, seed, prepare, subset: None }
+        Loader { source, cfg, seed, prepare, subset: None, skipped: Arc::new(Mutex::new(Vec::new())) }
     }
 
     pub fn with_subset(mut self, subset: Vec<usize>) -> Loader<T> {
         self.subset = Some(subset);
         self
+    }
+
+    /// The scans skipped (under `on_bad_scan: skip`) since the last call.
+    pub fn take_skipped(&self) -> Vec<SkippedScan> {
+        std::mem::take(&mut *self.skipped.lock().unwrap_or_else(|e| e.into_inner()))
     }
 
     pub fn source(&self) -> &Arc<dyn ScanSource> {
@@ -119,7 +151,7 @@ impl<T: Send + 'static> Loader<T> {
         let mut handles = Vec::new();
         for _ in 0..workers.min(nb.saturating_sub(skip)).max(1) {
             let (shared, batches, source, prepare) = (shared.clone(), batches.clone(), self.source.clone(), self.prepare.clone());
-            let (prefetch, seed) = (self.cfg.prefetch, self.seed);
+            let (prefetch, seed, policy, skipped) = (self.cfg.prefetch, self.seed, self.cfg.on_bad_scan, self.skipped.clone());
             handles.push(std::thread::spawn(move || loop {
                 let b = shared.next.fetch_add(1, Ordering::SeqCst);
                 if b >= batches.len() || shared.stop.load(Ordering::SeqCst) {
@@ -135,8 +167,24 @@ impl<T: Send + 'static> Loader<T> {
                 if shared.stop.load(Ordering::SeqCst) {
                     return;
                 }
-                let result: Result<Vec<T>> =
-                    batches[b].iter().map(|&i| load_one(source.as_ref(), prepare.as_ref(), seed, epoch, i)).collect();
+                let mut result: Result<Vec<T>> = Ok(Vec::with_capacity(batches[b].len()));
+                for &i in &batches[b] {
+                    match (load_one(source.as_ref(), prepare.as_ref(), seed, epoch, i), policy) {
+                        (Ok(item), _) => {
+                            if let Ok(v) = result.as_mut() {
+                                v.push(item)
+                            }
+                        }
+                        (Err(e), OnBadScan::Skip) => {
+                            let s = SkippedScan { epoch, scan: source.id(i), error: e.to_string() };
+                            skipped.lock().unwrap_or_else(|e| e.into_inner()).push(s);
+                        }
+                        (Err(e), OnBadScan::Error) => {
+                            result = Err(e);
+                            break;
+                        }
+                    }
+                }
                 let mut st = shared.state.lock().unwrap_or_else(|e| e.into_inner());
                 st.results.insert(b, result);
                 shared.cv.notify_all();
@@ -300,7 +348,7 @@ mod tests {
     }
 
     fn ids(workers: usize, epoch: u64) -> Vec<String> {
-        let cfg = LoaderConfig { batch_size: 3, workers, prefetch: 2, shuffle: true, drop_last: false };
+        let cfg = LoaderConfig { batch_size: 3, workers, prefetch: 2, shuffle: true, drop_last: false, ..Default::default() };
         let prep: Prepare<(String, f64)> = Arc::new(|s: Scan, r: &mut Rng| Ok((s.id, r.uniform())));
         let l = Loader::new(Arc::new(Fake(20)), cfg, 42, prep);
         l.epoch(epoch, 0).flat_map(|b| b.unwrap()).map(|(id, u)| format!("{id}:{u}")).collect()
@@ -320,7 +368,7 @@ mod tests {
 
     #[test]
     fn skip_resumes_mid_epoch_and_errors_surface() {
-        let cfg = LoaderConfig { batch_size: 4, workers: 2, prefetch: 1, shuffle: false, drop_last: false };
+        let cfg = LoaderConfig { batch_size: 4, workers: 2, prefetch: 1, shuffle: false, drop_last: false, ..Default::default() };
         let prep: Prepare<String> = Arc::new(|s: Scan, _: &mut Rng| Ok(s.id));
         let l = Loader::new(Arc::new(Fake(10)), cfg.clone(), 1, prep.clone());
         let rest: Vec<Vec<String>> = l.epoch(0, 2).map(|b| b.unwrap()).collect();
@@ -329,7 +377,7 @@ mod tests {
         let r: Vec<Result<Vec<String>>> = l.epoch(0, 0).collect();
         assert!(r[0].as_ref().unwrap_err().to_string().contains("bad scan"));
         // Dropping an iterator early joins its workers without hanging.
-        let cfg = LoaderConfig { batch_size: 1, workers: 2, prefetch: 1, shuffle: false, drop_last: false };
+        let cfg = LoaderConfig { batch_size: 1, workers: 2, prefetch: 1, shuffle: false, drop_last: false, ..Default::default() };
         let l = Loader::new(Arc::new(Fake(50)), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id)));
         let mut it = l.epoch(0, 0);
         assert!(it.next().is_some());
@@ -361,7 +409,7 @@ mod tests {
             }
         }
         for workers in [1, 3] {
-            let cfg = LoaderConfig { batch_size: 1, workers, prefetch: 2, shuffle: false, drop_last: false };
+            let cfg = LoaderConfig { batch_size: 1, workers, prefetch: 2, shuffle: false, drop_last: false, ..Default::default() };
             let l = Loader::new(Arc::new(Panicky), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id))).with_subset(vec![1, 7, 2, 999, 3]);
             let (tx, rx) = std::sync::mpsc::channel();
             std::thread::spawn(move || {
@@ -378,6 +426,20 @@ mod tests {
             assert!(e.contains("scan tok999") && e.contains("f.pcd.bin: truncated"), "{e}");
             assert_eq!(r[4], Ok(vec!["3".to_string()]));
         }
+    }
+
+    /// `skip`: the bad scans (an error, a panic) leave their batches, are listed with their errors, and
+    /// the good ones arrive in order.
+    #[test]
+    fn skip_policy_lists_bad_scans_and_keeps_the_rest() {
+        let cfg = LoaderConfig { batch_size: 2, workers: 2, prefetch: 1, shuffle: false, drop_last: false, on_bad_scan: OnBadScan::Skip };
+        let l = Loader::new(Arc::new(Fake(1000)), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id))).with_subset(vec![1, 999, 2, 3, 999]);
+        let got: Vec<Vec<String>> = l.epoch(4, 0).map(|b| b.unwrap()).collect();
+        assert_eq!(got, vec![vec!["1".to_string()], vec!["2".to_string(), "3".to_string()], vec![]]);
+        let sk = l.take_skipped();
+        assert_eq!(sk.len(), 2);
+        assert!(sk.iter().all(|s| s.epoch == 4 && s.scan == "999" && s.error.contains("bad scan")), "{sk:?}");
+        assert!(l.take_skipped().is_empty());
     }
 
     #[test]

@@ -317,7 +317,7 @@ pub fn predict_source(
     let prepare: Prepare<Option<DetSample>> = Arc::new(move |scan, rng: &mut Rng| prepare_sample(scan, &cfg, &augs, None, rng));
     let loader = Loader::new(
         source.clone(),
-        LoaderConfig { batch_size, workers, prefetch: 2, shuffle: false, drop_last: false },
+        LoaderConfig { batch_size, workers, prefetch: 2, shuffle: false, drop_last: false, ..Default::default() },
         0,
         prepare,
     );
@@ -536,7 +536,12 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
 
     let (mcfg, augs, gcfg) = (cfg.model.clone(), cfg.augments.clone(), cfg.gt_sampling.clone());
     let db2 = db.clone();
+    // An empty scan is bad (error or skip, by `loader.on_bad_scan`); a sparse one (< 16 voxels)
+    // is left out of its batch and counted.
     let prepare: Prepare<Option<DetSample>> = Arc::new(move |scan, rng: &mut Rng| {
+        if scan.points.is_empty() {
+            return Err(crate::data::loader::empty_scan_error(&scan));
+        }
         prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng)
     });
     let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare).with_subset(order);
@@ -577,6 +582,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         }
         crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.train.step)?;
         crate::util::rundir::trim_jsonl(&run.join("val.jsonl"), state.train.step)?;
+        crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.train.step)?;
         run.write_config(&cfg)?;
         run.record_resume(state.train.step, &changed)?;
     }
@@ -613,6 +619,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             let Some(batch) = it.next() else { break };
             let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
             let batch = batch?;
+            run.record_skipped(state.train.step + 1, &loader.take_skipped())?;
             state.train.batch_in_epoch = it.position();
             let samples: Vec<&DetSample> = batch.iter().flatten().collect();
             skipped += batch.len() - samples.len();

@@ -125,21 +125,25 @@ impl Validate for PretrainConfig {
     }
 }
 
-/// Two augmented, grid-sampled, block-masked views of a scan.
+/// Two augmented, grid-sampled, block-masked views of a scan. An empty scan is an error (a bad scan: `loader.on_bad_scan` decides); a sparse one (a view with
+/// fewer than 64 occupied voxels) gives no views and is left out of its batch, counted.
 pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
+    if scan.points.is_empty() {
+        return Err(crate::data::loader::empty_scan_error(scan));
+    }
     let grid = LossGrid::from_model(&cfg.model)?;
     let cell = (cfg.ssl.mask_size / grid.voxel).round() as i32;
-    (0..2)
+    let views: Vec<Option<ViewInput>> = (0..2)
         .map(|_| {
             let mut s = scan.clone();
             let transform = augment(&mut s, &cfg.augments, rng);
             let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng))
                 .map_err(|e| Error::data(&scan.id, e.to_string()))?;
             if gs.kept.len() < 64 {
-                return Err(Error::data(&scan.id, format!("only {} occupied voxels after grid sampling", gs.kept.len())));
+                return Ok(None);
             }
             let mask = block_mask(&gs.grid_coord, cell, grid.stride, cfg.ssl.mask_ratio, rng)?;
-            Ok(ViewInput {
+            Ok(Some(ViewInput {
                 points: gs.kept.iter().map(|&i| s.points[i]).collect(),
                 grid: gs.grid_coord,
                 origin: gs.origin,
@@ -150,9 +154,10 @@ pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mu
                 } else {
                     Vec::new()
                 },
-            })
+            }))
         })
-        .collect()
+        .collect::<Result<_>>()?;
+    Ok(views.into_iter().collect::<Option<Vec<_>>>().unwrap_or_default())
 }
 
 fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, state: &TrainState) -> Result<()> {
@@ -232,6 +237,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
             None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
         }
         crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+        crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.step)?;
         run.write_config(&cfg)?;
         run.record_resume(state.step, &changed)?;
     }
@@ -259,14 +265,26 @@ fn train_loop(
     let mut micro = state.step * accum;
     // A resumed run's state is its loaded checkpoint: not written again at the same step.
     let mut saved_at = (state.step > 0).then_some(state.step);
+    let mut sparse = 0usize;
     'outer: while state.step < total {
+        let (step0, micro0, full_epoch) = (state.step, micro, state.batch_in_epoch == 0);
         let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
         loop {
             let t_load = Instant::now();
             let Some(batch) = it.next() else { break };
             let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
-            let views: Vec<ViewInput> = batch?.into_iter().flatten().collect();
+            let batch = batch?;
+            run.record_skipped(state.step + 1, &loader.take_skipped())?;
+            let sparse_now = batch.iter().filter(|v| v.is_empty()).count();
+            if sparse_now > 0 {
+                sparse += sparse_now;
+                tracing::warn!("{sparse} sparse scan(s) so far (< 64 occupied voxels in a view) left out of their batches");
+            }
+            let views: Vec<ViewInput> = batch.into_iter().flatten().collect();
             state.batch_in_epoch = it.position();
+            if views.is_empty() {
+                continue;
+            }
             let step = state.step;
             let branches = schedules.at(step, total);
             let lr = cfg.optim.lr_at(step, total);
@@ -322,6 +340,12 @@ fn train_loop(
             if state.step >= total {
                 break 'outer;
             }
+        }
+        if full_epoch && state.step == step0 && micro == micro0 {
+            return Err(Error::data(
+                loader.source().describe(),
+                format!("epoch {}: no usable scan ({sparse} sparse, the others skipped as bad); nothing to train on", state.epoch),
+            ));
         }
         state.epoch += 1;
         state.batch_in_epoch = 0;

@@ -53,7 +53,7 @@ impl Mode {
 
 /// Config keys a resume may change (recorded in `resumes.jsonl`); `optim.max_steps` only upwards.
 pub const RESUME_MAY_CHANGE: &[&str] =
-    &["optim.max_steps", "loader.workers", "loader.prefetch", "threads", "device", "checkpoint_every", "dump_every", "stop_after"];
+    &["optim.max_steps", "loader.workers", "loader.prefetch", "loader.on_bad_scan", "threads", "device", "checkpoint_every", "dump_every", "stop_after"];
 
 /// UTC timestamp `YYYYMMDD-HHMMSS` without a date crate (civil-from-days, Howard Hinnant's algorithm).
 pub fn utc_stamp() -> String {
@@ -181,6 +181,27 @@ impl RunDir {
             changed.push((k.clone(), x, y));
         }
         Ok(changed)
+    }
+
+    /// Append scans skipped under `loader.on_bad_scan: skip` to `skipped_scans.jsonl`, with the
+    /// optimizer step whose batch they were left out of (so a resume trims them like the metrics);
+    /// the first is also logged as a warning.
+    pub fn record_skipped(&self, step: u64, skipped: &[crate::data::loader::SkippedScan]) -> Result<()> {
+        use std::io::Write as _;
+        if skipped.is_empty() {
+            return Ok(());
+        }
+        let p = self.join("skipped_scans.jsonl");
+        let first = !p.exists();
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&p).at(&p)?;
+        for s in skipped {
+            if first {
+                tracing::warn!("skipping bad scan {} ({}); every skipped scan is listed in {}", s.scan, s.error, p.display());
+            }
+            let row = serde_json::json!({"step": step, "epoch": s.epoch, "scan": s.scan, "error": s.error});
+            writeln!(f, "{row}").at(&p)?;
+        }
+        Ok(())
     }
 
     /// Record a resume (and the settings it changed) in `resumes.jsonl`.
