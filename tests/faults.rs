@@ -75,12 +75,12 @@ fn assert_same_tensors(a: &Path, b: &Path) {
     }
 }
 
-/// Seconds from start to the first metrics row of a finished run (start-up plus one step), from
-/// the files' times: the config is written at start-up, the row after the step.
+/// About start-up plus one step of a finished run, in seconds, from the files' times: `run.json` is
+/// written at start-up, a step's manifest after the step (a step's time plus 1.5 s of start-up).
 fn span_to_first_row(run: &Path) -> f64 {
     let t = |p: PathBuf| std::fs::metadata(p).unwrap().modified().unwrap();
-    let first_ckpt = t(run.join("ckpt/step_1/manifest.json"));
-    first_ckpt.duration_since(t(run.join("run.json"))).unwrap().as_secs_f64() + 1.5
+    let last_ckpt = t(run.join(format!("ckpt/step_{STEPS}/manifest.json")));
+    last_ckpt.duration_since(t(run.join("run.json"))).unwrap().as_secs_f64() / STEPS as f64 + 1.5
 }
 
 /// Whether process `pid` is writing a checkpoint right now (its temporary step directory exists).
@@ -132,7 +132,8 @@ fn killed_at_scripted_points_resumes_bit_identically() {
     while kills < 20 && tries < 60 {
         let i = tries;
         tries += 1;
-        let mut child = spawn(&root, &killed, true, Stdio::null());
+        let log_path = base.join("child.log");
+        let mut child = spawn(&root, &killed, true, Stdio::from(std::fs::File::create(&log_path).unwrap()));
         let pid = child.id();
         let during_ckpt = i % 3 == 2 && latest_step(&killed).unwrap_or(0) < STEPS;
         if during_ckpt {
@@ -145,7 +146,11 @@ fn killed_at_scripted_points_resumes_bit_identically() {
             let frac = ((i * 7) % 20) as f64 / 20.0;
             std::thread::sleep(Duration::from_secs_f64(0.1 + frac * first_step));
         }
-        let done = child.try_wait().unwrap().is_some();
+        let status = child.try_wait().unwrap();
+        if let Some(st) = status {
+            assert!(st.success(), "try {i} failed: {}", std::fs::read_to_string(&log_path).unwrap_or_default());
+        }
+        let done = status.is_some();
         if !done {
             in_ckpt += writing_checkpoint(&killed, pid) as usize;
             child.kill().unwrap();
@@ -241,9 +246,11 @@ fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
     let bytes = std::fs::read(&files[0]).unwrap();
     std::fs::write(&files[0], &bytes[..bytes.len() - 9]).unwrap();
     std::fs::write(&files[1], b"").unwrap();
-    let n = bytes.len() / 20;
-    std::fs::write(&files[2], ghostpoint::data::pcd::encode(&vec![[f32::NAN, 0.0, 0.0, 1.0, 0.0]; n])).unwrap();
-    std::fs::write(&files[3], ghostpoint::data::pcd::encode(&vec![[1e30, 2.0, 0.0, 1.0, 0.0]; n])).unwrap();
+    // Same row counts, so the lidarseg labels still line up.
+    for (f, p) in [(&files[2], [f32::NAN, 0.0, 0.0, 1.0, 0.0]), (&files[3], [1e30, 2.0, 0.0, 1.0, 0.0])] {
+        let n = std::fs::metadata(f).unwrap().len() as usize / 20;
+        std::fs::write(f, ghostpoint::data::pcd::encode(&vec![p; n])).unwrap();
+    }
     std::fs::remove_file(&files[4]).unwrap();
     (root, files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect())
 }
@@ -292,12 +299,14 @@ fn corrupted_dataset_errors_name_the_file_and_skip_lists_them() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(listed.len(), 5, "{listed:?}");
-    let why = ["truncated", "empty scan", "empty scan", "empty scan", "No such file"];
+    // The empty file no longer matches its lidarseg labels; the all-NaN / all-1e30 ones lose every
+    // point to the finite / range filter and are empty scans.
+    let why = ["truncated", "lidarseg labels for a keyframe of 0 points", "empty scan", "empty scan", "No such file"];
     for (i, row) in listed.iter().enumerate() {
         let e = row["error"].as_str().unwrap();
         assert_eq!(row["step"], 1);
         assert!(e.contains(why[i]), "scan {i}: {e}");
-        if i != 1 && i != 2 && i != 3 {
+        if i != 2 && i != 3 {
             assert!(e.contains(&files[i]), "scan {i} names its file: {e}");
         }
     }

@@ -156,7 +156,9 @@ impl RunDir {
         let p = self.join("config.yaml");
         let Ok(text) = std::fs::read_to_string(&p) else { return Ok(vec![]) };
         let old: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| Error::data(&p, format!("invalid YAML: {e}")))?;
-        let new = serde_yaml::to_value(cfg).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
+        // Through YAML text, as config.yaml was written (an f32 0.05 is `0.05` there, 0.0500000007 as a value).
+        let new_text = serde_yaml::to_string(cfg).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
+        let new: serde_yaml::Value = serde_yaml::from_str(&new_text).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
         let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
         flatten("", &old, &mut a);
         flatten("", &new, &mut b);
@@ -339,7 +341,7 @@ mod tests {
         #[derive(serde::Serialize)]
         struct O {
             max_steps: Option<u64>,
-            lr: f64,
+            lr: f32,
         }
         #[derive(serde::Serialize)]
         struct C {
