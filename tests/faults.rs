@@ -1,8 +1,9 @@
 //! Fault tests: a micro pretraining run (tiny model, one libtorch thread, a checkpoint every step)
 //! killed with SIGKILL at scripted points — while it starts, during steps and during checkpoint
 //! writes — always resumes from a valid checkpoint and ends with weights and metrics rows
-//! (`time.*` aside) bit-identical to an uninterrupted run; SIGTERM / SIGINT stop it with 143 / 130,
-//! a checkpoint and a message saying how to resume; run directories refuse reuse without `--resume`.
+//! (`time.*` aside) bit-identical to an uninterrupted run; SIGINT / SIGTERM stop it with 130 / 143,
+//! a checkpoint and a message saying how to resume; run directories refuse reuse without `--resume`;
+//! a corrupted dataset errors naming the file or, under `skip`, finishes listing the bad scans.
 mod common;
 use ghostpoint::train::ckpt;
 use std::path::{Path, PathBuf};
@@ -164,23 +165,6 @@ fn killed_at_scripted_points_resumes_bit_identically() {
     assert!(in_ckpt >= 3, "only {in_ckpt} kills landed in a checkpoint write ({progress:?})");
     eprintln!("{kills} SIGKILLs in {tries} tries survived, {in_ckpt} during checkpoint writes; step after each: {progress:?}");
 
-    // SIGTERM after a step: exit 143, a checkpoint at that step, a message naming --resume.
-    if latest_step(&killed).unwrap_or(0) < STEPS {
-        let before = rows(&killed).len();
-        let child = spawn(&root, &killed, true, Stdio::piped());
-        wait_for_rows(&killed, before + 1, Duration::from_secs(120));
-        unsafe {
-            libc::kill(child.id() as i32, libc::SIGTERM);
-        }
-        let out = child.wait_with_output().unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        if rows(&killed).len() as u64 <= STEPS && out.status.code() != Some(0) {
-            assert_eq!(out.status.code(), Some(143), "{err}");
-            assert!(err.contains("SIGTERM") && err.contains("--resume"), "{err}");
-            assert_eq!(latest_step(&killed), Some(rows(&killed).last().unwrap()["step"].as_u64().unwrap()));
-            assert!(!torn_write(&killed));
-        }
-    }
     finish(&root, &killed, true);
     assert_eq!(rows(&killed), want, "metrics rows differ from the uninterrupted run");
     for f in ["model.safetensors", "teacher.safetensors", "optim.safetensors"] {
@@ -188,6 +172,36 @@ fn killed_at_scripted_points_resumes_bit_identically() {
     }
     assert_same_tensors(&reference.join("encoder.safetensors"), &killed.join("encoder.safetensors"));
     let _ = std::fs::remove_dir_all(&base);
+}
+
+/// SIGINT, then SIGTERM, each after a step: exit 130 / 143 with a message naming `--resume`, a valid
+/// checkpoint at the last logged step, no temporaries; the resumed run then finishes all steps once.
+#[test]
+fn sigint_and_sigterm_checkpoint_and_say_how_to_resume() {
+    let root = common::small_world();
+    let run = common::scratch("faults-signals").join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    for (sig, code, name) in [(libc::SIGINT, 130, "SIGINT"), (libc::SIGTERM, 143, "SIGTERM")] {
+        let before = rows(&run).len();
+        let child = spawn(&root, &run, true, Stdio::piped());
+        wait_for_rows(&run, before + 1, Duration::from_secs(120));
+        // SAFETY: signalling our own child by its pid.
+        unsafe {
+            libc::kill(child.id() as i32, sig);
+        }
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(code), "{err}");
+        assert!(err.contains(name) && err.contains(&format!("--resume {}", run.display())), "{err}");
+        let last = rows(&run).last().unwrap()["step"].as_u64().unwrap();
+        assert!(last < STEPS, "stopped at {last}");
+        assert_eq!(latest_step(&run), Some(last));
+        assert!(!torn_write(&run));
+    }
+    finish(&root, &run, true);
+    let steps: Vec<u64> = rows(&run).iter().map(|r| r["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, (1..=STEPS).collect::<Vec<_>>());
+    let _ = std::fs::remove_dir_all(run.parent().unwrap());
 }
 
 #[test]
