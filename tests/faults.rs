@@ -13,8 +13,11 @@ use std::time::{Duration, Instant};
 const STEPS: u64 = 4;
 
 fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
-    let mut a: Vec<String> =
-        vec!["pretrain".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into()];
+    let mut a: Vec<String> = vec![
+        "pretrain".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
+    ];
     for s in [
         format!("data.dataroot={}", root.display()),
         "data.version=v1.0-synth".into(),
@@ -39,7 +42,12 @@ fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
 }
 
 fn spawn(root: &Path, run: &Path, resume: bool, stderr: Stdio) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(args(root, run, resume)).stdout(Stdio::null()).stderr(stderr).spawn().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+        .args(args(root, run, resume))
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .unwrap()
 }
 
 fn finish(root: &Path, run: &Path, resume: bool) -> String {
@@ -88,7 +96,10 @@ fn span_to_first_row(run: &Path) -> f64 {
 fn writing_checkpoint(run: &Path, pid: u32) -> bool {
     let tag = format!(".{pid}.tmp");
     std::fs::read_dir(run.join("ckpt"))
-        .map(|rd| rd.flatten().any(|e| e.file_name().to_string_lossy().starts_with(".step_") && e.file_name().to_string_lossy().ends_with(&tag)))
+        .map(|rd| {
+            rd.flatten()
+                .any(|e| e.file_name().to_string_lossy().starts_with(".step_") && e.file_name().to_string_lossy().ends_with(&tag))
+        })
         .unwrap_or(false)
 }
 
@@ -100,7 +111,8 @@ fn torn_write(run: &Path) -> bool {
 }
 
 fn latest_step(run: &Path) -> Option<u64> {
-    let found = ckpt::find(&run.join("ckpt"), ckpt::LATEST, None).unwrap_or_else(|e| panic!("no valid checkpoint after a kill: {e}"))?;
+    let found =
+        ckpt::find(&run.join("ckpt"), ckpt::LATEST, None).unwrap_or_else(|e| panic!("no valid checkpoint after a kill: {e}"))?;
     assert!(found.validated);
     let state: serde_json::Value = serde_json::from_slice(&std::fs::read(found.dir.join("state.json")).unwrap()).unwrap();
     state["step"].as_u64()
@@ -139,7 +151,10 @@ fn killed_at_scripted_points_resumes_bit_identically() {
         let during_ckpt = i % 3 == 2 && latest_step(&killed).unwrap_or(0) < STEPS;
         if during_ckpt {
             let t0 = Instant::now();
-            while !writing_checkpoint(&killed, pid) && child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(90) {
+            while !writing_checkpoint(&killed, pid)
+                && child.try_wait().unwrap().is_none()
+                && t0.elapsed() < Duration::from_secs(90)
+            {
                 std::thread::sleep(Duration::from_millis(2));
             }
             std::thread::sleep(Duration::from_millis((i * 40) % 280));
@@ -253,7 +268,13 @@ fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
     use ghostpoint::data::source::ScanSource;
     let root = common::scratch(name).join("w");
     copy_tree(&common::small_world(), &root);
-    let view = NuScenesView { dataroot: root.clone(), version: "v1.0-synth".into(), split: "train".into(), sweeps: 1, point_labels: false };
+    let view = NuScenesView {
+        dataroot: root.clone(),
+        version: "v1.0-synth".into(),
+        split: "train".into(),
+        sweeps: 1,
+        point_labels: false,
+    };
     let src = NuScenesSource::open(view).unwrap();
     assert!(src.len() >= 8, "{}", src.len());
     let files: Vec<PathBuf> = (0..5).map(|i| root.join(&src.db.lidar_of(src.samples[i]).unwrap().filename)).collect();
@@ -270,8 +291,11 @@ fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
 }
 
 fn pretrain_on(root: &Path, run: &Path, policy: &str) -> std::process::Output {
-    let mut a: Vec<String> =
-        vec!["pretrain".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into()];
+    let mut a: Vec<String> = vec![
+        "pretrain".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
+    ];
     for s in [
         format!("data.dataroot={}", root.display()),
         "data.version=v1.0-synth".into(),

@@ -86,11 +86,11 @@ pub struct DetectConfig {
     pub label_fraction: f64,
     /// Validate every N optimizer steps (0 = only at the end).
     pub val_every: u64,
-    /// Save `ckpt/last` every N steps (0 = only at the end).
+    /// Save a checkpoint (`ckpt/step_N`, named by `ckpt/LATEST`) every N steps (0 = only at validations and the end).
     pub checkpoint_every: u64,
     /// nuScenes detection config (None = detection_cvpr_2019).
     pub nuscenes_eval: Option<PathBuf>,
-    /// Stop this invocation after N optimizer steps with `ckpt/last` saved (time-sliced or preemptible
+    /// Stop this invocation after N optimizer steps with a checkpoint saved (time-sliced or preemptible
     /// jobs: continue with `--resume`). The schedule still spans the whole run.
     pub stop_after: Option<u64>,
 }

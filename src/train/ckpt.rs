@@ -211,7 +211,10 @@ pub fn validate(dir: &Path) -> Result<bool> {
         if got != *want {
             return Err(Error::data(
                 &p,
-                format!("{} bytes, CRC-32 {:08x}; the manifest says {} bytes, {:08x}", got.bytes, got.crc32, want.bytes, want.crc32),
+                format!(
+                    "{} bytes, CRC-32 {:08x}; the manifest says {} bytes, {:08x}",
+                    got.bytes, got.crc32, want.bytes, want.crc32
+                ),
             ));
         }
     }
@@ -233,7 +236,8 @@ pub fn find(root: &Path, pointer: &str, legacy: Option<&str>) -> Result<Option<F
             Err(e) => problems.push(e.to_string()),
         }
     }
-    let legacy_dir = legacy.map(|l| root.join(l)).filter(|d| d.join("state.json").is_file() || d.join("model.safetensors").is_file());
+    let legacy_dir =
+        legacy.map(|l| root.join(l)).filter(|d| d.join("state.json").is_file() || d.join("model.safetensors").is_file());
     if pointer != LATEST {
         // Only LATEST falls back to an older step: an older step is not the best one.
         return match (legacy_dir, problems.is_empty()) {
@@ -318,7 +322,8 @@ mod tests {
         for s in 1..=5 {
             put(s, s == 2, &root);
         }
-        let mut names: Vec<String> = std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        let mut names: Vec<String> =
+            std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
         names.sort();
         // Newest 3 plus step_2 (BEST); no temporaries left.
         assert_eq!(names, ["BEST", "LATEST", "step_2", "step_3", "step_4", "step_5"]);
