@@ -227,9 +227,16 @@ pub struct PretrainArgs {
     /// Run directory (default runs/pretrain-<UTC stamp>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the run in DIR from its latest checkpoint.
+    /// Continue the run in DIR from its latest valid checkpoint (from step 0 if it has none yet).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Start a new run in a non-empty --run-dir, deleting what it holds.
+    #[arg(long)]
+    pub force: bool,
+    /// A bad scan (unreadable, truncated, empty, non-finite): `error` stops naming it (default),
+    /// `skip` leaves it out, listed in RUN/skipped_scans.jsonl (= --set loader.on_bad_scan=…).
+    #[arg(long, value_parser = ["error", "skip"])]
+    pub on_bad_scan: Option<String>,
 }
 
 #[derive(Args, Debug)]
@@ -252,9 +259,16 @@ pub struct DetectArgs {
     /// Run directory (default runs/<probe|finetune>-<UTC stamp>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the run in DIR from ckpt/last.
+    /// Continue the run in DIR from its latest valid checkpoint (ckpt/LATEST; from step 0 if none yet).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Start a new run in a non-empty --run-dir, deleting what it holds.
+    #[arg(long)]
+    pub force: bool,
+    /// A bad scan (unreadable, truncated, empty, non-finite): `error` stops naming it (default),
+    /// `skip` leaves it out, listed in RUN/skipped_scans.jsonl (= --set loader.on_bad_scan=…).
+    #[arg(long, value_parser = ["error", "skip"])]
+    pub on_bad_scan: Option<String>,
 }
 
 #[derive(Args, Debug)]

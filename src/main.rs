@@ -52,14 +52,21 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
     if let Some(f) = a.label_fraction {
         overrides.push(format!("label_fraction={f}"));
     }
+    if let Some(p) = &a.on_bad_scan {
+        overrides.push(format!("loader.on_bad_scan={p}"));
+    }
     let cfg: tasks::detect::DetectConfig = ghostpoint::config::load(Some(&a.config), &overrides)?;
     let args = tasks::detect::DetectArgs { protocol, encoder: a.encoder.clone() };
-    let dir = tasks::detect::run(cfg, args, a.run_dir.as_deref(), a.resume.as_deref())?;
+    let dir = tasks::detect::run(cfg, args, a.run_dir.as_deref(), a.resume.as_deref(), a.force)?;
     println!("{} finished: {} (eval/, ckpt/, metrics.jsonl, val.jsonl, label_subset.json)", protocol.name(), dir.display());
     Ok(())
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // Test hook for the panic → exit code 1 path (tests/cli.rs); no command panics on purpose.
+    if std::env::var_os("GHOSTPOINT_TEST_PANIC").is_some() {
+        panic!("GHOSTPOINT_TEST_PANIC is set");
+    }
     match cli.command {
         Command::Synth(a) if a.format == SynthFormat::Waymo => {
             let sim = synth_config(&a)?;
@@ -107,8 +114,12 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Pretrain(a) => {
-            let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &a.overrides)?;
-            let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref())?;
+            let mut overrides = a.overrides.clone();
+            if let Some(p) = &a.on_bad_scan {
+                overrides.push(format!("loader.on_bad_scan={p}"));
+            }
+            let cfg: ghostpoint::tasks::pretrain::PretrainConfig = ghostpoint::config::load(Some(&a.config), &overrides)?;
+            let dir = tasks::pretrain::run(cfg, a.run_dir.as_deref(), a.resume.as_deref(), a.force)?;
             println!("pretraining finished: {} (encoder.safetensors, metrics.jsonl, ckpt/)", dir.display());
         }
         Command::Probe(a) => detect(&a, tasks::detect::Protocol::Probe)?,
@@ -237,11 +248,39 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// Whether a closed stdout should end the command quietly (the default SIGPIPE action, exit status
+/// 128 + 13 = 141 in shells, as `cat` and `ls` do). Training commands keep ignoring SIGPIPE so that a
+/// closed pipe never kills a run between checkpoints; their few stdout lines then fail quietly.
+fn dies_on_closed_stdout(cmd: &Command) -> bool {
+    !matches!(cmd, Command::Pretrain(_) | Command::Probe(_) | Command::Finetune(_))
+}
+
 fn main() {
     let cli = Cli::parse();
     init_logging(cli.verbose);
-    if let Err(e) = run(cli) {
-        eprintln!("error: {e}");
-        std::process::exit(e.exit_code());
+    if dies_on_closed_stdout(&cli.command) {
+        // SAFETY: setting a signal's disposition to the default is async-signal-safe and has no
+        // preconditions; Rust's runtime set it to SIG_IGN before main.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
+    // A panic on the main thread is a bug: the hook prints where, this turns it into exit code 1 and
+    // a one-line message instead of Rust's silent 101.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(cli))) {
+        Ok(Ok(())) => {}
+        Ok(Err(e @ ghostpoint::Error::Interrupted { .. })) => {
+            eprintln!("{e}");
+            std::process::exit(e.exit_code());
+        }
+        Ok(Err(e)) => {
+            eprintln!("error: {e}");
+            std::process::exit(e.exit_code());
+        }
+        Err(panic) => {
+            let msg = ghostpoint::data::loader::panic_message(panic.as_ref());
+            eprintln!("error: internal error (a bug; please report it with the command line): {msg}");
+            std::process::exit(1);
+        }
     }
 }

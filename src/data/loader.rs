@@ -30,11 +30,36 @@ pub struct LoaderConfig {
     pub shuffle: bool,
     /// Drop the last incomplete batch.
     pub drop_last: bool,
+    /// A bad scan (unreadable, truncated, empty or non-finite): `error` stops the run naming it, `skip`
+    /// leaves it out of its batch, counted and listed (`Loader::take_skipped`).
+    pub on_bad_scan: OnBadScan,
+}
+
+/// What the loader does with a scan that fails to load or prepare.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OnBadScan {
+    #[default]
+    Error,
+    Skip,
+}
+
+/// A scan left out under `on_bad_scan: skip`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SkippedScan {
+    pub epoch: u64,
+    pub scan: String,
+    pub error: String,
+}
+
+/// The error for a scan without points (a bad scan: empty, or every point non-finite).
+pub fn empty_scan_error(scan: &Scan) -> Error {
+    Error::data(format!("scan {}", scan.id), format!("empty scan: no (finite) points, in {}", scan.scene))
 }
 
 impl Default for LoaderConfig {
     fn default() -> Self {
-        LoaderConfig { batch_size: 2, workers: 0, prefetch: 4, shuffle: true, drop_last: false }
+        LoaderConfig { batch_size: 2, workers: 0, prefetch: 4, shuffle: true, drop_last: false, on_bad_scan: OnBadScan::Error }
     }
 }
 
@@ -60,16 +85,23 @@ pub struct Loader<T> {
     prepare: Prepare<T>,
     /// Optional subset of source indices (label fractions); None = all.
     subset: Option<Vec<usize>>,
+    /// Scans skipped under `on_bad_scan: skip`, not yet taken by the consumer.
+    skipped: Arc<Mutex<Vec<SkippedScan>>>,
 }
 
 impl<T: Send + 'static> Loader<T> {
     pub fn new(source: Arc<dyn ScanSource>, cfg: LoaderConfig, seed: u64, prepare: Prepare<T>) -> Loader<T> {
-        Loader { source, cfg, seed, prepare, subset: None }
+        Loader { source, cfg, seed, prepare, subset: None, skipped: Arc::new(Mutex::new(Vec::new())) }
     }
 
     pub fn with_subset(mut self, subset: Vec<usize>) -> Loader<T> {
         self.subset = Some(subset);
         self
+    }
+
+    /// The scans skipped (under `on_bad_scan: skip`) since the last call.
+    pub fn take_skipped(&self) -> Vec<SkippedScan> {
+        std::mem::take(&mut *self.skipped.lock().unwrap_or_else(|e| e.into_inner()))
     }
 
     pub fn source(&self) -> &Arc<dyn ScanSource> {
@@ -119,7 +151,7 @@ impl<T: Send + 'static> Loader<T> {
         let mut handles = Vec::new();
         for _ in 0..workers.min(nb.saturating_sub(skip)).max(1) {
             let (shared, batches, source, prepare) = (shared.clone(), batches.clone(), self.source.clone(), self.prepare.clone());
-            let (prefetch, seed) = (self.cfg.prefetch, self.seed);
+            let (prefetch, seed, policy, skipped) = (self.cfg.prefetch, self.seed, self.cfg.on_bad_scan, self.skipped.clone());
             handles.push(std::thread::spawn(move || loop {
                 let b = shared.next.fetch_add(1, Ordering::SeqCst);
                 if b >= batches.len() || shared.stop.load(Ordering::SeqCst) {
@@ -135,14 +167,24 @@ impl<T: Send + 'static> Loader<T> {
                 if shared.stop.load(Ordering::SeqCst) {
                     return;
                 }
-                let result: Result<Vec<T>> = batches[b]
-                    .iter()
-                    .map(|&i| {
-                        let mut rng = Rng::derived(seed, &[epoch, i as u64]);
-                        let scan = source.load(i)?;
-                        prepare(scan, &mut rng)
-                    })
-                    .collect();
+                let mut result: Result<Vec<T>> = Ok(Vec::with_capacity(batches[b].len()));
+                for &i in &batches[b] {
+                    match (load_one(source.as_ref(), prepare.as_ref(), seed, epoch, i), policy) {
+                        (Ok(item), _) => {
+                            if let Ok(v) = result.as_mut() {
+                                v.push(item)
+                            }
+                        }
+                        (Err(e), OnBadScan::Skip) => {
+                            let s = SkippedScan { epoch, scan: source.id(i), error: e.to_string() };
+                            skipped.lock().unwrap_or_else(|e| e.into_inner()).push(s);
+                        }
+                        (Err(e), OnBadScan::Error) => {
+                            result = Err(e);
+                            break;
+                        }
+                    }
+                }
                 let mut st = shared.state.lock().unwrap_or_else(|e| e.into_inner());
                 st.results.insert(b, result);
                 shared.cv.notify_all();
@@ -150,6 +192,33 @@ impl<T: Send + 'static> Loader<T> {
         }
         EpochIter { shared, handles, cursor: skip, total: nb, wait_ns: 0 }
     }
+}
+
+/// Load and prepare scan `i` on a worker. An error or a panic becomes an error naming the scan, so it
+/// reaches the consumer (which then unwinds normally and cleans up) instead of killing the worker.
+fn load_one<T>(source: &dyn ScanSource, prepare: &(dyn Fn(Scan, &mut Rng) -> Result<T> + Send + Sync), seed: u64, epoch: u64, i: usize) -> Result<T> {
+    let run = || {
+        let mut rng = Rng::derived(seed, &[epoch, i as u64]);
+        let scan = source.load(i)?;
+        prepare(scan, &mut rng)
+    };
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)) {
+        Ok(Ok(item)) => Ok(item),
+        Ok(Err(e)) => Err(Error::data(format!("scan {}", source.id(i)), e.to_string())),
+        Err(panic) => Err(Error::data(
+            format!("scan {}", source.id(i)),
+            format!("loading or preparing it panicked (a bug; please report): {}", panic_message(panic.as_ref())),
+        )),
+    }
+}
+
+/// The message of a caught panic payload.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "non-string panic payload".to_string())
 }
 
 struct State<T> {
@@ -196,7 +265,12 @@ impl<T> Iterator for EpochIter<T> {
                 self.wait_ns += t0.elapsed().as_nanos() as u64;
                 return Some(r);
             }
-            st = self.shared.cv.wait(st).unwrap_or_else(|e| e.into_inner());
+            // Workers catch their panics, so this is a backstop: never wait for a batch no one will post.
+            if self.handles.iter().all(|h| h.is_finished()) {
+                self.cursor = self.total;
+                return Some(Err(Error::runtime(format!("loader: every worker exited before batch {} was ready", self.cursor))));
+            }
+            st = self.shared.cv.wait_timeout(st, std::time::Duration::from_millis(200)).unwrap_or_else(|e| e.into_inner()).0;
         }
     }
 }
@@ -233,7 +307,8 @@ pub struct View {
 /// Augment, then grid-sample at `grid` metres (random representative per voxel).
 pub fn prepare_view(mut scan: Scan, augs: &[Augment], grid: f32, rng: &mut Rng) -> Result<View> {
     let transform = augment(&mut scan, augs, rng);
-    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid, Some(rng));
+    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid, Some(rng))
+        .map_err(|e| Error::data(&scan.id, e.to_string()))?;
     let points = gs.kept.iter().map(|&i| scan.points[i]).collect();
     let semantic = scan.semantic.as_ref().map(|s| gs.kept.iter().map(|&i| s[i]).collect());
     Ok(View {
@@ -273,7 +348,7 @@ mod tests {
     }
 
     fn ids(workers: usize, epoch: u64) -> Vec<String> {
-        let cfg = LoaderConfig { batch_size: 3, workers, prefetch: 2, shuffle: true, drop_last: false };
+        let cfg = LoaderConfig { batch_size: 3, workers, prefetch: 2, shuffle: true, drop_last: false, ..Default::default() };
         let prep: Prepare<(String, f64)> = Arc::new(|s: Scan, r: &mut Rng| Ok((s.id, r.uniform())));
         let l = Loader::new(Arc::new(Fake(20)), cfg, 42, prep);
         l.epoch(epoch, 0).flat_map(|b| b.unwrap()).map(|(id, u)| format!("{id}:{u}")).collect()
@@ -293,7 +368,7 @@ mod tests {
 
     #[test]
     fn skip_resumes_mid_epoch_and_errors_surface() {
-        let cfg = LoaderConfig { batch_size: 4, workers: 2, prefetch: 1, shuffle: false, drop_last: false };
+        let cfg = LoaderConfig { batch_size: 4, workers: 2, prefetch: 1, shuffle: false, drop_last: false, ..Default::default() };
         let prep: Prepare<String> = Arc::new(|s: Scan, _: &mut Rng| Ok(s.id));
         let l = Loader::new(Arc::new(Fake(10)), cfg.clone(), 1, prep.clone());
         let rest: Vec<Vec<String>> = l.epoch(0, 2).map(|b| b.unwrap()).collect();
@@ -302,10 +377,75 @@ mod tests {
         let r: Vec<Result<Vec<String>>> = l.epoch(0, 0).collect();
         assert!(r[0].as_ref().unwrap_err().to_string().contains("bad scan"));
         // Dropping an iterator early joins its workers without hanging.
-        let cfg = LoaderConfig { batch_size: 1, workers: 2, prefetch: 1, shuffle: false, drop_last: false };
+        let cfg = LoaderConfig { batch_size: 1, workers: 2, prefetch: 1, shuffle: false, drop_last: false, ..Default::default() };
         let l = Loader::new(Arc::new(Fake(50)), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id)));
         let mut it = l.epoch(0, 0);
         assert!(it.next().is_some());
         drop(it);
+    }
+
+    /// A scan whose loading panics (id 7) or errors (id 999) arrives at the consumer as an error naming
+    /// it, batches after it still arrive, and the epoch ends. Before, the panicking worker died without
+    /// posting and `next()` waited forever.
+    #[test]
+    fn worker_panics_and_errors_reach_the_consumer_naming_the_scan() {
+        struct Panicky;
+        impl ScanSource for Panicky {
+            fn describe(&self) -> String {
+                "panicky".into()
+            }
+            fn len(&self) -> usize {
+                1000
+            }
+            fn id(&self, i: usize) -> String {
+                format!("tok{i}")
+            }
+            fn load(&self, i: usize) -> Result<Scan> {
+                match i {
+                    7 => panic!("boom at {i}"),
+                    999 => Err(Error::data("f.pcd.bin", "truncated")),
+                    _ => Ok(Scan { id: i.to_string(), ..Default::default() }),
+                }
+            }
+        }
+        for workers in [1, 3] {
+            let cfg = LoaderConfig { batch_size: 1, workers, prefetch: 2, shuffle: false, drop_last: false, ..Default::default() };
+            let l = Loader::new(Arc::new(Panicky), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id))).with_subset(vec![1, 7, 2, 999, 3]);
+            let (tx, rx) = std::sync::mpsc::channel();
+            std::thread::spawn(move || {
+                let r: Vec<std::result::Result<Vec<String>, String>> = l.epoch(0, 0).map(|b| b.map_err(|e| e.to_string())).collect();
+                let _ = tx.send(r);
+            });
+            let r = rx.recv_timeout(std::time::Duration::from_secs(20)).expect("the loader hung");
+            assert_eq!(r.len(), 5);
+            assert_eq!(r[0], Ok(vec!["1".to_string()]));
+            let e = r[1].as_ref().unwrap_err();
+            assert!(e.contains("scan tok7") && e.contains("panicked") && e.contains("boom at 7"), "{e}");
+            assert_eq!(r[2], Ok(vec!["2".to_string()]));
+            let e = r[3].as_ref().unwrap_err();
+            assert!(e.contains("scan tok999") && e.contains("f.pcd.bin: truncated"), "{e}");
+            assert_eq!(r[4], Ok(vec!["3".to_string()]));
+        }
+    }
+
+    /// `skip`: the bad scans (an error, a panic) leave their batches, are listed with their errors, and
+    /// the good ones arrive in order.
+    #[test]
+    fn skip_policy_lists_bad_scans_and_keeps_the_rest() {
+        let cfg = LoaderConfig { batch_size: 2, workers: 2, prefetch: 1, shuffle: false, drop_last: false, on_bad_scan: OnBadScan::Skip };
+        let l = Loader::new(Arc::new(Fake(1000)), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id))).with_subset(vec![1, 999, 2, 3, 999]);
+        let got: Vec<Vec<String>> = l.epoch(4, 0).map(|b| b.unwrap()).collect();
+        assert_eq!(got, vec![vec!["1".to_string()], vec!["2".to_string(), "3".to_string()], vec![]]);
+        let sk = l.take_skipped();
+        assert_eq!(sk.len(), 2);
+        assert!(sk.iter().all(|s| s.epoch == 4 && s.scan == "999" && s.error.contains("bad scan")), "{sk:?}");
+        assert!(l.take_skipped().is_empty());
+    }
+
+    #[test]
+    fn prepare_view_rejects_an_infinite_point_naming_the_scan() {
+        let scan = Scan { id: "s1".into(), points: vec![[0.0, 0.0, 0.0, 0.0, 0.0], [f32::INFINITY, 0.0, 0.0, 0.0, 0.0]], ..Default::default() };
+        let e = prepare_view(scan, &[], 0.05, &mut Rng::new(1)).unwrap_err().to_string();
+        assert!(e.contains("s1") && e.contains("point 1"), "{e}");
     }
 }

@@ -17,11 +17,12 @@ use crate::ssl::metrics::PretrainRow;
 use crate::ssl::model::SslNet;
 use crate::ssl::objective::{ssl_loss, LossGrid, ViewInput};
 use crate::train::adamw::AdamW;
+use crate::train::ckpt;
 use crate::train::ema::{copy_into, ema_update};
 use crate::train::kit::{accumulate, check_finite, optimizer_step, write_checkpoint, OptimConfig, TrainState};
 use crate::train::schedule::ema_momentum;
 use crate::util::rng::Rng;
-use crate::util::rundir::{RunDir, RunInfo};
+use crate::util::rundir::{Mode, RunDir, RunInfo};
 use crate::util::{fsx, progress};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -124,20 +125,25 @@ impl Validate for PretrainConfig {
     }
 }
 
-/// Two augmented, grid-sampled, block-masked views of a scan.
+/// Two augmented, grid-sampled, block-masked views of a scan. An empty scan is an error (a bad scan: `loader.on_bad_scan` decides); a sparse one (a view with
+/// fewer than 64 occupied voxels) gives no views and is left out of its batch, counted.
 pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
+    if scan.points.is_empty() {
+        return Err(crate::data::loader::empty_scan_error(scan));
+    }
     let grid = LossGrid::from_model(&cfg.model)?;
     let cell = (cfg.ssl.mask_size / grid.voxel).round() as i32;
-    (0..2)
+    let views: Vec<Option<ViewInput>> = (0..2)
         .map(|_| {
             let mut s = scan.clone();
             let transform = augment(&mut s, &cfg.augments, rng);
-            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng));
+            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng))
+                .map_err(|e| Error::data(&scan.id, e.to_string()))?;
             if gs.kept.len() < 64 {
-                return Err(Error::data(&scan.id, format!("only {} occupied voxels after grid sampling", gs.kept.len())));
+                return Ok(None);
             }
             let mask = block_mask(&gs.grid_coord, cell, grid.stride, cfg.ssl.mask_ratio, rng)?;
-            Ok(ViewInput {
+            Ok(Some(ViewInput {
                 points: gs.kept.iter().map(|&i| s.points[i]).collect(),
                 grid: gs.grid_coord,
                 origin: gs.origin,
@@ -148,28 +154,15 @@ pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mu
                 } else {
                     Vec::new()
                 },
-            })
+            }))
         })
-        .collect()
-}
-
-fn latest_checkpoint(run: &Path) -> Option<PathBuf> {
-    let rd = std::fs::read_dir(run.join("ckpt")).ok()?;
-    rd.flatten()
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()
-                .and_then(|n| n.strip_prefix("step_"))
-                .and_then(|n| n.parse::<u64>().ok())
-                .map(|s| (s, e.path()))
-        })
-        .max_by_key(|(s, _)| *s)
-        .map(|(_, p)| p)
+        .collect::<Result<_>>()?;
+    Ok(views.into_iter().collect::<Option<Vec<_>>>().unwrap_or_default())
 }
 
 fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, state: &TrainState) -> Result<()> {
-    let dir = run.join(format!("ckpt/step_{}", state.step));
-    write_checkpoint(&dir, &[("model.safetensors", vs_s), ("teacher.safetensors", vs_t)], Some(opt), state)
+    let stores = [("model.safetensors", vs_s), ("teacher.safetensors", vs_t)];
+    write_checkpoint(&run.join("ckpt"), state.step, false, &stores, Some(opt), state).map(|_| ())
 }
 
 /// Write a step dump atomically to `dumps/step_N.safetensors`.
@@ -183,18 +176,30 @@ fn write_dump(run: &RunDir, step: u64, dump: Vec<(String, tch::Tensor)>) -> Resu
 }
 
 /// Run pretraining; returns the run directory.
-pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>) -> Result<PathBuf> {
+///
+/// A new run needs an absent or empty `run_dir` (`force`: its contents are deleted); `resume`
+/// continues one (see [`RunDir::check_resume_config`] for what may change); the directory is locked
+/// for the run's duration. On resume nothing is rewritten before the checkpoint has loaded.
+pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
+    let mode = Mode::from_flags(resume.is_some(), force)?;
+    let device = crate::util::device::parse_device(&cfg.device)?;
+    let run = RunDir::open_training("pretrain", resume.or(run_dir), mode)?;
+    crate::util::signal::install();
+    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
+    let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
     if cfg.threads > 0 {
         tch::set_num_threads(cfg.threads);
     }
-    let device = crate::util::device::parse_device(&cfg.device)?;
-    let run = RunDir::create("pretrain", resume.or(run_dir))?;
-    run.write_config(&cfg)?;
+    if new_run {
+        run.write_config(&cfg)?;
+    }
     let source = cfg.data.open()?;
-    let mut info = RunInfo::new("pretrain");
-    info.method = Some(format!("{:?}", cfg.ssl.method).to_lowercase());
-    info.dataset = Some(source.describe());
-    run.write_info(&info)?;
+    if new_run || !run.join("run.json").exists() {
+        let mut info = RunInfo::new("pretrain");
+        info.method = Some(format!("{:?}", cfg.ssl.method).to_lowercase());
+        info.dataset = Some(source.describe());
+        run.write_info(&info)?;
+    }
     tracing::info!("pretraining {:?} on {}", cfg.ssl.method, source.describe());
 
     // Data: each scan becomes two masked views on a loader worker.
@@ -215,15 +220,26 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>) -
     vs_t.freeze();
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = TrainState::new(total, cfg.seed);
+    let mut vs_s = vs_s;
     if let Some(r) = resume {
-        let ck = latest_checkpoint(r).ok_or_else(|| Error::data(r, "no ckpt/step_N checkpoint to resume from"))?;
-        let mut vs_s_mut = vs_s;
-        vs_s_mut.load(ck.join("model.safetensors")).map_err(|e| Error::data(ck.join("model.safetensors"), e.to_string()))?;
-        vs_t.load(ck.join("teacher.safetensors")).map_err(|e| Error::data(ck.join("teacher.safetensors"), e.to_string()))?;
-        opt.load(&ck.join("optim.safetensors"), device)?;
-        state = fsx::read_json(ck.join("state.json"))?;
-        tracing::info!("resumed from {} at step {}", ck.display(), state.step);
-        return train_loop(cfg, run, loader, vs_s_mut, vs_t, student, teacher, opt, state);
+        // The newest valid checkpoint (LATEST, else older ones); none at all (killed before the
+        // first): start from step 0 in the same directory.
+        match ckpt::find(&r.join("ckpt"), ckpt::LATEST, None)? {
+            Some(found) => {
+                let ck = found.dir;
+                ckpt::load_exact(&mut vs_s, &ck.join("model.safetensors"))?;
+                ckpt::load_exact(&mut vs_t, &ck.join("teacher.safetensors"))?;
+                opt.load(&ck.join("optim.safetensors"), device)?;
+                let saved: TrainState = fsx::read_json(ck.join("state.json"))?;
+                state = TrainState { total_steps: state.total_steps, ..saved };
+                eprintln!("resuming from {} at step {}", ck.display(), state.step);
+            }
+            None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
+        }
+        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+        crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.step)?;
+        run.write_config(&cfg)?;
+        run.record_resume(state.step, &changed)?;
     }
     train_loop(cfg, run, loader, vs_s, vs_t, student, teacher, opt, state)
 }
@@ -247,14 +263,28 @@ fn train_loop(
     bar.set_position(state.step);
     // Micro-batch counter, continued across resumes: the step RNG is derived from (seed, step, micro).
     let mut micro = state.step * accum;
+    // A resumed run's state is its loaded checkpoint: not written again at the same step.
+    let mut saved_at = (state.step > 0).then_some(state.step);
+    let mut sparse = 0usize;
     'outer: while state.step < total {
+        let (step0, micro0, full_epoch) = (state.step, micro, state.batch_in_epoch == 0);
         let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
         loop {
             let t_load = Instant::now();
             let Some(batch) = it.next() else { break };
             let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
-            let views: Vec<ViewInput> = batch?.into_iter().flatten().collect();
+            let batch = batch?;
+            run.record_skipped(state.step + 1, &loader.take_skipped())?;
+            let sparse_now = batch.iter().filter(|v| v.is_empty()).count();
+            if sparse_now > 0 {
+                sparse += sparse_now;
+                tracing::warn!("{sparse} sparse scan(s) so far (< 64 occupied voxels in a view) left out of their batches");
+            }
+            let views: Vec<ViewInput> = batch.into_iter().flatten().collect();
             state.batch_in_epoch = it.position();
+            if views.is_empty() {
+                continue;
+            }
             let step = state.step;
             let branches = schedules.at(step, total);
             let lr = cfg.optim.lr_at(step, total);
@@ -298,16 +328,32 @@ fn train_loop(
             bar.inc(1);
             if cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every) {
                 save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+                saved_at = Some(state.step);
+            }
+            if let Some(sig) = crate::util::signal::pending() {
+                bar.finish_and_clear();
+                if saved_at != Some(state.step) {
+                    save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+                }
+                return Err(crate::util::signal::interrupted(sig, state.step, &run.path));
             }
             if state.step >= total {
                 break 'outer;
             }
         }
+        if full_epoch && state.step == step0 && micro == micro0 {
+            return Err(Error::data(
+                loader.source().describe(),
+                format!("epoch {}: no usable scan ({sparse} sparse, the others skipped as bad); nothing to train on", state.epoch),
+            ));
+        }
         state.epoch += 1;
         state.batch_in_epoch = 0;
     }
     bar.finish_and_clear();
-    save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+    if saved_at != Some(state.step) {
+        save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
+    }
     // The EMA teacher's encoder is the pretrained backbone (Pointcept names and layouts).
     teacher.encoder.save_pointcept(&run.join("encoder.safetensors"))?;
     let _ = &student;
