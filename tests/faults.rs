@@ -339,13 +339,16 @@ fn corrupted_dataset_errors_name_the_file_and_skip_lists_them() {
     assert_eq!(listed.len(), 5, "{listed:?}");
     // The empty file no longer matches its lidarseg labels; the all-NaN / all-1e30 ones lose every
     // point to the finite / range filter and are empty scans.
+    // Workers finish in any order, so the rows are matched by content, not position.
     let why = ["truncated", "lidarseg labels for a keyframe of 0 points", "empty scan", "empty scan", "No such file"];
-    for (i, row) in listed.iter().enumerate() {
-        let e = row["error"].as_str().unwrap();
-        assert_eq!(row["step"], 1);
-        assert!(e.contains(why[i]), "scan {i}: {e}");
+    let errors: Vec<&str> = listed.iter().map(|r| r["error"].as_str().unwrap()).collect();
+    assert!(listed.iter().all(|r| r["step"] == 1), "{listed:?}");
+    for (i, reason) in why.iter().enumerate() {
+        let n_want = why.iter().filter(|w| *w == reason).count();
+        let hits: Vec<&&str> = errors.iter().filter(|e| e.contains(reason)).collect();
+        assert_eq!(hits.len(), n_want, "{reason}: {errors:?}");
         if i != 2 && i != 3 {
-            assert!(e.contains(&files[i]), "scan {i} names its file: {e}");
+            assert!(hits.iter().all(|e| e.contains(&files[i])), "{reason} names its file {}: {errors:?}", files[i]);
         }
     }
     assert_eq!(rows(&base.join("skip")).len(), 1);

@@ -52,6 +52,7 @@ def main():
     ap.add_argument("--methods", nargs="+", default=["dos", "pointins", "ghostpoint"])
     ap.add_argument("--last", type=int, default=10)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--remark", action="append", default=[], help="a line added under the header (load, caveats)")
     a = ap.parse_args()
     labels = []
     for l in a.label:
@@ -71,6 +72,9 @@ def main():
     for name, d, commit in labels:
         lines.append(f"- **{name}**: `{d}` (commit `{commit}`)")
     lines.append("")
+    lines += [f"> {r}" for r in a.remark]
+    if a.remark:
+        lines.append("")
     header = "| method | build | " + " | ".join(h for _, h in KEYS) + " | s / step |"
     lines += [header, "|" + "---|" * (len(KEYS) + 3)]
     for m in a.methods:
