@@ -13,15 +13,7 @@ use std::time::{Duration, Instant};
 const STEPS: u64 = 4;
 
 fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
-    let mut a: Vec<String> = vec![
-        "pretrain".into(),
-        "--config".into(),
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
-    ];
-    for s in [
-        format!("data.dataroot={}", root.display()),
-        "data.version=v1.0-synth".into(),
-        "data.split=train".into(),
+    let sets: Vec<String> = vec![
         "ssl.method=dos".into(),
         "ssl.neighbourhood.max_q=256".into(),
         // 0.25 m voxels (1 m loss cells): a ~2 s step on the shared CPU.
@@ -32,10 +24,8 @@ fn args(root: &Path, run: &Path, resume: bool) -> Vec<String> {
         "loader.workers=1".into(),
         format!("optim.max_steps={STEPS}"),
         "checkpoint_every=1".into(),
-    ] {
-        a.push("--set".into());
-        a.push(s);
-    }
+    ];
+    let mut a = common::tiny_pretrain_args(root, &sets);
     a.push(if resume { "--resume" } else { "--run-dir" }.into());
     a.push(run.display().to_string());
     a
@@ -291,27 +281,19 @@ fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
 }
 
 fn pretrain_on(root: &Path, run: &Path, policy: &str) -> std::process::Output {
-    let mut a: Vec<String> = vec![
-        "pretrain".into(),
-        "--config".into(),
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
-    ];
-    for s in [
-        format!("data.dataroot={}", root.display()),
-        "data.version=v1.0-synth".into(),
-        "data.split=train".into(),
-        "ssl.method=dos".into(),
-        "ssl.neighbourhood.max_q=256".into(),
-        "model.grid_size=0.25".into(),
-        "threads=1".into(),
-        "device=cpu".into(),
-        "loader.batch_size=1".into(),
-        "loader.shuffle=false".into(),
-        "optim.max_steps=1".into(),
-    ] {
-        a.push("--set".into());
-        a.push(s);
-    }
+    let sets: Vec<String> = [
+        "ssl.method=dos",
+        "ssl.neighbourhood.max_q=256",
+        "model.grid_size=0.25",
+        "threads=1",
+        "device=cpu",
+        "loader.batch_size=1",
+        "loader.shuffle=false",
+        "optim.max_steps=1",
+    ]
+    .map(String::from)
+    .to_vec();
+    let mut a = common::tiny_pretrain_args(root, &sets);
     a.extend(["--on-bad-scan".into(), policy.into(), "--run-dir".into(), run.display().to_string()]);
     Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(a).output().unwrap()
 }

@@ -362,7 +362,6 @@ fn fuzz_all_parsers() {
 
 /// A JSON-encoded foxglove.PointCloud MCAP (lz4 chunks) written with the `mcap` crate.
 fn json_cloud_mcap(path: &Path) {
-    use ghostpoint::data::mcap::{foxglove, write};
     let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     let opts = ::mcap::WriteOptions::new().compression(Some(::mcap::Compression::Lz4)).chunk_size(Some(4096));
     let mut w = opts.create(file).unwrap();
@@ -370,14 +369,7 @@ fn json_cloud_mcap(path: &Path) {
     let ch = w.add_channel(js, "/cloud_json", "json", &Default::default()).unwrap();
     for k in 0..4u64 {
         let pts: Vec<[f32; 5]> = (0..30).map(|i| [i as f32 * 0.1, k as f32, 0.5, 0.2, 0.0]).collect();
-        let pc = write::point_cloud_message("lidar", k as i64, &pts);
-        let fields: Vec<String> =
-            pc.fields.iter().map(|f| format!(r#"{{"name":"{}","offset":{},"type":7}}"#, f.name, f.offset)).collect();
-        let json = format!(
-            r#"{{"timestamp":{{"sec":0,"nsec":{k}}},"frame_id":"lidar","point_stride":20,"fields":[{}],"data":"{}"}}"#,
-            fields.join(","),
-            foxglove::base64_encode(&pc.data)
-        );
+        let json = ghostpoint::testing::point_cloud_json(k, &pts);
         let h = ::mcap::records::MessageHeader { channel_id: ch, sequence: k as u32, log_time: k * 10, publish_time: k * 10 };
         w.write_to_known_channel(&h, json.as_bytes()).unwrap();
     }
@@ -435,16 +427,12 @@ fn fuzz_generated_files(report: &mut Report, dir: &Path) {
     // YAML configs: the tiny pretraining config, mutated.
     let yaml = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml")).unwrap();
     let yp = dir.join("fuzz.yaml");
-    fuzz(report, "pretrain yaml", &yaml, &[], n, Names::Any, &|b| {
+    // Every rejection must be a config error (exit 2): the check below fails the case otherwise.
+    fuzz(report, "pretrain yaml", &yaml, &[], n, Names::File("(exit 2)"), &|b| {
         std::fs::write(&yp, b).map_err(|e| e.to_string())?;
-        ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&yp), &[]).map(drop).map_err(|e| {
-            let m = e.to_string();
-            if e.exit_code() == 2 {
-                m
-            } else {
-                format!("not a config error (exit {}): {m}", e.exit_code())
-            }
-        })
+        ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&yp), &[])
+            .map(drop)
+            .map_err(|e| format!("{e} (exit {})", e.exit_code()))
     });
     // nuScenes results JSON.
     let results = serde_json::json!({

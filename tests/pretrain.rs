@@ -249,27 +249,19 @@ fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
 fn a_diverging_run_stops_with_a_clear_error_and_keeps_its_checkpoint() {
     let root = common::small_world();
     let run = common::scratch("pretrain-nan");
-    let mut args: Vec<String> = vec![
-        "pretrain".into(),
-        "--config".into(),
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
-    ];
-    for s in [
-        format!("data.dataroot={}", root.display()),
-        "data.version=v1.0-synth".into(),
-        "data.split=train".into(),
-        "ssl.method=dos".into(),
-        "device=cpu".into(),
-        "loader.batch_size=1".into(),
-        "optim.max_steps=6".into(),
-        "optim.warmup=0.0".into(),
-        "optim.grad_clip=0".into(),
-        "optim.lr=1e30".into(),
-        "checkpoint_every=1".into(),
-    ] {
-        args.push("--set".into());
-        args.push(s);
-    }
+    let sets: Vec<String> = [
+        "ssl.method=dos",
+        "device=cpu",
+        "loader.batch_size=1",
+        "optim.max_steps=6",
+        "optim.warmup=0.0",
+        "optim.grad_clip=0",
+        "optim.lr=1e30",
+        "checkpoint_every=1",
+    ]
+    .map(String::from)
+    .to_vec();
+    let mut args = common::tiny_pretrain_args(&root, &sets);
     args.push("--run-dir".into());
     args.push(run.display().to_string());
     let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(&args).output().unwrap();

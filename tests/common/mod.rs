@@ -8,6 +8,22 @@ pub fn shared(test: &str) -> Option<PathBuf> {
     ghostpoint::testing::shared_dir(test)
 }
 
+/// `pretrain --config tiny-ghostpoint.yaml` on the nuScenes tree at `root` (version v1.0-synth, split
+/// train) with these further `--set` overrides; the caller adds `--run-dir` / `--resume` and the rest.
+pub fn tiny_pretrain_args(root: &std::path::Path, sets: &[String]) -> Vec<String> {
+    let mut a: Vec<String> = vec![
+        "pretrain".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
+    ];
+    let base = [format!("data.dataroot={}", root.display()), "data.version=v1.0-synth".into(), "data.split=train".into()];
+    for s in base.iter().chain(sets) {
+        a.push("--set".into());
+        a.push(s.clone());
+    }
+    a
+}
+
 /// A fresh scratch directory under the target dir.
 pub fn scratch(name: &str) -> PathBuf {
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));

@@ -269,14 +269,7 @@ mod tests {
         let mut written: std::collections::BTreeMap<u16, Vec<Vec<u8>>> = Default::default();
         for k in 0..40u64 {
             let pts = scan_points(20 + k as usize, k as f32);
-            let pc = write::point_cloud_message("lidar", k as i64, &pts);
-            let fields: Vec<String> =
-                pc.fields.iter().map(|f| format!(r#"{{"name":"{}","offset":{},"type":7}}"#, f.name, f.offset)).collect();
-            let json = format!(
-                r#"{{"timestamp":{{"sec":0,"nsec":{k}}},"frame_id":"lidar","point_stride":20,"fields":[{}],"data":"{}"}}"#,
-                fields.join(","),
-                foxglove::base64_encode(&pc.data)
-            );
+            let json = crate::testing::point_cloud_json(k, &pts);
             for (ch, data) in [(jc, json.into_bytes()), (rc, vec![k as u8; 100 + k as usize])] {
                 let h =
                     mcap::records::MessageHeader { channel_id: ch, sequence: k as u32, log_time: k * 10, publish_time: k * 10 };
