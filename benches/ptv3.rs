@@ -25,6 +25,7 @@
 use ghostpoint::nn::ptv3::synth::{concat, synthetic_scan};
 use ghostpoint::nn::ptv3::{timing, PointBatch, Ptv3, Ptv3Config, Ptv3Mode};
 use ghostpoint::nn::spconv::ExecPolicy;
+use ghostpoint::util::procstat::{cpu_secs, mem_mib};
 use ghostpoint::util::rng::Rng;
 use std::time::Instant;
 use tch::{nn, Device, Kind};
@@ -89,26 +90,6 @@ fn parse() -> Result<Args, String> {
         }
     }
     Ok(a)
-}
-
-fn mem_kib(key: &str) -> i64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with(key)).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()))
-        .unwrap_or(-1)
-}
-
-/// Process CPU seconds (user + system) from /proc/self/stat (clock ticks at 100 Hz). Wall time on a
-/// shared machine depends on the other load; CPU time is the steadier of the two.
-fn cpu_secs() -> f64 {
-    std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|s| {
-            let rest = &s[s.rfind(')')? + 2..];
-            let f: Vec<&str> = rest.split_whitespace().collect();
-            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
-        })
-        .unwrap_or(f64::NAN)
 }
 
 fn sync(d: Device) {
@@ -226,8 +207,8 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
             share(parts.attention),
             share(parts.hierarchy),
             100.0 - share(parts.kernel_map) - share(parts.sparse_conv) - share(parts.attention) - share(parts.hierarchy),
-            mem_kib("VmHWM:") / 1024,
-            mem_kib("VmRSS:") / 1024
+            mem_mib("VmHWM:").unwrap_or(-1.0).round(),
+            mem_mib("VmRSS:").unwrap_or(-1.0).round()
         );
         rows.push(format!(
             "{{\"pass\":\"{name}\",\"sec_per_iter\":{mean:.4},\"cpu_sec_per_iter\":{cpu:.4},\"forward_sec\":{fwd:.4},\"kmap_pct\":{:.2},\"spconv_pct\":{:.2},\"attn_pct\":{:.2},\"hierarchy_pct\":{:.2},\"vmhwm_mib\":{},\"vmrss_mib\":{}}}",
@@ -235,8 +216,8 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
             share(parts.sparse_conv),
             share(parts.attention),
             share(parts.hierarchy),
-            mem_kib("VmHWM:") / 1024,
-            mem_kib("VmRSS:") / 1024
+            mem_mib("VmHWM:").unwrap_or(-1.0).round(),
+            mem_mib("VmRSS:").unwrap_or(-1.0).round()
         ));
     }
     println!(

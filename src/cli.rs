@@ -300,6 +300,10 @@ pub struct PredictArgs {
     /// Device (auto | cpu | cuda:N).
     #[arg(long, default_value = "auto")]
     pub device: String,
+    /// A bad scan (unreadable, truncated, empty, non-finite, a cut-off segment or log): `error` stops
+    /// naming its file; `skip` predicts nothing for it and lists it in OUT.skipped_scans.jsonl.
+    #[arg(long, value_enum, default_value = "error")]
+    pub on_bad_scan: crate::data::loader::OnBadScan,
 }
 
 #[derive(Args, Debug)]

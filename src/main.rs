@@ -135,8 +135,12 @@ fn run(cli: Cli) -> Result<()> {
                 sweeps: a.sweeps,
                 topic: a.topic.clone(),
                 device: a.device.clone(),
+                on_bad_scan: a.on_bad_scan,
             })?;
             println!("{} boxes on {} scans → {}", n.boxes, n.scans, a.out.display());
+            if let Some(list) = &n.skipped_list {
+                println!("{} bad scan(s) skipped, listed in {}", n.skipped, list.display());
+            }
         }
         Command::Model(a) => {
             let cfg = if std::path::Path::new(&a.config).exists() {

@@ -122,6 +122,46 @@ fn finetune_validates_writes_official_files_resumes_and_predicts() {
     let find = |t: &str| topics.iter().find(|x| x.topic == t).unwrap_or_else(|| panic!("no {t} in {topics:?}"));
     assert_eq!((find("/lidar/points").schema.as_str(), find("/lidar/points").messages), ("foxglove.PointCloud", 4));
     assert_eq!((find("/detections").schema.as_str(), find("/detections").messages), ("foxglove.SceneUpdate", 4));
+    // A truncated val keyframe: `--on-bad-scan error` (the default) stops naming its file; `skip`
+    // gives it no boxes (its sample still has an entry) and lists it beside the output.
+    let broken = base.join("broken");
+    common::copy_tree(&root, &broken);
+    let src = ghostpoint::data::nuscenes::source::NuScenesSource::open(ghostpoint::data::nuscenes::source::NuScenesView {
+        dataroot: broken.clone(),
+        version: "v1.0-synth".into(),
+        split: "val".into(),
+        sweeps: 1,
+        point_labels: false,
+    })
+    .unwrap();
+    let file = broken.join(&src.db.lidar_of(src.samples[1]).unwrap().filename);
+    let bytes = std::fs::read(&file).unwrap();
+    std::fs::write(&file, &bytes[..bytes.len() - 7]).unwrap();
+    let name = file.file_name().unwrap().to_string_lossy().into_owned();
+    let out_broken = base.join("broken.json");
+    let run_predict = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
+            .args(["predict", "--checkpoint", &a.display().to_string(), "--input", &broken.display().to_string()])
+            .args(["--out", &out_broken.display().to_string(), "--device", "cpu", "--split", "val"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = run_predict(&[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains(&name) && err.contains("truncated"), "{err}");
+    assert!(!out_broken.exists(), "nothing written on error");
+    let out = run_predict(&["--on-bad-scan", "skip"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let results = json(&out_broken)["results"].clone();
+    assert_eq!(results.as_object().unwrap().len(), 4);
+    assert_eq!(results[src.token(1)].as_array().map(Vec::len), Some(0), "the skipped scan has no boxes");
+    let listed = rows(&base.join("broken.json.skipped_scans.jsonl"));
+    assert_eq!(listed.len(), 1, "{listed:?}");
+    assert_eq!(listed[0]["scan"], src.token(1));
+    assert!(listed[0]["error"].as_str().unwrap().contains(&name), "{listed:?}");
+
     // An unknown output type is refused with a message naming it.
     let bad = Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
         .args(["predict", "--checkpoint", &a.display().to_string(), "--input", &root.display().to_string(), "--out", "x.txt"])

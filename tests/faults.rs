@@ -238,26 +238,13 @@ fn run_directories_refuse_reuse_and_changed_configs() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
-fn copy_tree(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let e = e.unwrap();
-        let to = dst.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_tree(&e.path(), &to);
-        } else {
-            std::fs::copy(e.path(), &to).unwrap();
-        }
-    }
-}
-
 /// A copy of the small world with the keyframes of scans 0–4 (in source order) truncated, empty,
 /// all-NaN, all-1e30 and missing; returns the tree and those five file names.
 fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
     use ghostpoint::data::nuscenes::source::{NuScenesSource, NuScenesView};
     use ghostpoint::data::source::ScanSource;
     let root = common::scratch(name).join("w");
-    copy_tree(&common::small_world(), &root);
+    common::copy_tree(&common::small_world(), &root);
     let view = NuScenesView {
         dataroot: root.clone(),
         version: "v1.0-synth".into(),
@@ -329,10 +316,115 @@ fn corrupted_dataset_errors_name_the_file_and_skip_lists_them() {
         let n_want = why.iter().filter(|w| *w == reason).count();
         let hits: Vec<&&str> = errors.iter().filter(|e| e.contains(reason)).collect();
         assert_eq!(hits.len(), n_want, "{reason}: {errors:?}");
-        if i != 2 && i != 3 {
-            assert!(hits.iter().all(|e| e.contains(&files[i])), "{reason} names its file {}: {errors:?}", files[i]);
-        }
+        // Each error names its file, the empty scans (found after reading) too.
+        assert!(errors.iter().any(|e| e.contains(reason) && e.contains(&files[i])), "{reason} names {}: {errors:?}", files[i]);
     }
+    assert_eq!(rows(&base.join("skip")).len(), 1);
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// `pretrain` on `data` (a YAML data-source mapping) under `--on-bad-scan policy`, one step.
+fn pretrain_source(data: &str, run: &Path, policy: &str) -> std::process::Output {
+    let mut a: Vec<String> = vec![
+        "pretrain".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml").into(),
+    ];
+    for s in [&format!("data={data}"), "ssl.method=dos", "ssl.neighbourhood.max_q=256", "threads=1", "device=cpu"]
+        .into_iter()
+        .chain(["loader.batch_size=1", "loader.shuffle=false", "optim.max_steps=1", "checkpoint_every=0"])
+    {
+        a.extend(["--set".into(), s.to_string()]);
+    }
+    a.extend(["--on-bad-scan".into(), policy.into(), "--run-dir".into(), run.display().to_string()]);
+    Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(a).output().unwrap()
+}
+
+fn skipped(run: &Path) -> Vec<String> {
+    std::fs::read_to_string(run.join("skipped_scans.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["error"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// A Waymo segment with a corrupted record (payload CRC) and a cut-off last record: `error` stops at
+/// the open naming the segment; `skip` trains on the good record and lists both bad ones. Before, the
+/// cut-off record failed the open whatever the policy.
+#[test]
+fn waymo_segment_with_bad_records_errors_or_is_skipped() {
+    use ghostpoint::data::synth::{Occlusion, SynthConfig};
+    use ghostpoint::data::waymo::{tfrecord, write_waymo_tree, WaymoTreeSpec};
+    let base = common::scratch("faults-waymo");
+    let sim =
+        SynthConfig { seed: 7, scenes: 1, scene_seconds: 1.5, sweeps_per_keyframe: 0, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
+    let mut spec = WaymoTreeSpec::new(base.join("tree"), sim);
+    spec.frame_rate_hz = 2;
+    spec.top.columns /= 4;
+    write_waymo_tree(&spec, &indicatif::ProgressBar::hidden()).unwrap();
+    let dir = base.join("tree/training");
+    let seg = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "tfrecord")).unwrap();
+    let records = tfrecord::scan_index(&seg).unwrap();
+    assert!(records.len() >= 3, "{}", records.len());
+    let mut bytes = std::fs::read(&seg).unwrap();
+    // Record 0: one payload byte flipped (12-byte header, then the payload).
+    let r0 = records[0];
+    bytes[(r0.offset + 12 + r0.len / 2) as usize] ^= 0x55;
+    // Record 2 and later: cut off in the middle of record 2's payload.
+    bytes.truncate((records[2].offset + 12 + records[2].len / 2) as usize);
+    std::fs::write(&seg, &bytes).unwrap();
+    let name = seg.file_name().unwrap().to_string_lossy().into_owned();
+    let data = format!("{{type: waymo, root: {}, sweeps: 1, every: 1}}", dir.display());
+
+    let out = pretrain_source(&data, &base.join("error"), "error");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains(&name) && err.contains("truncated"), "{err}");
+
+    let out = pretrain_source(&data, &base.join("skip"), "skip");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let errors = skipped(&base.join("skip"));
+    assert_eq!(errors.len(), 2, "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains(&format!("{name}#0")) && e.contains("CRC")), "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains(&format!("{name}#2")) && e.contains("records from 2 on are lost") && e.contains("truncated")), "{errors:?}");
+    assert_eq!(rows(&base.join("skip")).len(), 1);
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// A folder of two MCAP logs, the second cut off in the middle of its data: `error` stops at the open
+/// naming it; `skip` trains on the rest and lists the lost part of the cut-off log. Before, the cut-off
+/// log failed the open whatever the policy.
+#[test]
+fn mcap_log_cut_off_errors_or_is_skipped() {
+    use ghostpoint::data::mcap::McapSceneWriter;
+    use ghostpoint::data::nuscenes::source::{NuScenesSource, NuScenesView};
+    use ghostpoint::data::source::ScanSource;
+    let view = NuScenesView { dataroot: common::small_world(), version: "v1.0-synth".into(), split: "train".into(), sweeps: 1, point_labels: false };
+    let src = NuScenesSource::open(view).unwrap();
+    let base = common::scratch("faults-mcap");
+    let dir = base.join("logs");
+    for (f, scans) in [("a.mcap", 0..2), ("b.mcap", 2..4)] {
+        let mut w = McapSceneWriter::create(dir.join(f)).unwrap();
+        for i in scans {
+            w.write_point_cloud("/lidar/points", "lidar_top", 1_000_000_000 + i as u64 * 500_000_000, &src.load(i).unwrap().points).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let b = dir.join("b.mcap");
+    let bytes = std::fs::read(&b).unwrap();
+    std::fs::write(&b, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let data = format!("{{type: mcap, root: {}, topic: /lidar/points, sweeps: 1}}", dir.display());
+
+    let out = pretrain_source(&data, &base.join("error"), "error");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("b.mcap"), "{err}");
+
+    let out = pretrain_source(&data, &base.join("skip"), "skip");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let errors = skipped(&base.join("skip"));
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert!(errors[0].contains("b.mcap#rest") && errors[0].contains("the rest of the file is lost"), "{errors:?}");
     assert_eq!(rows(&base.join("skip")).len(), 1);
     let _ = std::fs::remove_dir_all(&base);
 }

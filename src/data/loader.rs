@@ -33,10 +33,22 @@ pub struct LoaderConfig {
     /// A bad scan (unreadable, truncated, empty or non-finite): `error` stops the run naming it, `skip`
     /// leaves it out of its batch, counted and listed (`Loader::take_skipped`).
     pub on_bad_scan: OnBadScan,
+    /// Memory bounds: a scan with more points (after merging its sweeps) or more annotated boxes than
+    /// this is a bad scan ("too large", refused before anything is built from it: voxels, attention
+    /// windows and target heatmaps grow with both). The defaults are far above every real sensor
+    /// (a nuScenes 10-sweep scan has ~0.3 M points, a Waymo frame ~0.18 M; their busiest keyframes
+    /// ~0.4 k boxes) and below what a 24 GiB machine survives in one step of the base configs.
+    pub max_points: usize,
+    pub max_boxes: usize,
 }
 
+/// Default `loader.max_points`: about 7× a nuScenes 10-sweep scan.
+pub const MAX_POINTS: usize = 2_000_000;
+/// Default `loader.max_boxes`: about 5× the busiest nuScenes / Waymo keyframe.
+pub const MAX_BOXES: usize = 2_000;
+
 /// What the loader does with a scan that fails to load or prepare.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum OnBadScan {
     #[default]
@@ -59,7 +71,16 @@ pub fn empty_scan_error(scan: &Scan) -> Error {
 
 impl Default for LoaderConfig {
     fn default() -> Self {
-        LoaderConfig { batch_size: 2, workers: 0, prefetch: 4, shuffle: true, drop_last: false, on_bad_scan: OnBadScan::Error }
+        LoaderConfig {
+            batch_size: 2,
+            workers: 0,
+            prefetch: 4,
+            shuffle: true,
+            drop_last: false,
+            on_bad_scan: OnBadScan::Error,
+            max_points: MAX_POINTS,
+            max_boxes: MAX_BOXES,
+        }
     }
 }
 
@@ -70,6 +91,9 @@ impl LoaderConfig {
         }
         if self.prefetch == 0 {
             return Err(Error::config(format!("{key}.prefetch"), "must be at least 1"));
+        }
+        if self.max_points == 0 {
+            return Err(Error::config(format!("{key}.max_points"), "must be at least 1"));
         }
         Ok(())
     }
@@ -152,6 +176,7 @@ impl<T: Send + 'static> Loader<T> {
         for _ in 0..workers.min(nb.saturating_sub(skip)).max(1) {
             let (shared, batches, source, prepare) = (shared.clone(), batches.clone(), self.source.clone(), self.prepare.clone());
             let (prefetch, seed, policy, skipped) = (self.cfg.prefetch, self.seed, self.cfg.on_bad_scan, self.skipped.clone());
+            let limits = (self.cfg.max_points, self.cfg.max_boxes);
             handles.push(std::thread::spawn(move || loop {
                 let b = shared.next.fetch_add(1, Ordering::SeqCst);
                 if b >= batches.len() || shared.stop.load(Ordering::SeqCst) {
@@ -169,7 +194,7 @@ impl<T: Send + 'static> Loader<T> {
                 }
                 let mut result: Result<Vec<T>> = Ok(Vec::with_capacity(batches[b].len()));
                 for &i in &batches[b] {
-                    match (load_one(source.as_ref(), prepare.as_ref(), seed, epoch, i), policy) {
+                    match (load_one(source.as_ref(), prepare.as_ref(), limits, seed, epoch, i), policy) {
                         (Ok(item), _) => {
                             if let Ok(v) = result.as_mut() {
                                 v.push(item)
@@ -196,20 +221,53 @@ impl<T: Send + 'static> Loader<T> {
 
 /// Load and prepare scan `i` on a worker. An error or a panic becomes an error naming the scan, so it
 /// reaches the consumer (which then unwinds normally and cleans up) instead of killing the worker.
-fn load_one<T>(source: &dyn ScanSource, prepare: &(dyn Fn(Scan, &mut Rng) -> Result<T> + Send + Sync), seed: u64, epoch: u64, i: usize) -> Result<T> {
+fn load_one<T>(
+    source: &dyn ScanSource,
+    prepare: &(dyn Fn(Scan, &mut Rng) -> Result<T> + Send + Sync),
+    (max_points, max_boxes): (usize, usize),
+    seed: u64,
+    epoch: u64,
+    i: usize,
+) -> Result<T> {
     let run = || {
         let mut rng = Rng::derived(seed, &[epoch, i as u64]);
         let scan = source.load(i)?;
+        check_size(&scan, max_points, max_boxes)?;
         prepare(scan, &mut rng)
+    };
+    // The scan, and its file where the error does not name it already.
+    let at = |msg: &str| match source.file(i) {
+        Some(f) if !msg.contains(&f) => format!("scan {} ({f})", source.id(i)),
+        _ => format!("scan {}", source.id(i)),
     };
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)) {
         Ok(Ok(item)) => Ok(item),
-        Ok(Err(e)) => Err(Error::data(format!("scan {}", source.id(i)), e.to_string())),
-        Err(panic) => Err(Error::data(
-            format!("scan {}", source.id(i)),
-            format!("loading or preparing it panicked (a bug; please report): {}", panic_message(panic.as_ref())),
-        )),
+        Ok(Err(e)) => {
+            let msg = e.to_string();
+            Err(Error::data(at(&msg), msg))
+        }
+        Err(panic) => {
+            let msg = format!("loading or preparing it panicked (a bug; please report): {}", panic_message(panic.as_ref()));
+            Err(Error::data(at(&msg), msg))
+        }
     }
+}
+
+/// A scan beyond the memory bounds (`loader.max_points` / `loader.max_boxes`) is a bad scan.
+fn check_size(scan: &Scan, max_points: usize, max_boxes: usize) -> Result<()> {
+    let too_large = |n: usize, what: &str, key: &str, max: usize| {
+        Error::data(
+            format!("scan {}", scan.id),
+            format!("too large: {n} {what}, more than loader.{key} = {max} (a bound on memory; raise it with --set loader.{key}=N if the scan is real)"),
+        )
+    };
+    if scan.points.len() > max_points {
+        return Err(too_large(scan.points.len(), "points", "max_points", max_points));
+    }
+    if scan.boxes.len() > max_boxes {
+        return Err(too_large(scan.boxes.len(), "annotated boxes", "max_boxes", max_boxes));
+    }
+    Ok(())
 }
 
 /// The message of a caught panic payload.
@@ -432,7 +490,7 @@ mod tests {
     /// the good ones arrive in order.
     #[test]
     fn skip_policy_lists_bad_scans_and_keeps_the_rest() {
-        let cfg = LoaderConfig { batch_size: 2, workers: 2, prefetch: 1, shuffle: false, drop_last: false, on_bad_scan: OnBadScan::Skip };
+        let cfg = LoaderConfig { batch_size: 2, workers: 2, prefetch: 1, shuffle: false, drop_last: false, on_bad_scan: OnBadScan::Skip, ..Default::default() };
         let l = Loader::new(Arc::new(Fake(1000)), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.id))).with_subset(vec![1, 999, 2, 3, 999]);
         let got: Vec<Vec<String>> = l.epoch(4, 0).map(|b| b.unwrap()).collect();
         assert_eq!(got, vec![vec!["1".to_string()], vec!["2".to_string(), "3".to_string()], vec![]]);
@@ -440,6 +498,54 @@ mod tests {
         assert_eq!(sk.len(), 2);
         assert!(sk.iter().all(|s| s.epoch == 4 && s.scan == "999" && s.error.contains("bad scan")), "{sk:?}");
         assert!(l.take_skipped().is_empty());
+    }
+
+    /// Scan `i` has `i` points and `i / 2` boxes.
+    struct Sized;
+    impl ScanSource for Sized {
+        fn describe(&self) -> String {
+            "sized".into()
+        }
+        fn len(&self) -> usize {
+            40
+        }
+        fn id(&self, i: usize) -> String {
+            format!("s{i}")
+        }
+        fn load(&self, i: usize) -> Result<Scan> {
+            let car = Annotation {
+                bbox: crate::geom::boxes::Box3d::new([0.0; 3], [4.0, 2.0, 1.5], 0.0),
+                label: None,
+                category: "vehicle.car".into(),
+                instance: String::new(),
+                num_lidar_pts: 1,
+                attribute: String::new(),
+                difficulty: 0,
+            };
+            let boxes = vec![car; i / 2];
+            Ok(Scan { id: format!("s{i}"), points: vec![[0.0; 5]; i], boxes, ..Default::default() })
+        }
+    }
+
+    /// The memory bounds: a scan at the bound passes; one point or one box more is a "too large" bad
+    /// scan naming the scan, the count and the key that raises it (refused before `prepare` runs).
+    #[test]
+    fn scans_beyond_the_size_bounds_are_refused_naming_the_key() {
+        let cfg = LoaderConfig { batch_size: 1, workers: 1, shuffle: false, max_points: 20, max_boxes: 8, ..Default::default() };
+        let l = Loader::new(Arc::new(Sized), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.points.len()))).with_subset(vec![16, 17, 18, 20, 21]);
+        let r: Vec<std::result::Result<Vec<usize>, String>> = l.epoch(0, 0).map(|b| b.map_err(|e| e.to_string())).collect();
+        assert_eq!(r[0], Ok(vec![16]));
+        // 17 points are within 20, but 8 boxes is the bound: 17 / 2 = 8 passes, 18 / 2 = 9 does not.
+        assert_eq!(r[1], Ok(vec![17]));
+        let e = r[2].as_ref().unwrap_err();
+        assert!(e.contains("scan s18") && e.contains("too large: 9 annotated boxes, more than loader.max_boxes = 8"), "{e}");
+        assert!(r[3].as_ref().unwrap_err().contains("more than loader.max_boxes = 8"), "{:?}", r[3]);
+        let cfg = LoaderConfig { batch_size: 1, workers: 1, shuffle: false, max_points: 20, max_boxes: 100, ..Default::default() };
+        let l = Loader::new(Arc::new(Sized), cfg, 1, Arc::new(|s: Scan, _: &mut Rng| Ok(s.points.len()))).with_subset(vec![20, 21]);
+        let r: Vec<std::result::Result<Vec<usize>, String>> = l.epoch(0, 0).map(|b| b.map_err(|e| e.to_string())).collect();
+        assert_eq!(r[0], Ok(vec![20]));
+        let e = r[1].as_ref().unwrap_err();
+        assert!(e.contains("too large: 21 points, more than loader.max_points = 20") && e.contains("--set loader.max_points=N"), "{e}");
     }
 
     #[test]

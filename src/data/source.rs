@@ -13,6 +13,11 @@ pub trait ScanSource: Send + Sync {
     }
     /// Stable identifier of scan `i` (sample token, `context:timestamp`, `file#message`).
     fn id(&self, i: usize) -> String;
+    /// The file scan `i` is read from, where the id does not already say it (a nuScenes keyframe's
+    /// `.pcd.bin`): errors about the scan name it.
+    fn file(&self, _i: usize) -> Option<String> {
+        None
+    }
     /// Load scan `i` (points in its LiDAR/vehicle frame, features `[x, y, z, intensity/255, Δt]`).
     fn load(&self, i: usize) -> Result<Scan>;
 }

@@ -14,6 +14,7 @@ use crate::tasks::pretrain::{make_views, PretrainConfig};
 use crate::train::adamw::AdamW;
 use crate::train::kit::optimizer_step;
 use crate::train::ema::{copy_into, ema_update};
+use crate::util::procstat::{cpu_secs, peak_rss_mib};
 use crate::util::rng::Rng;
 use serde_json::{json, Value};
 use std::time::Instant;
@@ -38,18 +39,6 @@ pub struct StepSplit {
     /// Process CPU seconds of the step (user + system, all threads): steadier than wall time when
     /// other jobs share the machine.
     pub cpu: f64,
-}
-
-/// Process CPU seconds (user + system) from /proc/self/stat (100 Hz ticks; NaN where unavailable).
-fn cpu_secs() -> f64 {
-    std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|s| {
-            let rest = &s[s.rfind(')')? + 2..];
-            let f: Vec<&str> = rest.split_whitespace().collect();
-            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
-        })
-        .unwrap_or(f64::NAN)
 }
 
 impl StepSplit {
@@ -160,7 +149,7 @@ pub fn bench_pretrain(cfg: &PretrainConfig, methods: &[Method], steps: usize, wa
         tch::set_num_threads(cfg.threads);
     }
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let source = cfg.data.open()?;
+    let source = cfg.data.open(cfg.loader.on_bad_scan)?;
     let n = cfg.loader.batch_size.min(source.len());
     if n == 0 {
         return Err(Error::data(source.describe(), "no scans to benchmark"));
@@ -209,6 +198,8 @@ pub fn bench_pretrain(cfg: &PretrainConfig, methods: &[Method], steps: usize, wa
         }).collect::<Vec<_>>(),
         "ratios": ratios,
         "ratios_cpu": ratios_cpu,
+        // The process's peak over every method run (one method per process gives each its own).
+        "peak_rss_mib": peak_rss_mib(),
     }))
 }
 
@@ -247,6 +238,9 @@ pub fn render(r: &Value) -> String {
     for (k, v) in r["ratios"].as_object().into_iter().flatten() {
         let c = r["ratios_cpu"][k].as_f64().unwrap_or(f64::NAN);
         s += &format!("{k}: {:.3} wall, {c:.3} CPU\n", v.as_f64().unwrap_or(f64::NAN));
+    }
+    if let Some(p) = r["peak_rss_mib"].as_f64() {
+        s += &format!("peak resident memory of the process: {p:.0} MiB\n");
     }
     s
 }

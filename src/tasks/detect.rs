@@ -10,7 +10,7 @@
 //! encoder lr); `finetune` without weights is the supervised-from-scratch row and `probe` without
 //! weights the frozen-random-encoder control.
 use crate::config::{check_range, Validate};
-use crate::data::loader::{Loader, LoaderConfig, Prepare};
+use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare, SkippedScan};
 use crate::data::nuscenes::source::NuScenesSource;
 use crate::data::scan::{BoxLabel, Point, Scan};
 use crate::data::source::ScanSource;
@@ -263,7 +263,8 @@ impl ValSet {
                 let gt = crate::tasks::eval::nuscenes_ground_truth(&s.db, &view.split)?;
                 Ok(ValSet { source: Arc::new(s), nuscenes_gt: Some(gt), kind: ValKind::Nuscenes })
             }
-            DataSource::Waymo { .. } => Ok(ValSet { source: src.open()?, nuscenes_gt: None, kind: ValKind::Waymo }),
+            // Validation scores every scan: a cut-off segment is an error, never skipped.
+            DataSource::Waymo { .. } => Ok(ValSet { source: src.open(OnBadScan::Error)?, nuscenes_gt: None, kind: ValKind::Waymo }),
             DataSource::Mcap { .. } => Err(Error::config("val", "MCAP logs have no labels to validate against")),
         }
     }
@@ -305,22 +306,25 @@ pub fn waymo_box(meta: &ScanMeta, d: &Detection) -> Result<WaymoEvalBox> {
 }
 
 /// Run the detector over every scan of `source` (range filter only) and return the detections.
+/// Detections for every scan of `source`, in order (batch size, workers, bad-scan policy and size bounds
+/// from `loader`; no shuffling). Under `on_bad_scan: skip` a bad scan (unreadable, truncated, empty,
+/// too large) is left out and returned in the second list instead of failing the pass.
 pub fn predict_source(
     det: &Detector,
     source: Arc<dyn ScanSource>,
-    batch_size: usize,
-    workers: usize,
+    loader: &LoaderConfig,
     device: Device,
-) -> Result<Vec<(ScanMeta, Vec<Detection>)>> {
+) -> Result<(Vec<(ScanMeta, Vec<Detection>)>, Vec<SkippedScan>)> {
     let cfg = det.cfg.clone();
     let augs = range_only(&cfg);
     let prepare: Prepare<Option<DetSample>> = Arc::new(move |scan, rng: &mut Rng| prepare_sample(scan, &cfg, &augs, None, rng));
     let loader = Loader::new(
         source.clone(),
-        LoaderConfig { batch_size, workers, prefetch: 2, shuffle: false, drop_last: false, ..Default::default() },
+        LoaderConfig { prefetch: 2, shuffle: false, drop_last: false, ..loader.clone() },
         0,
         prepare,
     );
+    let mut skipped = Vec::new();
     let mut out = Vec::with_capacity(source.len());
     let bar = progress::bar(source.len() as u64, "predict");
     let mut rng = Rng::new(0);
@@ -340,16 +344,19 @@ pub fn predict_source(
                 out.push((s.scan.clone(), d));
             }
         }
+        skipped.extend(loader.take_skipped());
         bar.inc(batch.len() as u64);
     }
     bar.finish_and_clear();
-    Ok(out)
+    skipped.extend(loader.take_skipped());
+    Ok((out, skipped))
 }
 
 /// Validate: predict every val scan and compute the official metrics.
 pub fn validate(det: &Detector, val: &ValSet, cfg: &DetectConfig, device: Device) -> Result<Validation> {
     let t0 = Instant::now();
-    let preds = predict_source(det, val.source.clone(), cfg.loader.batch_size, cfg.loader.workers, device)?;
+    // Validation scores every scan: a bad one is an error whatever `loader.on_bad_scan` says.
+    let (preds, _) = predict_source(det, val.source.clone(), &LoaderConfig { on_bad_scan: OnBadScan::Error, ..cfg.loader.clone() }, device)?;
     match val.kind {
         ValKind::Nuscenes => {
             let gt = val.nuscenes_gt.as_ref().ok_or_else(|| Error::runtime("nuScenes validation without ground truth"))?;
@@ -484,7 +491,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     if new_run {
         run.write_config(&cfg)?;
     }
-    let train_src = cfg.train.open()?;
+    let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
     let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol);
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new(args.protocol.name());

@@ -1,6 +1,7 @@
 //! `ghostpoint predict`: a trained detector on a user's data (nuScenes tree, Waymo segments, MCAP
 //! logs), writing nuScenes results JSON, a Waymo `Objects` file, or an MCAP with the points and
 //! `foxglove.SceneUpdate` boxes.
+use crate::data::loader::{LoaderConfig, OnBadScan, SkippedScan};
 use crate::data::mcap::dataset::{McapDataset, McapOptions};
 use crate::data::mcap::write::McapSceneWriter;
 use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
@@ -25,6 +26,8 @@ pub struct PredictOptions {
     pub sweeps: Option<usize>,
     pub topic: Option<String>,
     pub device: String,
+    /// A bad scan fails the run (`error`) or gets no detections and is listed (`skip`).
+    pub on_bad_scan: OnBadScan,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,6 +41,9 @@ enum InputKind {
 pub struct PredictSummary {
     pub scans: usize,
     pub boxes: usize,
+    /// Scans left out under `on_bad_scan: skip`, and the file listing them (`OUT.skipped_scans.jsonl`).
+    pub skipped: usize,
+    pub skipped_list: Option<PathBuf>,
 }
 
 fn has_ext(p: &Path, ext: &str) -> bool {
@@ -110,12 +116,17 @@ pub fn run(o: &PredictOptions) -> Result<PredictSummary> {
                 point_labels: false,
             })?)
         }
-        InputKind::Waymo => Arc::new(WaymoDataset::open(&o.input, WaymoOptions { sweeps, every: 1, ..Default::default() })?),
-        InputKind::Mcap => Arc::new(McapDataset::open(&o.input, McapOptions { topic: o.topic.clone(), sweeps })?),
+        InputKind::Waymo => {
+            Arc::new(WaymoDataset::open(&o.input, WaymoOptions { sweeps, every: 1, on_bad_scan: o.on_bad_scan, ..Default::default() })?)
+        }
+        InputKind::Mcap => {
+            Arc::new(McapDataset::open(&o.input, McapOptions { topic: o.topic.clone(), sweeps, on_bad_scan: o.on_bad_scan })?)
+        }
     };
     tracing::info!("predicting on {} ({} scans)", source.describe(), source.len());
     let keep_points = has_ext(&o.out, "mcap");
-    let preds = predict_source(&det, source.clone(), cfg.loader.batch_size, cfg.loader.workers, device)?;
+    let loader = LoaderConfig { on_bad_scan: o.on_bad_scan, ..cfg.loader.clone() };
+    let (preds, skipped) = predict_source(&det, source.clone(), &loader, device)?;
     let boxes: usize = preds.iter().map(|(_, d)| d.len()).sum();
     if has_ext(&o.out, "json") {
         if kind != InputKind::Nuscenes {
@@ -168,7 +179,30 @@ pub fn run(o: &PredictOptions) -> Result<PredictSummary> {
     } else {
         return Err(Error::data(&o.out, "unknown output type: use .json (nuScenes results), .bin (Waymo Objects) or .mcap"));
     }
-    Ok(PredictSummary { scans: preds.len(), boxes })
+    let skipped_list = write_skipped(&o.out, &skipped)?;
+    Ok(PredictSummary { scans: preds.len(), boxes, skipped: skipped.len(), skipped_list })
+}
+
+/// `OUT.skipped_scans.jsonl`: one row per skipped scan (scan id, error naming the file), written
+/// atomically; a stale list from an earlier run is removed when none were skipped.
+fn write_skipped(out: &Path, skipped: &[SkippedScan]) -> Result<Option<PathBuf>> {
+    let mut name = out.as_os_str().to_owned();
+    name.push(".skipped_scans.jsonl");
+    let path = PathBuf::from(name);
+    if skipped.is_empty() {
+        if path.exists() {
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+        }
+        return Ok(None);
+    }
+    let mut text = String::new();
+    for s in skipped {
+        tracing::warn!("skipped bad scan {}: {}", s.scan, s.error);
+        text.push_str(&serde_json::to_string(s).map_err(|e| Error::runtime(e.to_string()))?);
+        text.push('\n');
+    }
+    crate::util::fsx::write_atomic(&path, text.as_bytes())?;
+    Ok(Some(path))
 }
 
 fn label_name(l: BoxLabel) -> &'static str {

@@ -2,7 +2,7 @@
 //! Reads top to bottom: resolve config → data → student/teacher → (resume) → loop {schedules, views,
 //! loss, backward, clip, AdamW, EMA, log, checkpoint} → export the encoder.
 use crate::config::Validate;
-use crate::data::loader::{Loader, LoaderConfig, Prepare};
+use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare};
 use crate::data::mcap::dataset::{McapDataset, McapOptions};
 use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
 use crate::data::source::ScanSource;
@@ -50,14 +50,17 @@ pub enum DataSource {
 }
 
 impl DataSource {
-    pub fn open(&self) -> Result<Arc<dyn ScanSource>> {
+    /// Open the source; `on_bad_scan` decides whether a cut-off Waymo segment or MCAP file fails the
+    /// open (`error`) or keeps its readable part and lists the rest as a skipped scan (`skip`).
+    pub fn open(&self, on_bad_scan: OnBadScan) -> Result<Arc<dyn ScanSource>> {
         Ok(match self {
             DataSource::Nuscenes(v) => Arc::new(NuScenesSource::open(v.clone())?),
-            DataSource::Waymo { root, sweeps, every } => {
-                Arc::new(WaymoDataset::open(root, WaymoOptions { sweeps: *sweeps, every: *every, ..Default::default() })?)
-            }
+            DataSource::Waymo { root, sweeps, every } => Arc::new(WaymoDataset::open(
+                root,
+                WaymoOptions { sweeps: *sweeps, every: *every, on_bad_scan, ..Default::default() },
+            )?),
             DataSource::Mcap { root, topic, sweeps } => {
-                Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps })?)
+                Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps, on_bad_scan })?)
             }
         })
     }
@@ -193,7 +196,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     if new_run {
         run.write_config(&cfg)?;
     }
-    let source = cfg.data.open()?;
+    let source = cfg.data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new("pretrain");
         info.method = Some(format!("{:?}", cfg.ssl.method).to_lowercase());

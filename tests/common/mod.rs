@@ -230,3 +230,17 @@ pub fn checkpoint_file(run: &std::path::Path, pointer: &str, file: &str) -> Path
     let name = std::fs::read_to_string(run.join("ckpt").join(pointer)).unwrap_or_else(|e| panic!("{}: {e}", run.display()));
     run.join("ckpt").join(name.trim()).join(file)
 }
+
+/// Copy the tree `src` to `dst` (a scratch copy of a world to corrupt).
+pub fn copy_tree(src: &std::path::Path, dst: &std::path::Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        let to = dst.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&e.path(), &to);
+        } else {
+            std::fs::copy(e.path(), &to).unwrap();
+        }
+    }
+}

@@ -8,6 +8,7 @@
 //! log times); without transforms every scan is a single sweep.
 use crate::data::mcap::decode::{self, CloudKind};
 use crate::data::mcap::read::{McapFile, MsgRef};
+use crate::data::loader::OnBadScan;
 use crate::data::mcap::tf::TfTree;
 use crate::data::scan::Scan;
 use crate::data::source::ScanSource;
@@ -22,6 +23,12 @@ pub struct McapOptions {
     pub topic: Option<String>,
     /// Clouds merged per scan (0 or 1 = single sweep).
     pub sweeps: usize,
+    /// `error` (default): a cut-off or corrupted file fails the open, naming it. `skip`: the clouds
+    /// before its first unreadable record are kept and the lost rest becomes one more scan whose load
+    /// fails with that error, so the loader lists it under `on_bad_scan: skip`. Set from the caller's
+    /// `loader.on_bad_scan`, not a dataset key.
+    #[serde(skip)]
+    pub on_bad_scan: OnBadScan,
 }
 
 struct FileEntry {
@@ -36,8 +43,17 @@ pub struct McapDataset {
     root: PathBuf,
     options: McapOptions,
     files: Vec<FileEntry>,
-    /// (file, cloud) of each scan.
-    items: Vec<(usize, usize)>,
+    items: Vec<Item>,
+    /// What was lost of a cut-off or corrupted file (under `on_bad_scan: skip`): the file and why.
+    lost: Vec<(PathBuf, String)>,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Item {
+    /// Cloud `k` of file `f`.
+    Cloud(usize, usize),
+    /// The unreadable rest of a file, `lost[j]`.
+    Lost(usize),
 }
 
 impl McapDataset {
@@ -59,16 +75,32 @@ impl McapDataset {
         }
         let mut files = Vec::new();
         let mut items = Vec::new();
+        let mut lost = Vec::new();
         for p in paths {
-            let file = McapFile::open(&p)?;
-            let (c, kind) = decode::point_cloud_channel(&file, options.topic.as_deref())?;
-            let channel = c.id;
-            let clouds = file.messages.get(&channel).cloned().unwrap_or_default();
-            let tf = if options.sweeps > 1 { load_tf(&file)? } else { TfTree::default() };
-            items.extend((0..clouds.len()).map(|k| (files.len(), k)));
-            files.push(FileEntry { file, channel, kind, clouds, tf });
+            let (file, tail) = McapFile::open_prefix(&p)?;
+            let tail = match (tail, options.on_bad_scan) {
+                (None, _) => None,
+                (Some(e), OnBadScan::Error) => return Err(e),
+                (Some(e), OnBadScan::Skip) => Some(e.to_string()),
+            };
+            match (decode::point_cloud_channel(&file, options.topic.as_deref()), &tail) {
+                (Ok((c, kind)), _) => {
+                    let channel = c.id;
+                    let clouds = file.messages.get(&channel).cloned().unwrap_or_default();
+                    let tf = if options.sweeps > 1 { load_tf(&file)? } else { TfTree::default() };
+                    items.extend((0..clouds.len()).map(|k| Item::Cloud(files.len(), k)));
+                    files.push(FileEntry { file, channel, kind, clouds, tf });
+                }
+                // Cut off before its point-cloud channel: all of it is lost.
+                (Err(_), Some(_)) => {}
+                (Err(e), None) => return Err(e),
+            }
+            if let Some(why) = tail {
+                items.push(Item::Lost(lost.len()));
+                lost.push((p, why));
+            }
         }
-        Ok(McapDataset { root, options, files, items })
+        Ok(McapDataset { root, options, files, items, lost })
     }
 
     /// Scan of one cloud, and the cloud's frame id.
@@ -129,13 +161,20 @@ impl ScanSource for McapDataset {
     }
     fn id(&self, i: usize) -> String {
         match self.items.get(i) {
-            Some(&(f, k)) => format!("{}#{k}", self.files[f].file.path().display()),
+            Some(&Item::Cloud(f, k)) => format!("{}#{k}", self.files[f].file.path().display()),
+            Some(&Item::Lost(j)) => format!("{}#rest", self.lost[j].0.display()),
             None => format!("mcap#{i}"),
         }
     }
     fn load(&self, i: usize) -> Result<Scan> {
-        let &(fi, k) =
-            self.items.get(i).ok_or_else(|| Error::runtime(format!("mcap: scan {i} out of range ({})", self.items.len())))?;
+        let (fi, k) = match self.items.get(i) {
+            Some(&Item::Cloud(fi, k)) => (fi, k),
+            Some(&Item::Lost(j)) => {
+                let (path, why) = &self.lost[j];
+                return Err(Error::data(path, format!("the rest of the file is lost: {why}")));
+            }
+            None => return Err(Error::runtime(format!("mcap: scan {i} out of range ({})", self.items.len()))),
+        };
         let (mut scan, _) = self.cloud_scan(fi, k)?;
         let e = &self.files[fi];
         if self.options.sweeps <= 1 || e.tf.is_empty() {

@@ -113,7 +113,7 @@ mod tests {
             assert_eq!(j["topics"][0]["points_per_message"][0], 34_688);
             assert!(inspect_text(&p).unwrap().contains("/LIDAR_TOP [") && inspect_json(&p).unwrap() == j);
 
-            let ds = McapDataset::open(&p, McapOptions { topic: Some("/LIDAR_TOP".into()), sweeps: 3 }).unwrap();
+            let ds = McapDataset::open(&p, McapOptions { topic: Some("/LIDAR_TOP".into()), sweeps: 3, ..Default::default() }).unwrap();
             assert_eq!(ds.len(), 1);
             let s = ds.load(0).unwrap();
             assert_eq!((s.points.len(), s.id.as_str()), (34_688, "/LIDAR_TOP@1532402927647951000"));
@@ -369,7 +369,7 @@ mod tests {
         let f = McapFile::open(&path).unwrap();
         assert_eq!(f.indexed_by, read::IndexedBy::Scan);
         assert_eq!(f.topics().iter().map(|t| t.messages).collect::<Vec<_>>(), vec![2, 2]);
-        let ds = McapDataset::open(&path, McapOptions { topic: None, sweeps: 2 }).unwrap();
+        let ds = McapDataset::open(&path, McapOptions { topic: None, sweeps: 2, ..Default::default() }).unwrap();
         let s = ds.load(1).unwrap();
         // Keyframe point at x = 10; the earlier sweep's x = 10 seen from 2 m further back → x = 8, Δt 1 s.
         assert_eq!(s.points, vec![[10.0, 0.0, 0.0, 7.0 / 255.0, 0.0], [8.0, 0.0, 0.0, 7.0 / 255.0, 1.0]]);

@@ -166,6 +166,16 @@ impl Builder {
 impl McapFile {
     /// Open and index a file (see the module doc).
     pub fn open(path: impl AsRef<Path>) -> Result<McapFile> {
+        match Self::open_prefix(path)? {
+            (f, None) => Ok(f),
+            (_, Some(e)) => Err(e),
+        }
+    }
+
+    /// [`McapFile::open`] that keeps what a cut-off or corrupted file still holds: the file indexed up
+    /// to its first unreadable record, and the error there, if any (what a reader that skips bad input
+    /// lists as lost).
+    pub fn open_prefix(path: impl AsRef<Path>) -> Result<(McapFile, Option<Error>)> {
         let path = path.as_ref().to_path_buf();
         let file = std::fs::File::open(&path).at(&path)?;
         let size = file.metadata().at(&path)?.len();
@@ -177,11 +187,11 @@ impl McapFile {
             return Err(Error::data(&path, "byte 0: not an MCAP file (bad start magic)"));
         }
         match Self::from_summary(&path, &mut r) {
-            Ok(Some(f)) => Ok(f),
-            Ok(None) => Self::from_scan(&path, &mut r),
+            Ok(Some(f)) => Ok((f, None)),
+            Ok(None) => Self::scan_prefix(&path, &mut r),
             Err(e) => {
                 tracing::warn!("{e}; indexing {} by scanning its data section instead", path.display());
-                Self::from_scan(&path, &mut r)
+                Self::scan_prefix(&path, &mut r)
             }
         }
     }
@@ -248,47 +258,70 @@ impl McapFile {
     }
 
     /// Index by walking the data section.
-    fn from_scan(path: &Path, r: &mut Reader) -> Result<McapFile> {
-        let size = r.size;
+    /// Index by scanning the data section up to its first unreadable record (a cut-off or corrupted
+    /// file): the file of the complete records before it, and the error there, if any.
+    fn scan_prefix(path: &Path, r: &mut Reader) -> Result<(McapFile, Option<Error>)> {
         let mut b = Builder::default();
         let mut at = 8u64;
-        while at < size {
-            if size - at == 8 && r.read_at(path, at, 8, "end magic")? == MAGIC {
-                break;
-            }
-            let (opcode, body) = r.record_at(path, at, "record")?;
-            match opcode {
-                op::MESSAGE => {
-                    let m = records::message(&body).map_err(|e| Error::data(path, format!("message at byte {at}: {e}")))?;
-                    b.messages.entry(m.channel_id).or_default().push(MsgRef {
-                        channel: m.channel_id,
-                        log_time: m.log_time,
-                        pos: MsgPos::Direct { offset: at },
-                    });
+        let mut lost = None;
+        while at < r.size {
+            match Self::scan_record(path, r, &mut b, at) {
+                Ok(Some(next)) => at = next,
+                Ok(None) => break,
+                Err(e) => {
+                    lost = Some(e);
+                    break;
                 }
-                op::CHUNK => {
-                    let inner = chunk_records(path, at, &body)?;
-                    let mut ranks: BTreeMap<u16, u32> = BTreeMap::new();
-                    for rec in records::Records::new(&inner) {
-                        let (_, iop, ibody) = rec.map_err(|e| Error::data(path, format!("chunk at byte {at}: {e}")))?;
-                        b.record(path, at, iop, ibody)?;
-                        if iop == op::MESSAGE {
-                            let m = records::message(ibody).map_err(|e| Error::data(path, format!("chunk at byte {at}: {e}")))?;
-                            let rank = ranks.entry(m.channel_id).or_insert(0);
-                            b.messages.entry(m.channel_id).or_default().push(MsgRef {
-                                channel: m.channel_id,
-                                log_time: m.log_time,
-                                pos: MsgPos::Chunk { chunk_offset: at, rank: *rank },
-                            });
-                            *rank += 1;
-                        }
+            }
+        }
+        Self::finish_scan(path, b, r.size).map(|f| (f, lost))
+    }
+
+    /// Index the record at `at` into `b`; the offset of the next record, or None at the end of the data.
+    /// A chunk is indexed whole or not at all.
+    fn scan_record(path: &Path, r: &mut Reader, b: &mut Builder, at: u64) -> Result<Option<u64>> {
+        if r.size - at == 8 && r.read_at(path, at, 8, "end magic")? == MAGIC {
+            return Ok(None);
+        }
+        let (opcode, body) = r.record_at(path, at, "record")?;
+        match opcode {
+            op::MESSAGE => {
+                let m = records::message(&body).map_err(|e| Error::data(path, format!("message at byte {at}: {e}")))?;
+                b.messages.entry(m.channel_id).or_default().push(MsgRef {
+                    channel: m.channel_id,
+                    log_time: m.log_time,
+                    pos: MsgPos::Direct { offset: at },
+                });
+            }
+            op::CHUNK => {
+                let inner = chunk_records(path, at, &body)?;
+                let mut chunk = Builder::default();
+                let mut msgs = Vec::new();
+                let mut ranks: BTreeMap<u16, u32> = BTreeMap::new();
+                for rec in records::Records::new(&inner) {
+                    let (_, iop, ibody) = rec.map_err(|e| Error::data(path, format!("chunk at byte {at}: {e}")))?;
+                    chunk.record(path, at, iop, ibody)?;
+                    if iop == op::MESSAGE {
+                        let m = records::message(ibody).map_err(|e| Error::data(path, format!("chunk at byte {at}: {e}")))?;
+                        let rank = ranks.entry(m.channel_id).or_insert(0);
+                        msgs.push(MsgRef { channel: m.channel_id, log_time: m.log_time, pos: MsgPos::Chunk { chunk_offset: at, rank: *rank } });
+                        *rank += 1;
                     }
                 }
-                op::DATA_END | op::FOOTER => break,
-                _ => b.record(path, at, opcode, &body)?,
+                b.schemas.extend(chunk.schemas);
+                b.channels.extend(chunk.channels);
+                b.metadata += chunk.metadata;
+                for m in msgs {
+                    b.messages.entry(m.channel).or_default().push(m);
+                }
             }
-            at += 9 + body.len() as u64;
+            op::DATA_END | op::FOOTER => return Ok(None),
+            _ => b.record(path, at, opcode, &body)?,
         }
+        Ok(Some(at + 9 + body.len() as u64))
+    }
+
+    fn finish_scan(path: &Path, b: Builder, size: u64) -> Result<McapFile> {
         if let Some((&ch, msgs)) = b.messages.iter().find(|(ch, _)| !b.channels.contains_key(ch)) {
             let at = match msgs.first().map(|m| m.pos) {
                 Some(MsgPos::Direct { offset }) => format!("message at byte {offset}"),

@@ -183,6 +183,10 @@ impl ScanSource for NuScenesSource {
     fn id(&self, i: usize) -> String {
         self.token(i).to_string()
     }
+    fn file(&self, i: usize) -> Option<String> {
+        let sd = self.db.lidar_of(*self.samples.get(i)?).ok()?;
+        Some(self.view.dataroot.join(&sd.filename).display().to_string())
+    }
     fn load(&self, i: usize) -> Result<Scan> {
         let db = &self.db;
         let si = self.samples[i];

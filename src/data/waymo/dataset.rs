@@ -5,6 +5,7 @@
 //! Options: multi-sweep (the keyframe plus the `sweeps − 1` previous frames of the same segment, merged
 //! into the keyframe's vehicle frame through the poses, Δt in seconds), the 20 % training subset (every
 //! 5th frame, as in the Waymo-20% protocol; `every = 5`), and whether `TYPE_SIGN` is a label.
+use crate::data::loader::OnBadScan;
 use crate::data::scan::Scan;
 use crate::data::source::ScanSource;
 use crate::data::waymo::frame::{merge_sweeps, WaymoClasses, WaymoFrame};
@@ -20,11 +21,17 @@ pub struct WaymoOptions {
     /// Keep every `every`-th frame of each segment (1 = all, 5 = the 20 % subset).
     pub every: usize,
     pub classes: WaymoClasses,
+    /// `error` (default): a segment with an unreadable record header (cut off, corrupted framing) fails
+    /// the open, naming it. `skip`: its readable records are kept and the lost rest becomes one more
+    /// scan whose load fails with that error, so the loader lists it under `on_bad_scan: skip`. Set by
+    /// the caller's `loader.on_bad_scan`, not a dataset key.
+    #[serde(skip)]
+    pub on_bad_scan: OnBadScan,
 }
 
 impl Default for WaymoOptions {
     fn default() -> Self {
-        WaymoOptions { sweeps: 1, every: 1, classes: WaymoClasses::default() }
+        WaymoOptions { sweeps: 1, every: 1, classes: WaymoClasses::default(), on_bad_scan: OnBadScan::Error }
     }
 }
 
@@ -33,6 +40,8 @@ impl Default for WaymoOptions {
 pub struct Segment {
     pub path: PathBuf,
     pub records: Vec<RecordPos>,
+    /// Why the records after `records` could not be indexed (only under `on_bad_scan: skip`).
+    pub lost_tail: Option<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -68,10 +77,19 @@ impl WaymoDataset {
         let mut segments = Vec::with_capacity(files.len());
         let mut items = Vec::new();
         for path in files {
-            let records = tfrecord::scan_index(&path)?;
+            let (records, lost) = tfrecord::scan_index_prefix_of(&path)?;
+            let lost_tail = match (lost, options.on_bad_scan) {
+                (None, _) => None,
+                (Some(e), OnBadScan::Error) => return Err(e),
+                (Some(e), OnBadScan::Skip) => Some(e.to_string()),
+            };
             let si = segments.len();
             items.extend((0..records.len()).step_by(options.every).map(|r| (si, r)));
-            segments.push(Segment { path, records });
+            if lost_tail.is_some() {
+                // The lost rest, as one scan that fails to load (listed by the loader).
+                items.push((si, records.len()));
+            }
+            segments.push(Segment { path, records, lost_tail });
         }
         Ok(WaymoDataset { root, options, segments, items })
     }
@@ -119,6 +137,10 @@ impl ScanSource for WaymoDataset {
     }
     fn load(&self, i: usize) -> Result<Scan> {
         let (s, r) = self.item(i)?;
+        let seg = &self.segments[s];
+        if let (Some(e), true) = (&seg.lost_tail, r == seg.records.len()) {
+            return Err(Error::data(&seg.path, format!("records from {r} on are lost: {e}")));
+        }
         let key = self.frame(s, r)?;
         let mut scan = key.to_scan(self.options.classes);
         let previous: Vec<WaymoFrame> =

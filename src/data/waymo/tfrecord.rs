@@ -191,16 +191,39 @@ pub fn scan_index(path: impl AsRef<Path>) -> Result<Vec<RecordPos>> {
 
 /// [`scan_index`] over any seekable stream of `total` bytes.
 pub fn scan_index_from<R: Read + Seek>(name: &Path, inner: R, total: u64) -> Result<Vec<RecordPos>> {
+    match scan_index_prefix(name, inner, total) {
+        (records, None) => Ok(records),
+        (_, Some(e)) => Err(e),
+    }
+}
+
+/// The records of a file up to its first unreadable record header (a cut-off or corrupted file), and
+/// the error there, if any: what a reader that skips bad input can still use. The payloads before it
+/// are not verified here (each is when it is read).
+pub fn scan_index_prefix_of(path: impl AsRef<Path>) -> Result<(Vec<RecordPos>, Option<Error>)> {
+    let path = path.as_ref();
+    let file = std::fs::File::open(path).at(path)?;
+    let total = file.metadata().at(path)?.len();
+    Ok(scan_index_prefix(path, file, total))
+}
+
+fn scan_index_prefix<R: Read + Seek>(name: &Path, inner: R, total: u64) -> (Vec<RecordPos>, Option<Error>) {
     let mut reader = RecordReader::new(name, inner, total);
     let mut out = Vec::new();
-    while let Some(len) = reader.read_header()? {
+    loop {
+        let len = match reader.read_header() {
+            Ok(Some(len)) => len,
+            Ok(None) => return (out, None),
+            Err(e) => return (out, Some(e)),
+        };
         let at = reader.offset;
         out.push(RecordPos { offset: at, len });
         let next = at + HEADER_LEN + len + FOOTER_LEN;
-        reader.inner.seek(SeekFrom::Start(next)).at(name)?;
+        if let Err(e) = reader.inner.seek(SeekFrom::Start(next)).at(name) {
+            return (out, Some(e));
+        }
         reader.offset = next;
     }
-    Ok(out)
 }
 
 /// Read (and fully verify) the record at a known offset.
