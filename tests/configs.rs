@@ -12,6 +12,14 @@ fn all_pretrain_and_model_configs_load() {
         }
     }
     assert!(n >= 25, "{n} pretrain configs");
+    // `--set data.dataroot=…`, as every row file's header suggests, works on a file that leaves
+    // `data` at its default (before, the override built a `data` without its `type` tag: an error).
+    let dos = dir.join("pretrain/dos.yaml");
+    let c = ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&dos), &["data.dataroot=/x/y".into()]).unwrap();
+    match c.data {
+        ghostpoint::tasks::pretrain::DataSource::Nuscenes(v) => assert_eq!(v.dataroot, std::path::PathBuf::from("/x/y")),
+        other => panic!("{other:?}"),
+    }
     for e in std::fs::read_dir(dir.join("model")).unwrap().flatten() {
         ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(&e.path()), &[])
             .unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));

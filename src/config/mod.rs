@@ -56,9 +56,35 @@ pub fn from_value<T: DeserializeOwned>(value: Value, origin: &str) -> Result<T> 
     })
 }
 
-/// Load a config: YAML file (or defaults when `path` is None) + overrides, typed and validated.
-pub fn load<T: DeserializeOwned + Validate>(path: Option<&Path>, overrides: &[String]) -> Result<T> {
-    let (mut tree, origin) = match path {
+/// Merge `over` into `base`: mappings key by key, anything else (and a mapping whose `type` tag
+/// differs from the base's: another variant of a tagged enum) replaces.
+pub fn merge(base: &mut Value, over: Value) {
+    match (base, over) {
+        (Value::Mapping(b), Value::Mapping(o)) => {
+            let tag = Value::String("type".into());
+            if o.get(&tag).is_some_and(|t| b.get(&tag) != Some(t)) {
+                *b = o;
+                return;
+            }
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
+}
+
+/// Load a config: the defaults, the YAML file merged over them (when `path` is given), then the
+/// overrides, typed and validated. Starting from the defaults lets `--set data.dataroot=…` reach a
+/// key the file does not mention (a config file that leaves `data` at its default).
+pub fn load<T: DeserializeOwned + serde::Serialize + Default + Validate>(path: Option<&Path>, overrides: &[String]) -> Result<T> {
+    let mut tree = serde_yaml::to_value(T::default()).map_err(|e| Error::config("<defaults>", e.to_string()))?;
+    let (file, origin) = match path {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).map_err(|e| Error::config(p.display().to_string(), format!("cannot read: {e}")))?;
@@ -68,8 +94,8 @@ pub fn load<T: DeserializeOwned + Validate>(path: Option<&Path>, overrides: &[St
         }
         None => (Value::Mapping(Default::default()), "<defaults>".to_string()),
     };
-    if tree.is_null() {
-        tree = Value::Mapping(Default::default());
+    if !file.is_null() {
+        merge(&mut tree, file);
     }
     for o in overrides {
         let (path, value) = parse_override(o)?;
@@ -148,5 +174,20 @@ mod tests {
         assert_eq!(e.exit_code(), 2);
         assert!(e.to_string().contains("inner.ratio") && e.to_string().contains("1.5"), "{e}");
         assert!(parse_override("novalue").is_err());
+    }
+
+    /// The merge behind `load`: keys merge recursively, scalars and lists replace, and a mapping with
+    /// another `type` tag (another enum variant) replaces the default's whole mapping. Expected trees
+    /// written by hand.
+    #[test]
+    fn file_merges_over_defaults_and_a_new_variant_replaces() {
+        let y = |s: &str| -> Value { serde_yaml::from_str(s).unwrap() };
+        let mut base = y("{a: 1, data: {type: nuscenes, dataroot: d, sweeps: 1}, list: [1, 2]}");
+        merge(&mut base, y("{data: {sweeps: 10}, list: [3]}"));
+        assert_eq!(base, y("{a: 1, data: {type: nuscenes, dataroot: d, sweeps: 10}, list: [3]}"));
+        merge(&mut base, y("{data: {type: waymo, root: r}}"));
+        assert_eq!(base, y("{a: 1, data: {type: waymo, root: r}, list: [3]}"));
+        merge(&mut base, y("{data: {type: waymo, every: 5}, b: null}"));
+        assert_eq!(base, y("{a: 1, data: {type: waymo, root: r, every: 5}, list: [3], b: null}"));
     }
 }

@@ -368,7 +368,7 @@ impl SslConfig {
 mod tests {
     use super::*;
 
-    #[derive(Debug, Deserialize, Default)]
+    #[derive(Debug, Serialize, Deserialize, Default)]
     #[serde(deny_unknown_fields, default)]
     struct Wrap {
         ssl: SslConfig,
