@@ -1,56 +1,55 @@
-//! One error type for the whole crate. Every variant names what was wrong and where (file, record, key),
-//! and maps to the process exit code: 2 for usage/config errors, 1 for runtime/data errors.
-use std::path::{Path, PathBuf};
+//! The `ghostpoint` crate's error: the core error of the crates without libtorch (which names the
+//! file, record or key and sets the exit code), or a libtorch failure. The split keeps tch out of the
+//! other crates; the orphan rule puts the `From<TchError>` here.
+pub use ghostpoint_core::error::Error as CoreError;
+use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A bad command line, config file or override: exit code 2.
-    #[error("config error: {key}: {msg}")]
-    Config { key: String, msg: String },
-    /// Bad input data: names the file (and record / byte offset / token inside it).
-    #[error("data error: {path}: {msg}")]
-    Data { path: String, msg: String },
-    /// An I/O failure on a named path.
-    #[error("i/o error: {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
-    /// A libtorch failure.
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    /// A libtorch failure: exit code 1.
     #[error("torch error: {0}")]
     Torch(#[from] tch::TchError),
-    /// A training run stopped by SIGINT / SIGTERM after writing its checkpoint: exit code 128 + signal.
-    #[error("{msg}")]
-    Interrupted { signal: i32, msg: String },
-    /// A runtime failure that is neither of the above (diverged loss, internal invariant, ...).
-    #[error("{0}")]
-    Runtime(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub fn config(key: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::Config { key: key.into(), msg: msg.into() }
+        CoreError::config(key, msg).into()
     }
     pub fn data(path: impl AsRef<Path>, msg: impl Into<String>) -> Self {
-        Error::Data { path: path.as_ref().display().to_string(), msg: msg.into() }
+        CoreError::data(path, msg).into()
     }
     pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
-        Error::Io { path: path.as_ref().to_path_buf(), source }
+        CoreError::io(path, source).into()
     }
     pub fn runtime(msg: impl Into<String>) -> Self {
-        Error::Runtime(msg.into())
+        CoreError::runtime(msg).into()
     }
-    /// Process exit code: 2 usage/config, 128 + signal for an interrupted run (130 SIGINT, 143 SIGTERM),
-    /// 1 everything else.
+    /// Process exit code: the core error's (2 usage/config, 128 + signal for an interrupted run, 1
+    /// otherwise); 1 for a libtorch failure.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Config { .. } => 2,
-            Error::Interrupted { signal, .. } => 128 + signal,
-            _ => 1,
+            Error::Core(e) => e.exit_code(),
+            Error::Torch(_) => 1,
         }
     }
 }
 
-/// Attach a path to an `std::io::Result`.
+/// Back into the core error where a core interface (a loader's `prepare`, an atomic-write closure)
+/// takes it: a libtorch failure becomes a runtime error with the same message.
+impl From<Error> for CoreError {
+    fn from(e: Error) -> CoreError {
+        match e {
+            Error::Core(c) => c,
+            Error::Torch(t) => CoreError::runtime(format!("torch error: {t}")),
+        }
+    }
+}
+
+/// Attach a path to an `std::io::Result` (this crate's error; ghostpoint-core has its own).
 pub trait IoContext<T> {
     fn at(self, path: impl AsRef<Path>) -> Result<T>;
 }

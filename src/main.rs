@@ -2,7 +2,7 @@ use clap::Parser;
 use ghostpoint::cli::{BenchCommand, Cli, Command, EvalCommand, OcclusionArg, SynthArgs, SynthFormat, VizCommand};
 use ghostpoint::data::loader::LoaderConfig;
 use ghostpoint::data::nuscenes::source::NuScenesView;
-use ghostpoint::data::nuscenes::write::TreeSpec;
+use ghostpoint_synth::nuscenes_tree::TreeSpec;
 use ghostpoint::data::synth::SynthConfig;
 use ghostpoint::tasks;
 use ghostpoint::Result;
@@ -40,7 +40,7 @@ fn synth_config(a: &SynthArgs) -> Result<SynthConfig> {
             OcclusionArg::Heavy => "heavy".to_string(),
         }),
     );
-    ghostpoint::config::load::<SynthConfig>(a.config.as_deref(), &ov)
+    Ok(ghostpoint::config::load::<SynthConfig>(a.config.as_deref(), &ov)?)
 }
 
 /// `probe` / `finetune`: config (+ --seed, --label-fraction) → train → print where the run is.
@@ -70,9 +70,9 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Synth(a) if a.format == SynthFormat::Waymo => {
             let sim = synth_config(&a)?;
-            let spec = ghostpoint::data::waymo::WaymoTreeSpec::for_cli(a.out.clone(), sim)?;
+            let spec = ghostpoint_synth::WaymoTreeSpec::for_cli(a.out.clone(), sim)?;
             let bar = ghostpoint::util::progress::bar(spec.sim.scenes as u64, "synth");
-            let s = ghostpoint::data::waymo::write_waymo_tree(&spec, &bar)?;
+            let s = ghostpoint_synth::write_waymo_tree(&spec, &bar)?;
             bar.finish_and_clear();
             println!(
                 "wrote {} (Waymo v1): {} segments ({} training, {} validation), {} frames, {} labels, {} points, {:.1} MB (simulate {:.1} s, write {:.1} s)",
@@ -273,7 +273,7 @@ fn main() {
     // a one-line message instead of Rust's silent 101.
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(cli))) {
         Ok(Ok(())) => {}
-        Ok(Err(e @ ghostpoint::Error::Interrupted { .. })) => {
+        Ok(Err(e @ ghostpoint::Error::Core(ghostpoint::error::CoreError::Interrupted { .. }))) => {
             eprintln!("{e}");
             std::process::exit(e.exit_code());
         }

@@ -11,8 +11,8 @@ fn view(root: &Path, sweeps: usize) -> NuScenesView {
     NuScenesView { dataroot: root.to_path_buf(), version: "v1.0-test".into(), split: "train".into(), sweeps, point_labels: true }
 }
 
-fn err_of<T>(r: ghostpoint::Result<T>) -> String {
-    match r {
+fn err_of<T, E: Into<ghostpoint::Error>>(r: Result<T, E>) -> String {
+    match r.map_err(Into::into) {
         Ok(_) => panic!("expected an error"),
         Err(e) => {
             assert_eq!(e.exit_code(), 1, "data errors exit with 1: {e}");

@@ -251,7 +251,7 @@ fn probe_freezes_the_encoder_and_finetune_trains_it() {
 #[test]
 fn waymo_segments_train_validate_and_predict_objects() {
     use ghostpoint::data::synth::{Occlusion, SynthConfig};
-    use ghostpoint::data::waymo::{write_waymo_tree, WaymoTreeSpec};
+    use ghostpoint_synth::{write_waymo_tree, WaymoTreeSpec};
     let base = common::scratch("detect-waymo");
     let sim = SynthConfig { seed: 5, scenes: 2, scene_seconds: 1.0, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
     let mut spec = WaymoTreeSpec::new(base.join("tree"), sim);

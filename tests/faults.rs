@@ -354,7 +354,8 @@ fn skipped(run: &Path) -> Vec<String> {
 #[test]
 fn waymo_segment_with_bad_records_errors_or_is_skipped() {
     use ghostpoint::data::synth::{Occlusion, SynthConfig};
-    use ghostpoint::data::waymo::{tfrecord, write_waymo_tree, WaymoTreeSpec};
+    use ghostpoint::data::waymo::tfrecord;
+    use ghostpoint_synth::{write_waymo_tree, WaymoTreeSpec};
     let base = common::scratch("faults-waymo");
     let sim =
         SynthConfig { seed: 7, scenes: 1, scene_seconds: 1.5, sweeps_per_keyframe: 0, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };

@@ -53,7 +53,7 @@ fn check_run(run: &Path) {
 #[test]
 fn pretrains_from_a_waymo_segment_folder() {
     use ghostpoint::data::synth::{Occlusion, SynthConfig};
-    use ghostpoint::data::waymo::{write_waymo_tree, WaymoTreeSpec};
+    use ghostpoint_synth::{write_waymo_tree, WaymoTreeSpec};
     let base = common::scratch("pretrain-waymo");
     let sim = SynthConfig {
         seed: 5,

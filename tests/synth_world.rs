@@ -4,7 +4,7 @@
 mod common;
 use ghostpoint::data::nuscenes::db::NuScenesDb;
 use ghostpoint::data::nuscenes::source::{NuScenesSource, NuScenesView};
-use ghostpoint::data::nuscenes::write::{write_tree, TreeSpec};
+use ghostpoint_synth::nuscenes_tree::{write_tree, TreeSpec};
 use ghostpoint::data::source::ScanSource;
 use ghostpoint::data::synth::{Occlusion, SynthConfig};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};

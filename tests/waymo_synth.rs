@@ -10,9 +10,10 @@ use ghostpoint::data::source::ScanSource;
 use ghostpoint::data::synth::lidar::SensorModel;
 use ghostpoint::data::synth::{simulate_scene_with_sensor, Occlusion, SynthConfig, SynthScene};
 use ghostpoint::data::waymo::objects::read_objects;
-use ghostpoint::data::waymo::synth_writer::{label_id, waymo_type, LABEL_RANGE_M, SHARED_CALIBRATION_FRAME};
+use ghostpoint_synth::waymo_tree::{label_id, waymo_type, LABEL_RANGE_M, SHARED_CALIBRATION_FRAME};
 use ghostpoint::data::waymo::tfrecord::RecordReader;
-use ghostpoint::data::waymo::{inspect_json, write_waymo_tree, WaymoDataset, WaymoFrame, WaymoOptions, WaymoTreeSpec};
+use ghostpoint::data::waymo::{inspect_json, WaymoDataset, WaymoFrame, WaymoOptions};
+use ghostpoint_synth::{write_waymo_tree, WaymoTreeSpec};
 use ghostpoint::eval::waymo::{evaluate, WaymoConfig};
 use ghostpoint::geom::transform::wrap_angle;
 use std::collections::BTreeMap;
@@ -57,7 +58,7 @@ fn segments(dir: &Path) -> Vec<PathBuf> {
 fn check_segment(spec: &WaymoTreeSpec, k: usize, path: &Path, scene: &SynthScene) -> usize {
     let name = path.file_name().unwrap().to_str().unwrap();
     assert!(name.starts_with("segment-") && name.ends_with("_with_camera_labels.tfrecord"), "{name}");
-    let records: Vec<_> = RecordReader::open(path).unwrap().collect::<ghostpoint::Result<_>>().unwrap();
+    let records: Vec<_> = RecordReader::open(path).unwrap().collect::<ghostpoint_core::Result<_>>().unwrap();
     assert_eq!(records.len(), scene.frames.len());
     assert_eq!(records.len(), (spec.sim.scene_seconds * spec.frame_rate_hz as f64).round() as usize);
     let ext = spec.top.extrinsic;

@@ -233,76 +233,80 @@ fn multiple_of(v: f64, unit: f64) -> bool {
 }
 
 impl Validate for DetectorConfig {
-    fn validate(&self) -> Result<()> {
-        self.encoder.validate()?;
-        let (cell, _) = self.upcast_cell()?;
-        check_positive("model.bev_cell", self.bev_cell)?;
-        if !multiple_of(self.bev_cell, cell) {
-            return Err(Error::config(
-                "model.bev_cell",
-                format!("{} m is not a whole multiple of the encoder's up-cast cell {cell} m", self.bev_cell),
-            ));
-        }
-        for a in 0..3 {
-            if !(self.range[a] < self.range[a + 3]) {
-                return Err(Error::config(format!("model.range[{a}]"), "minimum must be below the maximum"));
-            }
-        }
-        for a in 0..2 {
-            if !multiple_of(self.range[a + 3] - self.range[a], self.bev_cell) || !multiple_of(self.range[a].abs().max(cell), cell) {
+    fn validate(&self) -> ghostpoint_core::Result<()> {
+        // The checks return this crate's error; the trait takes the core one.
+        let check = || -> Result<()> {
+            self.encoder.validate()?;
+            let (cell, _) = self.upcast_cell()?;
+            check_positive("model.bev_cell", self.bev_cell)?;
+            if !multiple_of(self.bev_cell, cell) {
                 return Err(Error::config(
-                    format!("model.range[{a}]"),
-                    format!("the x/y extent and minimum must be multiples of bev_cell {} m", self.bev_cell),
+                    "model.bev_cell",
+                    format!("{} m is not a whole multiple of the encoder's up-cast cell {cell} m", self.bev_cell),
                 ));
             }
-        }
-        let b = &self.backbone;
-        let n = b.layer_nums.len();
-        if n == 0
-            || b.layer_strides.len() != n
-            || b.num_filters.len() != n
-            || b.upsample_strides.len() != n
-            || b.num_upsample_filters.len() != n
-        {
-            return Err(Error::config("model.backbone", "layer_nums, layer_strides, num_filters, upsample_strides and num_upsample_filters need one entry per stage"));
-        }
-        let mut total = 1;
-        for (i, (&s, &u)) in b.layer_strides.iter().zip(&b.upsample_strides).enumerate() {
-            total *= s;
-            if s < 1 || u != total {
+            for a in 0..3 {
+                if !(self.range[a] < self.range[a + 3]) {
+                    return Err(Error::config(format!("model.range[{a}]"), "minimum must be below the maximum"));
+                }
+            }
+            for a in 0..2 {
+                if !multiple_of(self.range[a + 3] - self.range[a], self.bev_cell) || !multiple_of(self.range[a].abs().max(cell), cell) {
+                    return Err(Error::config(
+                        format!("model.range[{a}]"),
+                        format!("the x/y extent and minimum must be multiples of bev_cell {} m", self.bev_cell),
+                    ));
+                }
+            }
+            let b = &self.backbone;
+            let n = b.layer_nums.len();
+            if n == 0
+                || b.layer_strides.len() != n
+                || b.num_filters.len() != n
+                || b.upsample_strides.len() != n
+                || b.num_upsample_filters.len() != n
+            {
+                return Err(Error::config("model.backbone", "layer_nums, layer_strides, num_filters, upsample_strides and num_upsample_filters need one entry per stage"));
+            }
+            let mut total = 1;
+            for (i, (&s, &u)) in b.layer_strides.iter().zip(&b.upsample_strides).enumerate() {
+                total *= s;
+                if s < 1 || u != total {
+                    return Err(Error::config(
+                        format!("model.backbone.upsample_strides[{i}]"),
+                        format!("{u}: must equal the cumulative layer stride {total} so every scale returns to the BEV resolution"),
+                    ));
+                }
+            }
+            let g = self.grid();
+            if g.width % total as usize != 0 || g.height % total as usize != 0 {
+                return Err(Error::config("model.backbone.layer_strides", format!("the BEV grid {}×{} is not divisible by the total stride {total}", g.width, g.height)));
+            }
+            let h = &self.head;
+            if h.groups.is_empty() || h.groups.iter().any(|g| g.classes.is_empty()) {
+                return Err(Error::config("model.head.groups", "needs at least one group, each with at least one class"));
+            }
+            if h.code_weights.len() != h.code_size() {
                 return Err(Error::config(
-                    format!("model.backbone.upsample_strides[{i}]"),
-                    format!("{u}: must equal the cumulative layer stride {total} so every scale returns to the BEV resolution"),
+                    "model.head.code_weights",
+                    format!("{} weights for a code size of {} (with_velocity: {})", h.code_weights.len(), h.code_size(), h.with_velocity),
                 ));
             }
-        }
-        let g = self.grid();
-        if g.width % total as usize != 0 || g.height % total as usize != 0 {
-            return Err(Error::config("model.backbone.layer_strides", format!("the BEV grid {}×{} is not divisible by the total stride {total}", g.width, g.height)));
-        }
-        let h = &self.head;
-        if h.groups.is_empty() || h.groups.iter().any(|g| g.classes.is_empty()) {
-            return Err(Error::config("model.head.groups", "needs at least one group, each with at least one class"));
-        }
-        if h.code_weights.len() != h.code_size() {
-            return Err(Error::config(
-                "model.head.code_weights",
-                format!("{} weights for a code size of {} (with_velocity: {})", h.code_weights.len(), h.code_size(), h.with_velocity),
-            ));
-        }
-        if h.num_conv == 0 {
-            return Err(Error::config("model.head.num_conv", "must be at least 1"));
-        }
-        check_range("model.head.gaussian_overlap", h.gaussian_overlap, 0.0, 1.0, false, false)?;
-        check_range("model.decode.score_threshold", self.decode.score_threshold, 0.0, 1.0, true, false)?;
-        if let NmsKind::Circle { min_radius, .. } = &self.decode.nms {
-            if min_radius.len() != h.groups.len() {
-                return Err(Error::config(
-                    "model.decode.nms.min_radius",
-                    format!("{} radii for {} task groups", min_radius.len(), h.groups.len()),
-                ));
+            if h.num_conv == 0 {
+                return Err(Error::config("model.head.num_conv", "must be at least 1"));
             }
-        }
-        Ok(())
+            check_range("model.head.gaussian_overlap", h.gaussian_overlap, 0.0, 1.0, false, false)?;
+            check_range("model.decode.score_threshold", self.decode.score_threshold, 0.0, 1.0, true, false)?;
+            if let NmsKind::Circle { min_radius, .. } = &self.decode.nms {
+                if min_radius.len() != h.groups.len() {
+                    return Err(Error::config(
+                        "model.decode.nms.min_radius",
+                        format!("{} radii for {} task groups", min_radius.len(), h.groups.len()),
+                    ));
+                }
+            }
+            Ok(())
+        };
+        check().map_err(Into::into)
     }
 }

@@ -374,8 +374,8 @@ mod tests {
         ssl: SslConfig,
     }
     impl crate::config::Validate for Wrap {
-        fn validate(&self) -> Result<()> {
-            self.ssl.validate("ssl")
+        fn validate(&self) -> ghostpoint_core::Result<()> {
+            Ok(self.ssl.validate("ssl")?)
         }
     }
 

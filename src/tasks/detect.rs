@@ -125,23 +125,27 @@ impl Default for DetectConfig {
 }
 
 impl Validate for DetectConfig {
-    fn validate(&self) -> Result<()> {
-        self.model.validate()?;
-        self.loader.validate("loader")?;
-        for (i, a) in self.augments.iter().enumerate() {
-            a.validate(&format!("augments[{i}]"))?;
-        }
-        self.optim.validate("optim")?;
-        check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
-        for (key, src) in [("train", Some(&self.train)), ("val", self.val.as_ref())] {
-            if let Some(DataSource::Mcap { .. }) = src {
-                return Err(Error::config(key, "MCAP logs carry no box labels; train and validate on a nuScenes tree or Waymo segments (use `ghostpoint predict` for MCAP)"));
+    fn validate(&self) -> ghostpoint_core::Result<()> {
+        // The checks return this crate's error; the trait takes the core one.
+        let check = || -> Result<()> {
+            self.model.validate()?;
+            self.loader.validate("loader")?;
+            for (i, a) in self.augments.iter().enumerate() {
+                a.validate(&format!("augments[{i}]"))?;
             }
-        }
-        if let Some(g) = &self.gt_sampling {
-            check_range("gt_sampling.p", g.p, 0.0, 1.0, true, true)?;
-        }
-        crate::util::device::parse_device(&self.device).map(|_| ())
+            self.optim.validate("optim")?;
+            check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
+            for (key, src) in [("train", Some(&self.train)), ("val", self.val.as_ref())] {
+                if let Some(DataSource::Mcap { .. }) = src {
+                    return Err(Error::config(key, "MCAP logs carry no box labels; train and validate on a nuScenes tree or Waymo segments (use `ghostpoint predict` for MCAP)"));
+                }
+            }
+            if let Some(g) = &self.gt_sampling {
+                check_range("gt_sampling.p", g.p, 0.0, 1.0, true, true)?;
+            }
+            crate::util::device::parse_device(&self.device).map(|_| ())
+        };
+        check().map_err(Into::into)
     }
 }
 
@@ -317,7 +321,8 @@ pub fn predict_source(
 ) -> Result<(Vec<(ScanMeta, Vec<Detection>)>, Vec<SkippedScan>)> {
     let cfg = det.cfg.clone();
     let augs = range_only(&cfg);
-    let prepare: Prepare<Option<DetSample>> = Arc::new(move |scan, rng: &mut Rng| prepare_sample(scan, &cfg, &augs, None, rng));
+    let prepare: Prepare<Option<DetSample>> =
+        Arc::new(move |scan, rng: &mut Rng| prepare_sample(scan, &cfg, &augs, None, rng).map_err(Into::into));
     let loader = Loader::new(
         source.clone(),
         LoaderConfig { prefetch: 2, shuffle: false, drop_last: false, ..loader.clone() },
@@ -549,7 +554,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         if scan.points.is_empty() {
             return Err(crate::data::loader::empty_scan_error(&scan));
         }
-        prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng)
+        prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng).map_err(Into::into)
     });
     let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare).with_subset(order);
     let total = cfg.optim.total_steps(loader.batches_per_epoch());
@@ -679,7 +684,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
                 if saved_at != Some(state.train.step) {
                     save_checkpoint(&run, &vs, &opt, &state, false)?;
                 }
-                return Err(crate::util::signal::interrupted(sig, state.train.step, &run.path));
+                return Err(crate::util::signal::interrupted(sig, state.train.step, &run.path).into());
             }
             if state.train.step >= total {
                 break 'outer;

@@ -134,5 +134,5 @@ pub fn eval_waymo(gt: &Path, pred: &Path, config: Option<&Path>) -> Result<Waymo
         Some(p) => WaymoConfig::from_json_file(p)?,
         None => WaymoConfig::default(),
     };
-    waymo::evaluate(&waymo_boxes(gt, false)?, &waymo_boxes(pred, true)?, &cfg)
+    waymo::evaluate(&waymo_boxes(gt, false)?, &waymo_boxes(pred, true)?, &cfg).map_err(Into::into)
 }

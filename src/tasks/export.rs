@@ -147,13 +147,13 @@ pub fn write_mcap(scene: &ExportScene, path: &Path) -> Result<()> {
     for (topic, boxes) in &scene.boxes {
         w.write_boxes(topic, &scene.frame_id, scene.stamp_ns, boxes, true)?;
     }
-    w.finish()
+    Ok(w.finish()?)
 }
 
 pub fn write_ply(scene: &ExportScene, path: &Path) -> Result<()> {
     let n: usize = scene.clouds.iter().map(|c| c.xyz.len()).sum();
     let topics: Vec<&str> = scene.clouds.iter().map(|c| c.topic.as_str()).collect();
-    crate::util::fsx::write_atomic_with(path, |w| {
+    Ok(crate::util::fsx::write_atomic_with(path, |w| {
         write!(
             w,
             "ply\nformat binary_little_endian 1.0\ncomment ghostpoint export ({}); clouds: {}\n\
@@ -175,7 +175,7 @@ pub fn write_ply(scene: &ExportScene, path: &Path) -> Result<()> {
             }
         }
         Ok(())
-    })
+    })?)
 }
 
 /// What `export` wrote.

@@ -33,10 +33,10 @@ fn inspect_any(path: &Path, version: Option<&str>) -> Result<Value> {
             return inspect_pcd(path);
         }
         if name.ends_with(".mcap") {
-            return crate::data::mcap::inspect_json(path);
+            return Ok(crate::data::mcap::inspect_json(path)?);
         }
         if name.contains(".tfrecord") {
-            return crate::data::waymo::inspect_json(path);
+            return Ok(crate::data::waymo::inspect_json(path)?);
         }
         // Other files: a Waymo TFRecord (recognised by its header CRC) or Objects file.
         return crate::data::waymo::inspect_json(path)

@@ -111,20 +111,24 @@ impl Default for PretrainConfig {
 }
 
 impl Validate for PretrainConfig {
-    fn validate(&self) -> Result<()> {
-        self.model.validate()?;
-        self.ssl.validate("ssl")?;
-        self.loader.validate("loader")?;
-        for (i, a) in self.augments.iter().enumerate() {
-            a.validate(&format!("augments[{i}]"))?;
-        }
-        self.optim.validate("optim")?;
-        if self.optim.encoder_lr_scale != 1.0 {
-            return Err(Error::config("optim.encoder_lr_scale", "pretraining trains every part at one lr; the scale is for detection finetune"));
-        }
-        let grid = LossGrid::from_model(&self.model)?;
-        self.ssl.check_mask_size("ssl", grid.cell())?;
-        crate::util::device::parse_device(&self.device).map(|_| ())
+    fn validate(&self) -> ghostpoint_core::Result<()> {
+        // The checks return this crate's error; the trait takes the core one.
+        let check = || -> Result<()> {
+            self.model.validate()?;
+            self.ssl.validate("ssl")?;
+            self.loader.validate("loader")?;
+            for (i, a) in self.augments.iter().enumerate() {
+                a.validate(&format!("augments[{i}]"))?;
+            }
+            self.optim.validate("optim")?;
+            if self.optim.encoder_lr_scale != 1.0 {
+                return Err(Error::config("optim.encoder_lr_scale", "pretraining trains every part at one lr; the scale is for detection finetune"));
+            }
+            let grid = LossGrid::from_model(&self.model)?;
+            self.ssl.check_mask_size("ssl", grid.cell())?;
+            crate::util::device::parse_device(&self.device).map(|_| ())
+        };
+        check().map_err(Into::into)
     }
 }
 
@@ -132,7 +136,7 @@ impl Validate for PretrainConfig {
 /// fewer than 64 occupied voxels) gives no views and is left out of its batch, counted.
 pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
     if scan.points.is_empty() {
-        return Err(crate::data::loader::empty_scan_error(scan));
+        return Err(crate::data::loader::empty_scan_error(scan).into());
     }
     let grid = LossGrid::from_model(&cfg.model)?;
     let cell = (cfg.ssl.mask_size / grid.voxel).round() as i32;
@@ -208,7 +212,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     // Data: each scan becomes two masked views on a loader worker.
     let cfg_arc = Arc::new(cfg.clone());
     let c2 = cfg_arc.clone();
-    let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &c2, rng));
+    let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &c2, rng).map_err(Into::into));
     let loader = Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare);
     let total = cfg.optim.total_steps(loader.batches_per_epoch());
 
@@ -338,7 +342,7 @@ fn train_loop(
                 if saved_at != Some(state.step) {
                     save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
                 }
-                return Err(crate::util::signal::interrupted(sig, state.step, &run.path));
+                return Err(crate::util::signal::interrupted(sig, state.step, &run.path).into());
             }
             if state.step >= total {
                 break 'outer;

@@ -1,5 +1,5 @@
 //! `ghostpoint synth`: simulate the occlusion-heavy synthetic world and write it as a nuScenes tree.
-use crate::data::nuscenes::write::{write_tree, TreeSpec, TreeSummary};
+use ghostpoint_synth::nuscenes_tree::{write_tree, TreeSpec, TreeSummary};
 use crate::error::Result;
 use crate::util::fsx;
 use std::time::Instant;

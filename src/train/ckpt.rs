@@ -313,7 +313,7 @@ mod tests {
     }
 
     fn put(step: u64, best: bool, root: &Path) -> PathBuf {
-        write_step(root, step, best, |d| fsx::write_atomic(d.join("w.bin"), &step.to_le_bytes())).unwrap()
+        write_step(root, step, best, |d| Ok(fsx::write_atomic(d.join("w.bin"), &step.to_le_bytes())?)).unwrap()
     }
 
     #[test]

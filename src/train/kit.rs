@@ -196,7 +196,7 @@ pub fn write_checkpoint<S: Serialize>(
         if let Some(o) = opt {
             o.save(&d.join("optim.safetensors"))?;
         }
-        fsx::write_json_atomic(d.join("state.json"), state)
+        Ok(fsx::write_json_atomic(d.join("state.json"), state)?)
     })
 }
 

@@ -1,9 +1,5 @@
-//! Small shared helpers: deterministic randomness, atomic file output, progress bars, run directories, SIGINT / SIGTERM for training runs, process CPU and memory readings.
+//! Helpers of the training side: devices and run directories here; the rest (atomic files, npz, RNG,
+//! progress, signals, process readings) from ghostpoint-core, re-exported.
+pub use ghostpoint_core::util::*;
 pub mod device;
-pub mod fsx;
-pub mod npz;
-pub mod procstat;
-pub mod progress;
-pub mod rng;
 pub mod rundir;
-pub mod signal;

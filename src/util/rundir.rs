@@ -226,11 +226,11 @@ impl RunDir {
     /// Write the resolved config as YAML.
     pub fn write_config<T: Serialize>(&self, cfg: &T) -> Result<()> {
         let text = serde_yaml::to_string(cfg).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
-        fsx::write_atomic(self.join("config.yaml"), text.as_bytes())
+        Ok(fsx::write_atomic(self.join("config.yaml"), text.as_bytes())?)
     }
 
     pub fn write_info(&self, info: &RunInfo) -> Result<()> {
-        fsx::write_json_atomic(self.join("run.json"), info)
+        Ok(fsx::write_json_atomic(self.join("run.json"), info)?)
     }
 
     /// Append one JSON object as a line to `metrics.jsonl` (flushed per line).

@@ -170,7 +170,7 @@ pub fn tiny_tree(dir: &std::path::Path) -> PathBuf {
 /// that needs it builds it in a temporary directory and renames it into place; the others wait for
 /// it), keyed by the generator settings so a change regenerates it.
 pub fn small_world() -> PathBuf {
-    use ghostpoint::data::nuscenes::write::{write_tree, TreeSpec};
+    use ghostpoint_synth::nuscenes_tree::{write_tree, TreeSpec};
     use ghostpoint::data::synth::{Occlusion, SynthConfig};
     let sim = SynthConfig {
         seed: 7,

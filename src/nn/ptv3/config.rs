@@ -209,47 +209,51 @@ fn check_len<T>(key: &str, v: &[T], n: usize) -> Result<()> {
 }
 
 impl Validate for Ptv3Config {
-    fn validate(&self) -> Result<()> {
-        let s = self.num_stages();
-        if s == 0 || s > 8 {
-            return Err(Error::config("model.enc_depths", format!("{s} stages; expected 1 to 8")));
-        }
-        check_range("model.grid_size", self.grid_size, 0.0, 10.0, false, true)?;
-        if self.in_channels < 1 {
-            return Err(Error::config("model.in_channels", format!("{} must be ≥ 1", self.in_channels)));
-        }
-        if self.orders.is_empty() {
-            return Err(Error::config("model.orders", "at least one serialization order is needed"));
-        }
-        for (key, k) in [("model.stem_kernel", self.stem_kernel), ("model.cpe_kernel", self.cpe_kernel)] {
-            if k % 2 == 0 || k > 5 {
-                return Err(Error::config(key, format!("{k} must be 1, 3 or 5 (odd, ≤ 5)")));
+    fn validate(&self) -> ghostpoint_core::Result<()> {
+        // The checks return this crate's error; the trait takes the core one.
+        let check = || -> Result<()> {
+            let s = self.num_stages();
+            if s == 0 || s > 8 {
+                return Err(Error::config("model.enc_depths", format!("{s} stages; expected 1 to 8")));
             }
-        }
-        check_len("model.enc_channels", &self.enc_channels, s)?;
-        check_len("model.enc_num_head", &self.enc_num_head, s)?;
-        check_len("model.enc_patch_size", &self.enc_patch_size, s)?;
-        check_stages("enc", &self.enc_channels, &self.enc_num_head, &self.enc_patch_size)?;
-        check_range("model.mlp_ratio", self.mlp_ratio, 0.0, 64.0, false, true)?;
-        check_range("model.drop_path", self.drop_path, 0.0, 1.0, true, false)?;
-        match self.mode {
-            Ptv3Mode::EncoderDecoder => {
-                check_len("model.dec_depths", &self.dec_depths, s - 1)?;
-                check_len("model.dec_channels", &self.dec_channels, s - 1)?;
-                check_len("model.dec_num_head", &self.dec_num_head, s - 1)?;
-                check_len("model.dec_patch_size", &self.dec_patch_size, s - 1)?;
-                check_stages("dec", &self.dec_channels, &self.dec_num_head, &self.dec_patch_size)?;
+            check_range("model.grid_size", self.grid_size, 0.0, 10.0, false, true)?;
+            if self.in_channels < 1 {
+                return Err(Error::config("model.in_channels", format!("{} must be ≥ 1", self.in_channels)));
             }
-            Ptv3Mode::EncoderOnly { up_cast_level } => {
-                if up_cast_level >= s {
-                    return Err(Error::config(
-                        "model.mode.up_cast_level",
-                        format!("{up_cast_level} up-cast steps need more than {up_cast_level} stages (have {s})"),
-                    ));
+            if self.orders.is_empty() {
+                return Err(Error::config("model.orders", "at least one serialization order is needed"));
+            }
+            for (key, k) in [("model.stem_kernel", self.stem_kernel), ("model.cpe_kernel", self.cpe_kernel)] {
+                if k % 2 == 0 || k > 5 {
+                    return Err(Error::config(key, format!("{k} must be 1, 3 or 5 (odd, ≤ 5)")));
                 }
             }
-        }
-        Ok(())
+            check_len("model.enc_channels", &self.enc_channels, s)?;
+            check_len("model.enc_num_head", &self.enc_num_head, s)?;
+            check_len("model.enc_patch_size", &self.enc_patch_size, s)?;
+            check_stages("enc", &self.enc_channels, &self.enc_num_head, &self.enc_patch_size)?;
+            check_range("model.mlp_ratio", self.mlp_ratio, 0.0, 64.0, false, true)?;
+            check_range("model.drop_path", self.drop_path, 0.0, 1.0, true, false)?;
+            match self.mode {
+                Ptv3Mode::EncoderDecoder => {
+                    check_len("model.dec_depths", &self.dec_depths, s - 1)?;
+                    check_len("model.dec_channels", &self.dec_channels, s - 1)?;
+                    check_len("model.dec_num_head", &self.dec_num_head, s - 1)?;
+                    check_len("model.dec_patch_size", &self.dec_patch_size, s - 1)?;
+                    check_stages("dec", &self.dec_channels, &self.dec_num_head, &self.dec_patch_size)?;
+                }
+                Ptv3Mode::EncoderOnly { up_cast_level } => {
+                    if up_cast_level >= s {
+                        return Err(Error::config(
+                            "model.mode.up_cast_level",
+                            format!("{up_cast_level} up-cast steps need more than {up_cast_level} stages (have {s})"),
+                        ));
+                    }
+                }
+            }
+            Ok(())
+        };
+        check().map_err(Into::into)
     }
 }
 

@@ -1,0 +1,8 @@
+//! Small shared helpers: deterministic randomness, atomic file output, npz arrays, progress bars,
+//! SIGINT / SIGTERM for training runs, process CPU and memory readings.
+pub mod fsx;
+pub mod npz;
+pub mod procstat;
+pub mod progress;
+pub mod rng;
+pub mod signal;
