@@ -323,8 +323,10 @@ fn corrupted_dataset_errors_name_the_file_and_skip_lists_them() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
-/// `pretrain` on `data` (a YAML data-source mapping) under `--on-bad-scan policy`, one step.
-fn pretrain_source(data: &str, run: &Path, policy: &str) -> std::process::Output {
+/// `pretrain` on `data` (a YAML data-source mapping) under `--on-bad-scan policy`: one step of one
+/// batch of `batch` scans (every scan of the source, so the bad ones are all loaded before the run
+/// ends, whatever the prefetch timing).
+fn pretrain_source(data: &str, run: &Path, policy: &str, batch: usize) -> std::process::Output {
     let mut a: Vec<String> = vec![
         "pretrain".into(),
         "--config".into(),
@@ -332,10 +334,11 @@ fn pretrain_source(data: &str, run: &Path, policy: &str) -> std::process::Output
     ];
     for s in [&format!("data={data}"), "ssl.method=dos", "ssl.neighbourhood.max_q=256", "threads=1", "device=cpu"]
         .into_iter()
-        .chain(["loader.batch_size=1", "loader.shuffle=false", "optim.max_steps=1", "checkpoint_every=0"])
+        .chain(["loader.shuffle=false", "optim.max_steps=1", "checkpoint_every=0"])
     {
         a.extend(["--set".into(), s.to_string()]);
     }
+    a.extend(["--set".into(), format!("loader.batch_size={batch}")]);
     a.extend(["--on-bad-scan".into(), policy.into(), "--run-dir".into(), run.display().to_string()]);
     Command::new(env!("CARGO_BIN_EXE_ghostpoint")).args(a).output().unwrap()
 }
@@ -377,12 +380,13 @@ fn waymo_segment_with_bad_records_errors_or_is_skipped() {
     let name = seg.file_name().unwrap().to_string_lossy().into_owned();
     let data = format!("{{type: waymo, root: {}, sweeps: 1, every: 1}}", dir.display());
 
-    let out = pretrain_source(&data, &base.join("error"), "error");
+    let out = pretrain_source(&data, &base.join("error"), "error", 3);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains(&name) && err.contains("truncated"), "{err}");
 
-    let out = pretrain_source(&data, &base.join("skip"), "skip");
+    // Records 0 (bad), 1 and the lost rest: one batch of three.
+    let out = pretrain_source(&data, &base.join("skip"), "skip", 3);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let errors = skipped(&base.join("skip"));
     assert_eq!(errors.len(), 2, "{errors:?}");
@@ -416,12 +420,13 @@ fn mcap_log_cut_off_errors_or_is_skipped() {
     std::fs::write(&b, &bytes[..bytes.len() * 3 / 5]).unwrap();
     let data = format!("{{type: mcap, root: {}, topic: /lidar/points, sweeps: 1}}", dir.display());
 
-    let out = pretrain_source(&data, &base.join("error"), "error");
+    let out = pretrain_source(&data, &base.join("error"), "error", 4);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("b.mcap"), "{err}");
 
-    let out = pretrain_source(&data, &base.join("skip"), "skip");
+    // At most a#0, a#1, b#0 and b's lost rest: one batch of four.
+    let out = pretrain_source(&data, &base.join("skip"), "skip", 4);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let errors = skipped(&base.join("skip"));
     assert_eq!(errors.len(), 1, "{errors:?}");

@@ -236,7 +236,7 @@ impl Validate for DetectorConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {
         // The checks return this crate's error; the trait takes the core one.
         let check = || -> Result<()> {
-            self.encoder.validate()?;
+            self.encoder.validate_at("model.encoder")?;
             let (cell, _) = self.upcast_cell()?;
             check_positive("model.bev_cell", self.bev_cell)?;
             if !multiple_of(self.bev_cell, cell) {

@@ -114,7 +114,7 @@ impl Validate for PretrainConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {
         // The checks return this crate's error; the trait takes the core one.
         let check = || -> Result<()> {
-            self.model.validate()?;
+            self.model.validate_at("model")?;
             self.ssl.validate("ssl")?;
             self.loader.validate("loader")?;
             for (i, a) in self.augments.iter().enumerate() {

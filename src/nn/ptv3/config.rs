@@ -208,68 +208,76 @@ fn check_len<T>(key: &str, v: &[T], n: usize) -> Result<()> {
     }
 }
 
+/// A config file holding only the network (`ghostpoint model --config …`): keys at the top level.
 impl Validate for Ptv3Config {
     fn validate(&self) -> ghostpoint_core::Result<()> {
-        // The checks return this crate's error; the trait takes the core one.
-        let check = || -> Result<()> {
-            let s = self.num_stages();
-            if s == 0 || s > 8 {
-                return Err(Error::config("model.enc_depths", format!("{s} stages; expected 1 to 8")));
-            }
-            check_range("model.grid_size", self.grid_size, 0.0, 10.0, false, true)?;
-            if self.in_channels < 1 {
-                return Err(Error::config("model.in_channels", format!("{} must be ≥ 1", self.in_channels)));
-            }
-            if self.orders.is_empty() {
-                return Err(Error::config("model.orders", "at least one serialization order is needed"));
-            }
-            for (key, k) in [("model.stem_kernel", self.stem_kernel), ("model.cpe_kernel", self.cpe_kernel)] {
-                if k % 2 == 0 || k > 5 {
-                    return Err(Error::config(key, format!("{k} must be 1, 3 or 5 (odd, ≤ 5)")));
-                }
-            }
-            check_len("model.enc_channels", &self.enc_channels, s)?;
-            check_len("model.enc_num_head", &self.enc_num_head, s)?;
-            check_len("model.enc_patch_size", &self.enc_patch_size, s)?;
-            check_stages("enc", &self.enc_channels, &self.enc_num_head, &self.enc_patch_size)?;
-            check_range("model.mlp_ratio", self.mlp_ratio, 0.0, 64.0, false, true)?;
-            check_range("model.drop_path", self.drop_path, 0.0, 1.0, true, false)?;
-            match self.mode {
-                Ptv3Mode::EncoderDecoder => {
-                    check_len("model.dec_depths", &self.dec_depths, s - 1)?;
-                    check_len("model.dec_channels", &self.dec_channels, s - 1)?;
-                    check_len("model.dec_num_head", &self.dec_num_head, s - 1)?;
-                    check_len("model.dec_patch_size", &self.dec_patch_size, s - 1)?;
-                    check_stages("dec", &self.dec_channels, &self.dec_num_head, &self.dec_patch_size)?;
-                }
-                Ptv3Mode::EncoderOnly { up_cast_level } => {
-                    if up_cast_level >= s {
-                        return Err(Error::config(
-                            "model.mode.up_cast_level",
-                            format!("{up_cast_level} up-cast steps need more than {up_cast_level} stages (have {s})"),
-                        ));
-                    }
-                }
-            }
-            Ok(())
-        };
-        check().map_err(Into::into)
+        self.validate_at("").map_err(Into::into)
     }
 }
 
+impl Ptv3Config {
+    /// Range and shape checks; errors name each key under `at`, the caller's path to this config
+    /// (`model` in pretraining, `model.encoder` in detection, `` for a file of its own).
+    pub fn validate_at(&self, at: &str) -> Result<()> {
+        let key = |name: &str| if at.is_empty() { name.to_string() } else { format!("{at}.{name}") };
+        let s = self.num_stages();
+        if s == 0 || s > 8 {
+            return Err(Error::config(key("enc_depths"), format!("{s} stages; expected 1 to 8")));
+        }
+        check_range(&key("grid_size"), self.grid_size, 0.0, 10.0, false, true)?;
+        if self.in_channels < 1 {
+            return Err(Error::config(key("in_channels"), format!("{} must be ≥ 1", self.in_channels)));
+        }
+        if self.orders.is_empty() {
+            return Err(Error::config(key("orders"), "at least one serialization order is needed"));
+        }
+        for (name, k) in [("stem_kernel", self.stem_kernel), ("cpe_kernel", self.cpe_kernel)] {
+            if k % 2 == 0 || k > 5 {
+                return Err(Error::config(key(name), format!("{k} must be 1, 3 or 5 (odd, ≤ 5)")));
+            }
+        }
+        check_len(&key("enc_channels"), &self.enc_channels, s)?;
+        check_len(&key("enc_num_head"), &self.enc_num_head, s)?;
+        check_len(&key("enc_patch_size"), &self.enc_patch_size, s)?;
+        check_stages(&key("enc"), &self.enc_channels, &self.enc_num_head, &self.enc_patch_size)?;
+        check_range(&key("mlp_ratio"), self.mlp_ratio, 0.0, 64.0, false, true)?;
+        check_range(&key("drop_path"), self.drop_path, 0.0, 1.0, true, false)?;
+        match self.mode {
+            Ptv3Mode::EncoderDecoder => {
+                check_len(&key("dec_depths"), &self.dec_depths, s - 1)?;
+                check_len(&key("dec_channels"), &self.dec_channels, s - 1)?;
+                check_len(&key("dec_num_head"), &self.dec_num_head, s - 1)?;
+                check_len(&key("dec_patch_size"), &self.dec_patch_size, s - 1)?;
+                check_stages(&key("dec"), &self.dec_channels, &self.dec_num_head, &self.dec_patch_size)?;
+            }
+            Ptv3Mode::EncoderOnly { up_cast_level } => {
+                if up_cast_level >= s {
+                    return Err(Error::config(
+                        key("mode.up_cast_level"),
+                        format!("{up_cast_level} up-cast steps need more than {up_cast_level} stages (have {s})"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Per-stage checks of the `{prefix}_channels` / `_num_head` / `_patch_size` lists (`prefix` with
+/// its key path, e.g. `model.enc`).
 fn check_stages(prefix: &str, channels: &[i64], heads: &[i64], patch: &[i64]) -> Result<()> {
     for i in 0..channels.len() {
         if channels[i] < 1 {
-            return Err(Error::config(format!("model.{prefix}_channels[{i}]"), format!("{} must be ≥ 1", channels[i])));
+            return Err(Error::config(format!("{prefix}_channels[{i}]"), format!("{} must be ≥ 1", channels[i])));
         }
         if heads[i] < 1 || channels[i] % heads[i] != 0 {
             return Err(Error::config(
-                format!("model.{prefix}_channels[{i}]"),
-                format!("{} is not divisible by model.{prefix}_num_head[{i}] = {}", channels[i], heads[i]),
+                format!("{prefix}_channels[{i}]"),
+                format!("{} is not divisible by {prefix}_num_head[{i}] = {}", channels[i], heads[i]),
             ));
         }
         if patch[i] < 1 {
-            return Err(Error::config(format!("model.{prefix}_patch_size[{i}]"), format!("{} must be ≥ 1", patch[i])));
+            return Err(Error::config(format!("{prefix}_patch_size[{i}]"), format!("{} must be ≥ 1", patch[i])));
         }
     }
     Ok(())
@@ -286,13 +294,19 @@ mod tests {
         Ptv3Config::nuscenes_base().validate().unwrap();
         let mut c = Ptv3Config::nuscenes_base();
         c.enc_channels[3] = 250;
-        let e = c.validate().unwrap_err().to_string();
+        // Keys carry the caller's path: pretraining's `model`, detection's `model.encoder`, none for
+        // a file of its own (`ghostpoint model`).
+        let e = c.validate_at("model").unwrap_err().to_string();
         assert!(e.contains("model.enc_channels[3]") && e.contains("model.enc_num_head[3] = 16"), "{e}");
+        let e = c.validate_at("model.encoder").unwrap_err().to_string();
+        assert!(e.contains("config error: model.encoder.enc_channels[3]") && e.contains("model.encoder.enc_num_head[3]"), "{e}");
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("config error: enc_channels[3]: ") && !e.contains("model."), "{e}");
         let c = Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 5 });
-        assert!(c.validate().unwrap_err().to_string().contains("up_cast_level"));
+        assert!(c.validate_at("model").unwrap_err().to_string().contains("model.mode.up_cast_level"));
         let mut c = Ptv3Config::tiny();
         c.dec_depths.pop();
-        assert!(c.validate().unwrap_err().to_string().contains("model.dec_depths"));
+        assert!(c.validate_at("model").unwrap_err().to_string().contains("model.dec_depths"));
         assert_eq!(Ptv3Config::default().upcast_channels(), Some(896));
         let y = "mode: {type: encoder-only, up_cast_level: 1}\nenc_depths: [1, 1]\nenc_channels: [8, 16]\nenc_num_head: [1, 1]\nenc_patch_size: [4, 4]\norders: [z, hilbert-trans]\n";
         let c: Ptv3Config = serde_yaml::from_str(y).unwrap();
