@@ -15,9 +15,10 @@ fn all_pretrain_and_model_configs_load() {
     // `--set data.dataroot=…`, as every row file's header suggests, works on a file that leaves
     // `data` at its default (before, the override built a `data` without its `type` tag: an error).
     let dos = dir.join("pretrain/dos.yaml");
-    let c = ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&dos), &["data.dataroot=/x/y".into()]).unwrap();
+    let c = ghostpoint::config::load::<ghostpoint::tasks::pretrain::PretrainConfig>(Some(&dos), &["data.dataroot=/x/y".into()])
+        .unwrap();
     match c.data {
-        ghostpoint::tasks::pretrain::DataSource::Nuscenes(v) => assert_eq!(v.dataroot, std::path::PathBuf::from("/x/y")),
+        ghostpoint::data::source::DataSource::Nuscenes(v) => assert_eq!(v.dataroot, std::path::PathBuf::from("/x/y")),
         other => panic!("{other:?}"),
     }
     for e in std::fs::read_dir(dir.join("model")).unwrap().flatten() {

@@ -153,7 +153,12 @@ fn ghostpoint_rows_are_same_view_and_no_hallucination_drops_q_unobs() {
     let root = common::small_world();
     let base = common::scratch("pretrain-variants");
     let run = base.join("nohal");
-    pretrain(&root, &run, &["ssl.variant=no_hallucination", "ssl.warmup=one_stage", "ssl.warmup_geo=0", "optim.max_steps=2", "checkpoint_every=0"], false);
+    pretrain(
+        &root,
+        &run,
+        &["ssl.variant=no_hallucination", "ssl.warmup=one_stage", "ssl.warmup_geo=0", "optim.max_steps=2", "checkpoint_every=0"],
+        false,
+    );
     for row in rows(&run) {
         assert!(row.get("loss.sem_cross").is_none() && row.get("loss.geo_cross").is_none(), "{row}");
         assert_eq!(row["q.unobs"].as_u64().unwrap(), 0, "{row}");
@@ -171,7 +176,13 @@ fn another_upcast_level_trains_or_is_refused() {
     let base = common::scratch("pretrain-grid");
     let up1 = "model.mode={type: encoder-only, up_cast_level: 1}";
     let out = Command::new(env!("CARGO_BIN_EXE_ghostpoint"))
-        .args(["pretrain", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml"), "--set", up1])
+        .args([
+            "pretrain",
+            "--config",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint.yaml"),
+            "--set",
+            up1,
+        ])
         .arg("--run-dir")
         .arg(base.join("refused"))
         .output()
@@ -205,7 +216,8 @@ fn phase_one_keeps_offset_and_predictor_gradients_out_of_the_encoder() {
     .unwrap();
     let scan = src.load(1).unwrap();
     let mut rng = ghostpoint::util::rng::Rng::new(3);
-    let views = ghostpoint::tasks::pretrain::make_views(&scan, &cfg, &mut rng).unwrap();
+    let spec = ghostpoint::ssl::views::ViewSpec::new(&cfg.model, &cfg.ssl, &cfg.augments, cfg.measure_hallucination).unwrap();
+    let views = ghostpoint::ssl::views::make_views(&scan, &spec, &mut rng).unwrap();
     tch::manual_seed(0);
     let vs_s = tch::nn::VarStore::new(tch::Device::Cpu);
     let student = ghostpoint::ssl::model::SslNet::new(&vs_s.root(), &cfg.model, &cfg.ssl, 0.0).unwrap();

@@ -251,7 +251,9 @@ impl Validate for DetectorConfig {
                 }
             }
             for a in 0..2 {
-                if !multiple_of(self.range[a + 3] - self.range[a], self.bev_cell) || !multiple_of(self.range[a].abs().max(cell), cell) {
+                if !multiple_of(self.range[a + 3] - self.range[a], self.bev_cell)
+                    || !multiple_of(self.range[a].abs().max(cell), cell)
+                {
                     return Err(Error::config(
                         format!("model.range[{a}]"),
                         format!("the x/y extent and minimum must be multiples of bev_cell {} m", self.bev_cell),
@@ -266,7 +268,10 @@ impl Validate for DetectorConfig {
                 || b.upsample_strides.len() != n
                 || b.num_upsample_filters.len() != n
             {
-                return Err(Error::config("model.backbone", "layer_nums, layer_strides, num_filters, upsample_strides and num_upsample_filters need one entry per stage"));
+                return Err(Error::config(
+                    "model.backbone",
+                    "layer_nums, layer_strides, num_filters, upsample_strides and num_upsample_filters need one entry per stage",
+                ));
             }
             let mut total = 1;
             for (i, (&s, &u)) in b.layer_strides.iter().zip(&b.upsample_strides).enumerate() {
@@ -274,13 +279,18 @@ impl Validate for DetectorConfig {
                 if s < 1 || u != total {
                     return Err(Error::config(
                         format!("model.backbone.upsample_strides[{i}]"),
-                        format!("{u}: must equal the cumulative layer stride {total} so every scale returns to the BEV resolution"),
+                        format!(
+                            "{u}: must equal the cumulative layer stride {total} so every scale returns to the BEV resolution"
+                        ),
                     ));
                 }
             }
             let g = self.grid();
             if g.width % total as usize != 0 || g.height % total as usize != 0 {
-                return Err(Error::config("model.backbone.layer_strides", format!("the BEV grid {}×{} is not divisible by the total stride {total}", g.width, g.height)));
+                return Err(Error::config(
+                    "model.backbone.layer_strides",
+                    format!("the BEV grid {}×{} is not divisible by the total stride {total}", g.width, g.height),
+                ));
             }
             let h = &self.head;
             if h.groups.is_empty() || h.groups.iter().any(|g| g.classes.is_empty()) {
@@ -289,7 +299,12 @@ impl Validate for DetectorConfig {
             if h.code_weights.len() != h.code_size() {
                 return Err(Error::config(
                     "model.head.code_weights",
-                    format!("{} weights for a code size of {} (with_velocity: {})", h.code_weights.len(), h.code_size(), h.with_velocity),
+                    format!(
+                        "{} weights for a code size of {} (with_velocity: {})",
+                        h.code_weights.len(),
+                        h.code_size(),
+                        h.with_velocity
+                    ),
                 ));
             }
             if h.num_conv == 0 {

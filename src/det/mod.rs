@@ -3,6 +3,7 @@
 //! sampling (GT sampling, CBGS, label fractions).
 pub mod config;
 pub mod decode;
+pub mod infer;
 pub mod loss;
 pub mod model;
 pub mod sampling;

@@ -15,3 +15,4 @@ pub mod pit;
 pub mod schedules;
 pub mod softmap;
 pub mod stats;
+pub mod views;

@@ -5,28 +5,17 @@ use crate::data::loader::{prepare_view, Loader, LoaderConfig, Prepare};
 use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
 use crate::data::nuscenes::sweeps::{merge, sweep_chain, MergeBuffers};
 use crate::data::source::ScanSource;
-use crate::data::transforms::Augment;
 use crate::error::Result;
 use crate::util::rng::Rng;
 use serde_json::{json, Value};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// The standard outdoor augmentations (Pointcept's nuScenes pipeline).
-pub fn standard_augments() -> Vec<Augment> {
-    vec![
-        Augment::RotateZ { max_angle: std::f64::consts::PI, p: 0.5 },
-        Augment::Scale { min: 0.9, max: 1.1 },
-        Augment::Flip { p: 0.5 },
-        Augment::Jitter { sigma: 0.005, clip: 0.02 },
-    ]
-}
-
 pub fn bench_loader(view: NuScenesView, cfg: LoaderConfig, epochs: u64, seed: u64) -> Result<Value> {
     let src = Arc::new(NuScenesSource::open(view)?);
     let warnings = src.warnings.clone();
     let source: Arc<dyn ScanSource> = src.clone();
-    let augs = standard_augments();
+    let augs = crate::data::transforms::standard_augments();
     // The encoders' input grid (the default model's `grid_size`, as pretraining and detection use).
     let grid = crate::nn::ptv3::Ptv3Config::default().grid_size as f32;
     let prepare: Prepare<(usize, usize)> = Arc::new(move |scan, rng: &mut Rng| {

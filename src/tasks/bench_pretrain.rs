@@ -10,10 +10,11 @@ use crate::ssl::config::Method;
 use crate::ssl::model::SslNet;
 use crate::ssl::objective::{ssl_loss, ViewInput};
 use crate::ssl::schedules::Branches;
-use crate::tasks::pretrain::{make_views, PretrainConfig};
+use crate::ssl::views::{make_views, ViewSpec};
+use crate::tasks::pretrain::PretrainConfig;
 use crate::train::adamw::AdamW;
-use crate::train::kit::optimizer_step;
 use crate::train::ema::{copy_into, ema_update};
+use crate::train::kit::optimizer_step;
 use crate::util::procstat::{cpu_secs, peak_rss_mib};
 use crate::util::rng::Rng;
 use serde_json::{json, Value};
@@ -154,10 +155,11 @@ pub fn bench_pretrain(cfg: &PretrainConfig, methods: &[Method], steps: usize, wa
     if n == 0 {
         return Err(Error::data(source.describe(), "no scans to benchmark"));
     }
+    let spec = ViewSpec::new(&cfg.model, &cfg.ssl, &cfg.augments, cfg.measure_hallucination)?;
     let mut views = Vec::new();
     for i in 0..n {
         let scan = source.load(i)?;
-        views.extend(make_views(&scan, cfg, &mut Rng::derived(cfg.seed, &[0x5649_4557, i as u64]))?);
+        views.extend(make_views(&scan, &spec, &mut Rng::derived(cfg.seed, &[0x5649_4557, i as u64]))?);
     }
     let points: usize = views.iter().map(|v| v.points.len()).sum();
     let mut runners = methods.iter().map(|&m| Runner::new(cfg, m, device)).collect::<Result<Vec<_>>>()?;

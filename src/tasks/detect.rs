@@ -10,23 +10,23 @@
 //! encoder lr); `finetune` without weights is the supervised-from-scratch row and `probe` without
 //! weights the frozen-random-encoder control.
 use crate::config::{check_range, Validate};
-use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare, SkippedScan};
+use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare};
 use crate::data::nuscenes::source::NuScenesSource;
-use crate::data::scan::{BoxLabel, Point, Scan};
+use crate::data::scan::BoxLabel;
 use crate::data::source::ScanSource;
-use crate::data::transforms::{augment, Augment};
+use crate::data::transforms::Augment;
 use crate::det::config::DetectorConfig;
-use crate::det::decode::{decode, Detection};
+use crate::det::infer::{point_batch, predict_source, prepare_sample, waymo_box, waymo_objects, DetSample};
 use crate::det::loss::{collate_targets, detection_loss};
 use crate::det::model::Detector;
 use crate::det::sampling::{cbgs_resample, label_subset, GtDatabase, GtSamplingConfig};
-use crate::det::targets::{assign, GroupTargets, Label};
+use crate::det::targets::{GroupTargets, Label};
 use crate::error::{Error, Result};
 use crate::eval::nuscenes::{self as nus, DetectionConfig, GroundTruth, ResultsMeta, Submission};
 use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox};
-use crate::geom::voxel::grid_sample;
-use crate::nn::ptv3::PointBatch;
-use crate::tasks::pretrain::DataSource;
+// Re-exported for `predict` and library users.
+use crate::data::source::DataSource;
+pub use crate::det::infer::{nuscenes_box, ScanMeta};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
 use crate::train::kit::{check_finite, detection_optim, optimizer_step, write_checkpoint, OptimConfig, TrainState};
@@ -159,93 +159,6 @@ pub struct DetState {
     pub best_step: Option<u64>,
 }
 
-/// One prepared scan: grid-sampled points with absolute grid cells and its targets.
-#[derive(Debug)]
-pub struct DetSample {
-    pub scan: ScanMeta,
-    pub points: Vec<Point>,
-    /// `floor(p / 0.05)` in the scan frame.
-    pub grid: Vec<[i32; 3]>,
-    pub targets: Vec<GroupTargets>,
-    pub pasted: usize,
-}
-
-/// What validation and export need of a scan besides its points.
-#[derive(Debug, Clone)]
-pub struct ScanMeta {
-    pub id: String,
-    pub scene: String,
-    pub timestamp_us: i64,
-    pub lidar_to_global: crate::geom::transform::Pose,
-    pub lidar_to_ego: crate::geom::transform::Pose,
-    pub boxes: Vec<crate::data::scan::Annotation>,
-}
-
-/// Grid-sample `scan` (already augmented) at `grid` metres (`model.encoder.grid_size`) with absolute
-/// cells; None if too few points; an error naming the scan for implausible coordinates.
-pub fn sample_points(scan: &Scan, grid: f64, rng: &mut Rng) -> Result<Option<(Vec<Point>, Vec<[i32; 3]>)>> {
-    let gs = grid_sample(scan.points.iter().map(|p| [p[0], p[1], p[2]]), grid as f32, Some(rng))
-        .map_err(|e| Error::data(&scan.id, e.to_string()))?;
-    if gs.kept.len() < 16 {
-        return Ok(None);
-    }
-    let o = gs.origin;
-    let grid = gs.grid_coord.iter().map(|g| [g[0] + o[0] as i32, g[1] + o[1] as i32, g[2] + o[2] as i32]).collect();
-    Ok(Some((gs.kept.iter().map(|&i| scan.points[i]).collect(), grid)))
-}
-
-fn range_only(model: &DetectorConfig) -> Vec<Augment> {
-    let r = model.range;
-    vec![Augment::RangeFilter { min: [r[0], r[1], r[2]], max: [r[3], r[4], r[5]] }]
-}
-
-/// The per-scan preparation: (GT sampling) → augment → grid sample → targets.
-pub fn prepare_sample(
-    mut scan: Scan,
-    cfg: &DetectorConfig,
-    augs: &[Augment],
-    db: Option<(&GtDatabase, &GtSamplingConfig)>,
-    rng: &mut Rng,
-) -> Result<Option<DetSample>> {
-    let pasted = match db {
-        Some((db, gcfg)) => db.paste(&mut scan, gcfg, rng),
-        None => 0,
-    };
-    augment(&mut scan, augs, rng);
-    let Some((points, grid)) = sample_points(&scan, cfg.encoder.grid_size, rng)? else { return Ok(None) };
-    let labelled: Vec<(crate::geom::boxes::Box3d, BoxLabel)> =
-        scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(|l| (a.bbox, l))).collect();
-    let h = &cfg.head;
-    let targets = assign(&labelled, &h.groups, &cfg.grid(), h.gaussian_overlap, h.min_radius, h.max_objs);
-    Ok(Some(DetSample {
-        scan: ScanMeta {
-            id: scan.id,
-            scene: scan.scene,
-            timestamp_us: scan.timestamp_us,
-            lidar_to_global: scan.lidar_to_global,
-            lidar_to_ego: scan.lidar_to_ego,
-            boxes: scan.boxes,
-        },
-        points,
-        grid,
-        targets,
-        pasted,
-    }))
-}
-
-/// Concatenate samples into a PTv3 batch.
-pub fn point_batch(samples: &[&DetSample], device: Device) -> Result<PointBatch> {
-    let mut points = Vec::new();
-    let mut grid = Vec::new();
-    let mut offsets = Vec::new();
-    for s in samples {
-        points.extend_from_slice(&s.points);
-        grid.extend_from_slice(&s.grid);
-        offsets.push(points.len());
-    }
-    PointBatch::from_parts(&points, &grid, &offsets, device)
-}
-
 /// Validation data: the source and (nuScenes) its ground truth.
 pub struct ValSet {
     pub source: Arc<dyn ScanSource>,
@@ -264,11 +177,13 @@ impl ValSet {
         match src {
             DataSource::Nuscenes(view) => {
                 let s = NuScenesSource::open(view.clone())?;
-                let gt = crate::tasks::eval::nuscenes_ground_truth(&s.db, &view.split)?;
+                let gt = crate::eval::nuscenes::ground_truth::nuscenes_ground_truth(&s.db, &view.split)?;
                 Ok(ValSet { source: Arc::new(s), nuscenes_gt: Some(gt), kind: ValKind::Nuscenes })
             }
             // Validation scores every scan: a cut-off segment is an error, never skipped.
-            DataSource::Waymo { .. } => Ok(ValSet { source: src.open(OnBadScan::Error)?, nuscenes_gt: None, kind: ValKind::Waymo }),
+            DataSource::Waymo { .. } => {
+                Ok(ValSet { source: src.open(OnBadScan::Error)?, nuscenes_gt: None, kind: ValKind::Waymo })
+            }
             DataSource::Mcap { .. } => Err(Error::config("val", "MCAP logs have no labels to validate against")),
         }
     }
@@ -284,84 +199,12 @@ pub struct Validation {
     pub waymo: Option<(Vec<WaymoEvalBox>, waymo::WaymoMetrics)>,
 }
 
-/// A nuScenes prediction from a LiDAR-frame detection.
-pub fn nuscenes_box(meta: &ScanMeta, d: &Detection) -> Result<nus::EvalBox> {
-    let BoxLabel::NuScenes(class) = d.label else {
-        return Err(Error::config("model.head.groups", format!("{:?} is not a nuScenes class", d.label)));
-    };
-    let ego_to_global = meta.lidar_to_global.compose(&meta.lidar_to_ego.inverse());
-    Ok(nus::prediction_from_lidar(&meta.id, &d.bbox, class, d.score as f64, &meta.lidar_to_ego, &ego_to_global))
-}
-
-/// A Waymo prediction (vehicle frame) from a detection.
-pub fn waymo_box(meta: &ScanMeta, d: &Detection) -> Result<WaymoEvalBox> {
-    let BoxLabel::Waymo(t) = d.label else {
-        return Err(Error::config("model.head.groups", format!("{:?} is not a Waymo type", d.label)));
-    };
-    Ok(WaymoEvalBox {
-        context_name: meta.scene.clone(),
-        timestamp_micros: meta.timestamp_us,
-        object_type: t,
-        bbox: d.bbox,
-        score: d.score,
-        num_lidar_points_in_box: 0,
-        detection_difficulty_level: 0,
-    })
-}
-
-/// Run the detector over every scan of `source` (range filter only) and return the detections.
-/// Detections for every scan of `source`, in order (batch size, workers, bad-scan policy and size bounds
-/// from `loader`; no shuffling). Under `on_bad_scan: skip` a bad scan (unreadable, truncated, empty,
-/// too large) is left out and returned in the second list instead of failing the pass.
-pub fn predict_source(
-    det: &Detector,
-    source: Arc<dyn ScanSource>,
-    loader: &LoaderConfig,
-    device: Device,
-) -> Result<(Vec<(ScanMeta, Vec<Detection>)>, Vec<SkippedScan>)> {
-    let cfg = det.cfg.clone();
-    let augs = range_only(&cfg);
-    let prepare: Prepare<Option<DetSample>> =
-        Arc::new(move |scan, rng: &mut Rng| prepare_sample(scan, &cfg, &augs, None, rng).map_err(Into::into));
-    let loader = Loader::new(
-        source.clone(),
-        LoaderConfig { prefetch: 2, shuffle: false, drop_last: false, ..loader.clone() },
-        0,
-        prepare,
-    );
-    let mut skipped = Vec::new();
-    let mut out = Vec::with_capacity(source.len());
-    let bar = progress::bar(source.len() as u64, "predict");
-    let mut rng = Rng::new(0);
-    for batch in loader.epoch(0, 0) {
-        let batch = batch?;
-        let samples: Vec<&DetSample> = batch.iter().flatten().collect();
-        if samples.len() < batch.len() {
-            tracing::warn!("{} scan(s) of the batch have (almost) no points in range: no detections for them", batch.len() - samples.len());
-        }
-        if !samples.is_empty() {
-            let pb = point_batch(&samples, device)?;
-            let dets = tch::no_grad(|| -> Result<Vec<Vec<Detection>>> {
-                let o = det.forward(&pb, &mut rng, false, true)?;
-                decode(&o, &det.cfg)
-            })?;
-            for (s, d) in samples.iter().zip(dets) {
-                out.push((s.scan.clone(), d));
-            }
-        }
-        skipped.extend(loader.take_skipped());
-        bar.inc(batch.len() as u64);
-    }
-    bar.finish_and_clear();
-    skipped.extend(loader.take_skipped());
-    Ok((out, skipped))
-}
-
 /// Validate: predict every val scan and compute the official metrics.
 pub fn validate(det: &Detector, val: &ValSet, cfg: &DetectConfig, device: Device) -> Result<Validation> {
     let t0 = Instant::now();
     // Validation scores every scan: a bad one is an error whatever `loader.on_bad_scan` says.
-    let (preds, _) = predict_source(det, val.source.clone(), &LoaderConfig { on_bad_scan: OnBadScan::Error, ..cfg.loader.clone() }, device)?;
+    let (preds, _) =
+        predict_source(det, val.source.clone(), &LoaderConfig { on_bad_scan: OnBadScan::Error, ..cfg.loader.clone() }, device)?;
     match val.kind {
         ValKind::Nuscenes => {
             let gt = val.nuscenes_gt.as_ref().ok_or_else(|| Error::runtime("nuScenes validation without ground truth"))?;
@@ -379,9 +222,10 @@ pub fn validate(det: &Detector, val: &ValSet, cfg: &DetectConfig, device: Device
             let sub = Submission::new(ResultsMeta::lidar_only(), boxes);
             let ev = nus::evaluate(gt, &sub, &dcfg)?;
             let m = &ev.metrics;
-            let car = m.label_aps.get(&crate::data::classes::DetClass::Car).and_then(|aps| {
-                dcfg.dist_ths.iter().position(|t| (*t - 2.0).abs() < 1e-9).map(|i| aps[i])
-            });
+            let car = m
+                .label_aps
+                .get(&crate::data::classes::DetClass::Car)
+                .and_then(|aps| dcfg.dist_ths.iter().position(|t| (*t - 2.0).abs() < 1e-9).map(|i| aps[i]));
             let per_class: serde_json::Map<String, serde_json::Value> =
                 m.mean_dist_aps().into_iter().map(|(c, ap)| (c.name().to_string(), json!(ap))).collect();
             let row = json!({"mAP": m.mean_ap(), "NDS": m.nd_score(), "car_ap_2m": car, "class_ap": per_class,
@@ -433,27 +277,6 @@ pub fn write_validation(dir: &Path, v: &Validation) -> Result<()> {
     Ok(())
 }
 
-/// Predictions as a Waymo `Objects` message.
-pub fn waymo_objects(preds: &[WaymoEvalBox]) -> crate::data::waymo::proto::Objects {
-    use crate::data::scan::Annotation;
-    let objects = preds
-        .iter()
-        .map(|p| {
-            let ann = Annotation {
-                bbox: p.bbox,
-                label: Some(BoxLabel::Waymo(p.object_type)),
-                category: p.object_type.proto_name().into(),
-                instance: String::new(),
-                num_lidar_pts: -1,
-                attribute: String::new(),
-                difficulty: 0,
-            };
-            crate::data::waymo::objects::object_from_annotation(&p.context_name, p.timestamp_micros, &ann, p.score)
-        })
-        .collect();
-    crate::data::waymo::proto::Objects { objects, ..Default::default() }
-}
-
 /// How the encoder is initialised and trained.
 #[derive(Debug, Clone)]
 pub struct DetectArgs {
@@ -467,7 +290,10 @@ fn encoder_method(encoder: Option<&Path>, protocol: Protocol) -> (String, Option
         None => (if protocol == Protocol::Probe { "random" } else { "scratch" }.into(), None),
         Some(p) => {
             let run = p.parent().map(|d| d.to_path_buf()).unwrap_or_default();
-            let method = fsx::read_json::<RunInfo>(run.join("run.json")).ok().and_then(|i| i.method).unwrap_or_else(|| "pretrained".into());
+            let method = fsx::read_json::<RunInfo>(run.join("run.json"))
+                .ok()
+                .and_then(|i| i.method)
+                .unwrap_or_else(|| "pretrained".into());
             (method, Some(run.display().to_string()))
         }
     }
@@ -532,7 +358,8 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             if let Some(g) = &cfg.gt_sampling {
                 db.add_scan(&scan, g);
             }
-            classes.push(scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(Label)).collect::<Vec<_>>());
+            classes
+                .push(scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(Label)).collect::<Vec<_>>());
             bar.inc(1);
         }
         bar.finish_and_clear();
@@ -694,7 +521,12 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
                 if saved_at != Some(state.train.step) {
                     save_checkpoint(&run, &vs, &opt, &state, false)?;
                 }
-                println!("stopped after {} steps at step {} of {total} (stop_after); continue with --resume {}", state.train.step - start_step, state.train.step, run.path.display());
+                println!(
+                    "stopped after {} steps at step {} of {total} (stop_after); continue with --resume {}",
+                    state.train.step - start_step,
+                    state.train.step,
+                    run.path.display()
+                );
                 return Ok(run.path.clone());
             }
         }

@@ -1,57 +1,16 @@
 //! `ghostpoint eval nuscenes|waymo`: the official detection metrics on any results file.
 //! nuScenes ground truth comes from a dataroot's tables (our loader); Waymo ground truth and
 //! predictions are `Objects` files.
-use crate::data::classes::{DetClass, WaymoType};
+use crate::data::classes::WaymoType;
 use crate::data::nuscenes::db::NuScenesDb;
-use crate::data::nuscenes::source::box_velocity;
 use crate::data::waymo::objects::read_objects;
 use crate::error::{Error, Result};
-use crate::eval::nuscenes::{self as nus, DetectionConfig, GroundTruth, RackBox, SampleInfo};
+// Re-exported: callers of the library found it here before it moved to ghostpoint-eval.
+pub use crate::eval::nuscenes::ground_truth::nuscenes_ground_truth;
+use crate::eval::nuscenes::{self as nus, DetectionConfig};
 use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox, WaymoMetrics};
 use crate::geom::boxes::Box3d;
 use std::path::Path;
-
-/// The devkit's `load_gt` for the samples of `split`: detection-class boxes with `box_velocity`,
-/// num_pts = lidar + radar, the first attribute; bicycle racks and ego positions per sample.
-pub fn nuscenes_ground_truth(db: &NuScenesDb, split: &str) -> Result<GroundTruth> {
-    let mut gt = GroundTruth::default();
-    for si in db.split_samples(split)? {
-        let sample = &db.sample[si];
-        let sd = db.lidar_of(si)?;
-        let ego = db.ego_pose_of(sd);
-        let mut info = SampleInfo { ego_translation: ego.translation, bike_racks: Vec::new() };
-        let mut boxes = Vec::new();
-        for &ai in &db.sample_anns[si] {
-            let a = &db.sample_annotation[ai];
-            let cat = &db.category_of_instance(&a.instance_token).name;
-            if cat == "static_object.bicycle_rack" {
-                info.bike_racks.push(RackBox { translation: a.translation, size: a.size, rotation: a.rotation });
-            }
-            let Some(class) = DetClass::from_category(cat) else { continue };
-            let v = box_velocity(db, ai);
-            let attr = a.attribute_tokens.first().map(|t| db.attribute[db.idx.attribute[t]].name.clone()).unwrap_or_default();
-            let mut b = nus::ground_truth_box(
-                &sample.token,
-                a.translation,
-                a.size,
-                a.rotation,
-                [v[0], v[1]],
-                a.num_lidar_pts,
-                a.num_radar_pts,
-                class,
-                &attr,
-            );
-            // Visibility tokens are "1" … "4" in the devkit's visibility.json; others count in no bucket.
-            b.visibility = a.visibility_token.parse::<u8>().ok().filter(|v| (1..=4).contains(v));
-            boxes.push(b);
-        }
-        gt.samples.insert(sample.token.clone(), info);
-        if !boxes.is_empty() {
-            gt.boxes.insert(sample.token.clone(), boxes);
-        }
-    }
-    Ok(gt)
-}
 
 /// A breakdown of `eval nuscenes` beside the overall metrics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

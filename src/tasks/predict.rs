@@ -6,12 +6,13 @@ use crate::data::mcap::dataset::{McapDataset, McapOptions};
 use crate::data::mcap::write::McapSceneWriter;
 use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
 use crate::data::scan::{Annotation, BoxLabel};
+use crate::data::source::DataSource;
 use crate::data::source::ScanSource;
 use crate::data::waymo::dataset::{WaymoDataset, WaymoOptions};
+use crate::det::infer::{nuscenes_box, predict_source, waymo_box, waymo_objects};
 use crate::error::{Error, Result};
 use crate::eval::nuscenes::{self as nus, ResultsMeta, Submission};
-use crate::tasks::detect::{load_detector, nuscenes_box, predict_source, waymo_box, waymo_objects};
-use crate::tasks::pretrain::DataSource;
+use crate::tasks::detect::load_detector;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -74,7 +75,10 @@ fn detect_input(input: &Path) -> Result<InputKind> {
         if has_ext(input, "tfrecord") {
             return Ok(InputKind::Waymo);
         }
-        return Err(Error::data(input, "expected a .mcap or .tfrecord file, or a nuScenes dataroot / folder of segments or logs"));
+        return Err(Error::data(
+            input,
+            "expected a .mcap or .tfrecord file, or a nuScenes dataroot / folder of segments or logs",
+        ));
     }
     if nuscenes_version(input)?.is_some() {
         return Ok(InputKind::Nuscenes);
@@ -116,9 +120,10 @@ pub fn run(o: &PredictOptions) -> Result<PredictSummary> {
                 point_labels: false,
             })?)
         }
-        InputKind::Waymo => {
-            Arc::new(WaymoDataset::open(&o.input, WaymoOptions { sweeps, every: 1, on_bad_scan: o.on_bad_scan, ..Default::default() })?)
-        }
+        InputKind::Waymo => Arc::new(WaymoDataset::open(
+            &o.input,
+            WaymoOptions { sweeps, every: 1, on_bad_scan: o.on_bad_scan, ..Default::default() },
+        )?),
         InputKind::Mcap => {
             Arc::new(McapDataset::open(&o.input, McapOptions { topic: o.topic.clone(), sweeps, on_bad_scan: o.on_bad_scan })?)
         }
@@ -130,7 +135,10 @@ pub fn run(o: &PredictOptions) -> Result<PredictSummary> {
     let boxes: usize = preds.iter().map(|(_, d)| d.len()).sum();
     if has_ext(&o.out, "json") {
         if kind != InputKind::Nuscenes {
-            return Err(Error::data(&o.out, "nuScenes results need a nuScenes input (sample tokens and poses); write .bin or .mcap instead"));
+            return Err(Error::data(
+                &o.out,
+                "nuScenes results need a nuScenes input (sample tokens and poses); write .bin or .mcap instead",
+            ));
         }
         let mut eb: nus::EvalBoxes = (0..source.len()).map(|i| (source.id(i), Vec::new())).collect();
         for (meta, dets) in &preds {

@@ -2,20 +2,17 @@
 //! Reads top to bottom: resolve config → data → student/teacher → (resume) → loop {schedules, views,
 //! loss, backward, clip, AdamW, EMA, log, checkpoint} → export the encoder.
 use crate::config::Validate;
-use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare};
-use crate::data::mcap::dataset::{McapDataset, McapOptions};
-use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
-use crate::data::source::ScanSource;
-use crate::data::transforms::{augment, Augment};
-use crate::data::waymo::dataset::{WaymoDataset, WaymoOptions};
+use crate::data::loader::{Loader, LoaderConfig, Prepare};
+use crate::data::nuscenes::source::NuScenesView;
+pub use crate::data::source::DataSource;
+use crate::data::transforms::Augment;
 use crate::error::{Error, Result};
-use crate::geom::voxel::grid_sample;
 use crate::nn::ptv3::Ptv3Config;
 use crate::ssl::config::SslConfig;
-use crate::ssl::masking::block_mask;
 use crate::ssl::metrics::PretrainRow;
 use crate::ssl::model::SslNet;
 use crate::ssl::objective::{ssl_loss, LossGrid, ViewInput};
+use crate::ssl::views::{make_views, ViewSpec};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
 use crate::train::ema::{copy_into, ema_update};
@@ -29,42 +26,6 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 use tch::nn::VarStore;
-
-/// Where the unlabeled scans come from.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
-pub enum DataSource {
-    Nuscenes(NuScenesView),
-    /// A folder of Waymo v1 segments; `every: 5` is the paper's 20 % pretraining subset.
-    Waymo {
-        root: PathBuf,
-        sweeps: usize,
-        every: usize,
-    },
-    /// A folder of .mcap files (or one file); `topic` None takes the only point-cloud topic.
-    Mcap {
-        root: PathBuf,
-        topic: Option<String>,
-        sweeps: usize,
-    },
-}
-
-impl DataSource {
-    /// Open the source; `on_bad_scan` decides whether a cut-off Waymo segment or MCAP file fails the
-    /// open (`error`) or keeps its readable part and lists the rest as a skipped scan (`skip`).
-    pub fn open(&self, on_bad_scan: OnBadScan) -> Result<Arc<dyn ScanSource>> {
-        Ok(match self {
-            DataSource::Nuscenes(v) => Arc::new(NuScenesSource::open(v.clone())?),
-            DataSource::Waymo { root, sweeps, every } => Arc::new(WaymoDataset::open(
-                root,
-                WaymoOptions { sweeps: *sweeps, every: *every, on_bad_scan, ..Default::default() },
-            )?),
-            DataSource::Mcap { root, topic, sweeps } => {
-                Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps, on_bad_scan })?)
-            }
-        })
-    }
-}
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -100,7 +61,7 @@ impl Default for PretrainConfig {
             ssl: SslConfig::default(),
             data: DataSource::Nuscenes(NuScenesView::default()),
             loader: LoaderConfig { batch_size: 16, ..Default::default() },
-            augments: crate::tasks::bench::standard_augments(),
+            augments: crate::data::transforms::standard_augments(),
             optim: OptimConfig::default(),
             checkpoint_every: 1000,
             threads: 0,
@@ -122,7 +83,10 @@ impl Validate for PretrainConfig {
             }
             self.optim.validate("optim")?;
             if self.optim.encoder_lr_scale != 1.0 {
-                return Err(Error::config("optim.encoder_lr_scale", "pretraining trains every part at one lr; the scale is for detection finetune"));
+                return Err(Error::config(
+                    "optim.encoder_lr_scale",
+                    "pretraining trains every part at one lr; the scale is for detection finetune",
+                ));
             }
             let grid = LossGrid::from_model(&self.model)?;
             self.ssl.check_mask_size("ssl", grid.cell())?;
@@ -130,41 +94,6 @@ impl Validate for PretrainConfig {
         };
         check().map_err(Into::into)
     }
-}
-
-/// Two augmented, grid-sampled, block-masked views of a scan. An empty scan is an error (a bad scan: `loader.on_bad_scan` decides); a sparse one (a view with
-/// fewer than 64 occupied voxels) gives no views and is left out of its batch, counted.
-pub fn make_views(scan: &crate::data::scan::Scan, cfg: &PretrainConfig, rng: &mut Rng) -> Result<Vec<ViewInput>> {
-    if scan.points.is_empty() {
-        return Err(crate::data::loader::empty_scan_error(scan).into());
-    }
-    let grid = LossGrid::from_model(&cfg.model)?;
-    let cell = (cfg.ssl.mask_size / grid.voxel).round() as i32;
-    let views: Vec<Option<ViewInput>> = (0..2)
-        .map(|_| {
-            let mut s = scan.clone();
-            let transform = augment(&mut s, &cfg.augments, rng);
-            let gs = grid_sample(s.points.iter().map(|p| [p[0], p[1], p[2]]), grid.voxel as f32, Some(rng))
-                .map_err(|e| Error::data(&scan.id, e.to_string()))?;
-            if gs.kept.len() < 64 {
-                return Ok(None);
-            }
-            let mask = block_mask(&gs.grid_coord, cell, grid.stride, cfg.ssl.mask_ratio, rng)?;
-            Ok(Some(ViewInput {
-                points: gs.kept.iter().map(|&i| s.points[i]).collect(),
-                grid: gs.grid_coord,
-                origin: gs.origin,
-                visible: mask.visible,
-                transform,
-                boxes: if cfg.measure_hallucination {
-                    s.boxes.iter().filter(|a| a.label.is_some()).map(|a| a.bbox).collect()
-                } else {
-                    Vec::new()
-                },
-            }))
-        })
-        .collect::<Result<_>>()?;
-    Ok(views.into_iter().collect::<Option<Vec<_>>>().unwrap_or_default())
 }
 
 fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, state: &TrainState) -> Result<()> {
@@ -212,7 +141,8 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     // Data: each scan becomes two masked views on a loader worker.
     let cfg_arc = Arc::new(cfg.clone());
     let c2 = cfg_arc.clone();
-    let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &c2, rng).map_err(Into::into));
+    let spec = ViewSpec::new(&c2.model, &c2.ssl, &c2.augments, c2.measure_hallucination)?;
+    let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &spec, rng).map_err(Into::into));
     let loader = Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare);
     let total = cfg.optim.total_steps(loader.batches_per_epoch());
 
@@ -351,7 +281,10 @@ fn train_loop(
         if full_epoch && state.step == step0 && micro == micro0 {
             return Err(Error::data(
                 loader.source().describe(),
-                format!("epoch {}: no usable scan ({sparse} sparse, the others skipped as bad); nothing to train on", state.epoch),
+                format!(
+                    "epoch {}: no usable scan ({sparse} sparse, the others skipped as bad); nothing to train on",
+                    state.epoch
+                ),
             ));
         }
         state.epoch += 1;

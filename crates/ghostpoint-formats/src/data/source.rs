@@ -1,7 +1,14 @@
 //! The interface every dataset view implements (nuScenes tree, Waymo segment folder, MCAP folder, ...):
 //! random access to scans by index, so that the streaming loader can shuffle, prefetch and split.
+use crate::data::loader::OnBadScan;
+use crate::data::mcap::dataset::{McapDataset, McapOptions};
+use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
 use crate::data::scan::Scan;
+use crate::data::waymo::dataset::{WaymoDataset, WaymoOptions};
 use crate::error::Result;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::Arc;
 
 pub trait ScanSource: Send + Sync {
     /// Human-readable description (`nuscenes v1.0-mini mini_train @ /data/nus`).
@@ -20,4 +27,40 @@ pub trait ScanSource: Send + Sync {
     }
     /// Load scan `i` (points in its LiDAR/vehicle frame, features `[x, y, z, intensity/255, Δt]`).
     fn load(&self, i: usize) -> Result<Scan>;
+}
+
+/// Where the unlabeled scans come from.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DataSource {
+    Nuscenes(NuScenesView),
+    /// A folder of Waymo v1 segments; `every: 5` is the paper's 20 % pretraining subset.
+    Waymo {
+        root: PathBuf,
+        sweeps: usize,
+        every: usize,
+    },
+    /// A folder of .mcap files (or one file); `topic` None takes the only point-cloud topic.
+    Mcap {
+        root: PathBuf,
+        topic: Option<String>,
+        sweeps: usize,
+    },
+}
+
+impl DataSource {
+    /// Open the source; `on_bad_scan` decides whether a cut-off Waymo segment or MCAP file fails the
+    /// open (`error`) or keeps its readable part and lists the rest as a skipped scan (`skip`).
+    pub fn open(&self, on_bad_scan: OnBadScan) -> Result<Arc<dyn ScanSource>> {
+        Ok(match self {
+            DataSource::Nuscenes(v) => Arc::new(NuScenesSource::open(v.clone())?),
+            DataSource::Waymo { root, sweeps, every } => Arc::new(WaymoDataset::open(
+                root,
+                WaymoOptions { sweeps: *sweeps, every: *every, on_bad_scan, ..Default::default() },
+            )?),
+            DataSource::Mcap { root, topic, sweeps } => {
+                Arc::new(McapDataset::open(root, McapOptions { topic: topic.clone(), sweeps: *sweeps, on_bad_scan })?)
+            }
+        })
+    }
 }

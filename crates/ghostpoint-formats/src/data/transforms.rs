@@ -240,6 +240,16 @@ fn crop(scan: &mut Scan, frac: f64, rng: &mut Rng) {
     retain_points(scan, &keep);
 }
 
+/// The standard outdoor augmentations (Pointcept's nuScenes pipeline).
+pub fn standard_augments() -> Vec<Augment> {
+    vec![
+        Augment::RotateZ { max_angle: std::f64::consts::PI, p: 0.5 },
+        Augment::Scale { min: 0.9, max: 1.1 },
+        Augment::Flip { p: 0.5 },
+        Augment::Jitter { sigma: 0.005, clip: 0.02 },
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -30,6 +30,7 @@
 pub mod accumulate;
 pub mod config;
 pub mod filter;
+pub mod ground_truth;
 pub mod metrics;
 pub mod results;
 pub mod submission;
