@@ -56,6 +56,19 @@ pub enum OnBadScan {
     Skip,
 }
 
+impl OnBadScan {
+    /// What a reader does with the unreadable rest of a file (a cut-off segment or log) found when
+    /// indexing it: `error` fails with it; `skip` keeps its message, for a scan that fails to load
+    /// with it (listed by the loader).
+    pub fn lost_rest(self, lost: Option<Error>) -> Result<Option<String>> {
+        match (lost, self) {
+            (None, _) => Ok(None),
+            (Some(e), OnBadScan::Error) => Err(e),
+            (Some(e), OnBadScan::Skip) => Ok(Some(e.to_string())),
+        }
+    }
+}
+
 /// A scan left out under `on_bad_scan: skip`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SkippedScan {

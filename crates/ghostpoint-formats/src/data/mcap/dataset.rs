@@ -78,11 +78,7 @@ impl McapDataset {
         let mut lost = Vec::new();
         for p in paths {
             let (file, tail) = McapFile::open_prefix(&p)?;
-            let tail = match (tail, options.on_bad_scan) {
-                (None, _) => None,
-                (Some(e), OnBadScan::Error) => return Err(e),
-                (Some(e), OnBadScan::Skip) => Some(e.to_string()),
-            };
+            let tail = options.on_bad_scan.lost_rest(tail)?;
             match (decode::point_cloud_channel(&file, options.topic.as_deref()), &tail) {
                 (Ok((c, kind)), _) => {
                     let channel = c.id;

@@ -78,11 +78,7 @@ impl WaymoDataset {
         let mut items = Vec::new();
         for path in files {
             let (records, lost) = tfrecord::scan_index_prefix_of(&path)?;
-            let lost_tail = match (lost, options.on_bad_scan) {
-                (None, _) => None,
-                (Some(e), OnBadScan::Error) => return Err(e),
-                (Some(e), OnBadScan::Skip) => Some(e.to_string()),
-            };
+            let lost_tail = options.on_bad_scan.lost_rest(lost)?;
             let si = segments.len();
             items.extend((0..records.len()).step_by(options.every).map(|r| (si, r)));
             if lost_tail.is_some() {
