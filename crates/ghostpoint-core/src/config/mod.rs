@@ -27,10 +27,22 @@ pub fn parse_override(s: &str) -> Result<(Vec<String>, Value)> {
 
 /// Set `path` in a YAML mapping tree, creating intermediate mappings as needed.
 pub fn apply_override(root: &mut Value, path: &[String], value: Value) -> Result<()> {
+    apply_override_over(root, &Value::Null, path, value)
+}
+
+/// [`apply_override`] where a missing (or null) intermediate key is filled from the same path of
+/// `defaults` (the config's defaults as a tree) before descending, so `--set data.dataroot=…` on a
+/// file that does not mention `data` starts from the default `data` (tag included) rather than an
+/// empty mapping. Keys the file gives are never touched: a file means what it says.
+pub fn apply_override_over(root: &mut Value, defaults: &Value, path: &[String], value: Value) -> Result<()> {
     let mut cur = root;
+    let mut def = Some(defaults);
     for (i, key) in path.iter().enumerate() {
         if cur.is_null() {
-            *cur = Value::Mapping(Default::default());
+            *cur = match def {
+                Some(d @ Value::Mapping(_)) => d.clone(),
+                _ => Value::Mapping(Default::default()),
+            };
         }
         let map =
             cur.as_mapping_mut().ok_or_else(|| Error::config(path[..i].join("."), "is not a mapping, cannot set a sub-key"))?;
@@ -39,8 +51,9 @@ pub fn apply_override(root: &mut Value, path: &[String], value: Value) -> Result
             map.insert(k, value);
             return Ok(());
         }
+        def = def.and_then(|d| d.get(&k));
         if !map.contains_key(&k) {
-            map.insert(k.clone(), Value::Mapping(Default::default()));
+            map.insert(k.clone(), Value::Null);
         }
         cur = map.get_mut(&k).expect("inserted above");
     }
@@ -56,35 +69,11 @@ pub fn from_value<T: DeserializeOwned>(value: Value, origin: &str) -> Result<T> 
     })
 }
 
-/// Merge `over` into `base`: mappings key by key, anything else (and a mapping whose `type` tag
-/// differs from the base's: another variant of a tagged enum) replaces.
-pub fn merge(base: &mut Value, over: Value) {
-    match (base, over) {
-        (Value::Mapping(b), Value::Mapping(o)) => {
-            let tag = Value::String("type".into());
-            if o.get(&tag).is_some_and(|t| b.get(&tag) != Some(t)) {
-                *b = o;
-                return;
-            }
-            for (k, v) in o {
-                match b.get_mut(&k) {
-                    Some(slot) => merge(slot, v),
-                    None => {
-                        b.insert(k, v);
-                    }
-                }
-            }
-        }
-        (b, o) => *b = o,
-    }
-}
-
-/// Load a config: the defaults, the YAML file merged over them (when `path` is given), then the
-/// overrides, typed and validated. Starting from the defaults lets `--set data.dataroot=…` reach a
-/// key the file does not mention (a config file that leaves `data` at its default).
+/// Load a config: YAML file (or defaults when `path` is None) + overrides, typed and validated. An
+/// override that reaches below a key the file leaves out starts from that key's default (see
+/// [`apply_override_over`]).
 pub fn load<T: DeserializeOwned + serde::Serialize + Default + Validate>(path: Option<&Path>, overrides: &[String]) -> Result<T> {
-    let mut tree = serde_yaml::to_value(T::default()).map_err(|e| Error::config("<defaults>", e.to_string()))?;
-    let (file, origin) = match path {
+    let (mut tree, origin) = match path {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).map_err(|e| Error::config(p.display().to_string(), format!("cannot read: {e}")))?;
@@ -94,12 +83,13 @@ pub fn load<T: DeserializeOwned + serde::Serialize + Default + Validate>(path: O
         }
         None => (Value::Mapping(Default::default()), "<defaults>".to_string()),
     };
-    if !file.is_null() {
-        merge(&mut tree, file);
+    if tree.is_null() {
+        tree = Value::Mapping(Default::default());
     }
+    let defaults = serde_yaml::to_value(T::default()).map_err(|e| Error::config("<defaults>", e.to_string()))?;
     for o in overrides {
         let (path, value) = parse_override(o)?;
-        apply_override(&mut tree, &path, value)?;
+        apply_override_over(&mut tree, &defaults, &path, value)?;
     }
     let cfg: T = from_value(tree, &origin)?;
     cfg.validate()?;
@@ -176,18 +166,26 @@ mod tests {
         assert!(parse_override("novalue").is_err());
     }
 
-    /// The merge behind `load`: keys merge recursively, scalars and lists replace, and a mapping with
-    /// another `type` tag (another enum variant) replaces the default's whole mapping. Expected trees
-    /// written by hand.
+    /// An override below a key the file leaves out starts from that key's default; keys the file
+    /// gives are kept as written (no default is merged into them). Expected trees written by hand.
     #[test]
-    fn file_merges_over_defaults_and_a_new_variant_replaces() {
+    fn overrides_below_missing_keys_start_from_the_defaults() {
         let y = |s: &str| -> Value { serde_yaml::from_str(s).unwrap() };
-        let mut base = y("{a: 1, data: {type: nuscenes, dataroot: d, sweeps: 1}, list: [1, 2]}");
-        merge(&mut base, y("{data: {sweeps: 10}, list: [3]}"));
-        assert_eq!(base, y("{a: 1, data: {type: nuscenes, dataroot: d, sweeps: 10}, list: [3]}"));
-        merge(&mut base, y("{data: {type: waymo, root: r}}"));
-        assert_eq!(base, y("{a: 1, data: {type: waymo, root: r}, list: [3]}"));
-        merge(&mut base, y("{data: {type: waymo, every: 5}, b: null}"));
-        assert_eq!(base, y("{a: 1, data: {type: waymo, root: r, every: 5}, list: [3], b: null}"));
+        let defaults = y("{data: {type: nuscenes, dataroot: d, sweeps: 1}, loader: {batch_size: 16, workers: 0}}");
+        let set = |tree: &mut Value, key: &str, v: &str| {
+            let path: Vec<String> = key.split('.').map(String::from).collect();
+            apply_override_over(tree, &defaults, &path, y(v)).unwrap();
+        };
+        let mut tree = y("{ssl: {method: dos}}");
+        set(&mut tree, "data.dataroot", "/x");
+        assert_eq!(tree, y("{ssl: {method: dos}, data: {type: nuscenes, dataroot: /x, sweeps: 1}}"));
+        let mut tree = y("{loader: {workers: 2}, data: {type: waymo, root: r}}");
+        set(&mut tree, "loader.prefetch", "3");
+        set(&mut tree, "data.every", "5");
+        assert_eq!(tree, y("{loader: {workers: 2, prefetch: 3}, data: {type: waymo, root: r, every: 5}}"));
+        // No default below the path: an empty mapping, as before.
+        let mut tree = y("{}");
+        set(&mut tree, "other.key", "1");
+        assert_eq!(tree, y("{other: {key: 1}}"));
     }
 }
