@@ -5,7 +5,7 @@ use crate::data::mcap::dataset::{McapDataset, McapOptions};
 use crate::data::nuscenes::source::{NuScenesSource, NuScenesView};
 use crate::data::scan::Scan;
 use crate::data::waymo::dataset::{WaymoDataset, WaymoOptions};
-use crate::error::Result;
+use crate::error::{Error, IoContext, Result};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -27,6 +27,24 @@ pub trait ScanSource: Send + Sync {
     }
     /// Load scan `i` (points in its LiDAR/vehicle frame, features `[x, y, z, intensity/255, Δt]`).
     fn load(&self, i: usize) -> Result<Scan>;
+}
+
+/// The dataset files under `root`: `root` itself when it is a file, else its `*.ext` entries in name
+/// order; an error saying `none` (naming `root`) when there are none.
+pub fn files_with_extension(root: &std::path::Path, ext: &str, none: &str) -> Result<Vec<PathBuf>> {
+    if root.is_file() {
+        return Ok(vec![root.to_path_buf()]);
+    }
+    let mut v: Vec<PathBuf> = std::fs::read_dir(root)
+        .at(root)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == ext))
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(Error::data(root, none));
+    }
+    Ok(v)
 }
 
 /// Where the unlabeled scans come from.

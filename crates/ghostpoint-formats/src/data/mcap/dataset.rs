@@ -6,13 +6,13 @@
 //! connect the cloud's `frame_id` to a root frame, the previous `sweeps − 1` clouds of the same topic are
 //! moved into the keyframe's sensor frame through the tree (`Δt` = seconds before the keyframe, from
 //! log times); without transforms every scan is a single sweep.
+use crate::data::loader::OnBadScan;
 use crate::data::mcap::decode::{self, CloudKind};
 use crate::data::mcap::read::{McapFile, MsgRef};
-use crate::data::loader::OnBadScan;
 use crate::data::mcap::tf::TfTree;
 use crate::data::scan::Scan;
 use crate::data::source::ScanSource;
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Result};
 use crate::geom::transform::Pose;
 use std::path::{Path, PathBuf};
 
@@ -59,20 +59,7 @@ enum Item {
 impl McapDataset {
     pub fn open(root: impl AsRef<Path>, options: McapOptions) -> Result<McapDataset> {
         let root = root.as_ref().to_path_buf();
-        let paths = if root.is_file() {
-            vec![root.clone()]
-        } else {
-            let mut v: Vec<PathBuf> = std::fs::read_dir(&root)
-                .at(&root)?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-                .collect();
-            v.sort();
-            v
-        };
-        if paths.is_empty() {
-            return Err(Error::data(&root, "no *.mcap files"));
-        }
+        let paths = crate::data::source::files_with_extension(&root, "mcap", "no *.mcap files")?;
         let mut files = Vec::new();
         let mut items = Vec::new();
         let mut lost = Vec::new();

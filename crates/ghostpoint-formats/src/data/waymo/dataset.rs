@@ -10,7 +10,7 @@ use crate::data::scan::Scan;
 use crate::data::source::ScanSource;
 use crate::data::waymo::frame::{merge_sweeps, WaymoClasses, WaymoFrame};
 use crate::data::waymo::tfrecord::{self, RecordPos};
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -60,20 +60,7 @@ impl WaymoDataset {
         if options.sweeps == 0 || options.every == 0 {
             return Err(Error::config("waymo", "sweeps and every must be at least 1"));
         }
-        let files = if root.is_file() {
-            vec![root.clone()]
-        } else {
-            let mut v: Vec<PathBuf> = std::fs::read_dir(&root)
-                .at(&root)?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|e| e == "tfrecord"))
-                .collect();
-            v.sort();
-            v
-        };
-        if files.is_empty() {
-            return Err(Error::data(&root, "no *.tfrecord segment files"));
-        }
+        let files = crate::data::source::files_with_extension(&root, "tfrecord", "no *.tfrecord segment files")?;
         let mut segments = Vec::with_capacity(files.len());
         let mut items = Vec::new();
         for path in files {
