@@ -31,16 +31,16 @@ pub fn peak_rss_mib() -> Option<f64> {
 mod tests {
     use super::*;
 
-    /// Touching 64 MiB raises the peak by at least that much (minus page-size rounding), and the peak
-    /// is never below the current resident set.
+    /// While 64 MiB are held and touched, the resident set is at least that large (in MiB: a KiB /
+    /// MiB mix-up would read ~65,536 or ~0.06), and the peak is never below the current resident set. Linux only, as the project is.
     #[test]
     fn peak_rss_follows_an_allocation() {
-        let Some(before) = peak_rss_mib() else { return };
         let v = vec![1u8; 64 << 20];
         std::hint::black_box(&v);
-        let after = peak_rss_mib().unwrap();
-        assert!(after >= before + 60.0 || after >= mem_mib("VmRSS:").unwrap() + 60.0 - 1.0, "{before} → {after}");
-        assert!(after >= mem_mib("VmRSS:").unwrap());
+        let rss = mem_mib("VmRSS:").unwrap();
+        assert!((60.0..60_000.0).contains(&rss), "VmRSS {rss} MiB with 64 MiB held");
+        assert!(peak_rss_mib().unwrap() >= rss);
         assert!(cpu_secs() >= 0.0);
+        drop(v);
     }
 }
