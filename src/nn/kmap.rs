@@ -176,6 +176,20 @@ impl KernelMap {
     /// `(batch [M], grid [M,3])`, sorted by key. Output coordinates are `≥ 0` (cells at negative `o` are
     /// never produced because inputs are non-negative and `p < k`).
     pub fn strided(batch: &Tensor, grid: &Tensor, k: usize, s: i64, p: i64) -> Result<(Self, Tensor, Tensor)> {
+        Self::strided_in(batch, grid, k, s, p, None)
+    }
+
+    /// [`Self::strided`] inside a spatial shape, as spconv's `SparseConv3d` computes it: with input
+    /// shape `D` per axis the output shape is `(D + 2p − k) / s + 1` and outputs outside it are not
+    /// produced (without a shape, an input in the last cells may reach one more output cell).
+    pub fn strided_in(
+        batch: &Tensor,
+        grid: &Tensor,
+        k: usize,
+        s: i64,
+        p: i64,
+        in_shape: Option<[i64; 3]>,
+    ) -> Result<(Self, Tensor, Tensor)> {
         if k == 0 || s < 1 || p < 0 || p >= k as i64 {
             return Err(Error::runtime(format!("strided sparse conv needs k ≥ 1, s ≥ 1, 0 ≤ p < k (k={k}, s={s}, p={p})")));
         }
@@ -186,7 +200,13 @@ impl KernelMap {
         for kappa in cube(k) {
             let kt = Tensor::f_from_slice(&kappa)?.f_to_device(device)?;
             let num = g.f_add_scalar(p)?.f_sub(&kt)?; // [N,3] = o·s
-            let ok = num.f_ge(0)?.f_logical_and(&num.f_remainder(s)?.f_eq(0)?)?.f_all_dim(1, false)?;
+            let mut ok = num.f_ge(0)?.f_logical_and(&num.f_remainder(s)?.f_eq(0)?)?;
+            if let Some(d) = in_shape {
+                // o < (D + 2p − k)/s + 1  ⇔  o·s ≤ D + 2p − k (o·s is a multiple of s here).
+                let last: Vec<i64> = d.iter().map(|&d| d + 2 * p - k as i64).collect();
+                ok = ok.f_logical_and(&num.f_le_tensor(&Tensor::f_from_slice(&last)?.f_to_device(device)?)?)?;
+            }
+            let ok = ok.f_all_dim(1, false)?;
             let rows = ok.f_nonzero()?.f_view([-1])?;
             let o = num.f_index_select(0, &rows)?.f_floor_divide_scalar(s)?;
             keys.push(pack_keys(&b.f_index_select(0, &rows)?, &o, 0)?);

@@ -173,7 +173,17 @@ impl Serialization {
 
     /// Apply a random permutation to the rows (Pointcept's `shuffle_orders`).
     pub fn shuffled(self, rng: &mut Rng) -> Result<Self> {
-        let perm: Vec<i64> = rng.permutation(self.curves.len()).into_iter().map(|i| i as i64).collect();
+        let perm = rng.permutation(self.curves.len());
+        self.permuted(&perm)
+    }
+
+    /// Reorder the rows: new row `j` is old row `perm[j]` (`perm` a permutation of `0..rows`).
+    pub fn permuted(self, perm: &[usize]) -> Result<Self> {
+        let mut seen = vec![false; self.curves.len()];
+        if perm.len() != seen.len() || !perm.iter().all(|&i| i < seen.len() && !std::mem::replace(&mut seen[i], true)) {
+            return Err(Error::runtime(format!("{perm:?} is not a permutation of the {} curve rows", seen.len())));
+        }
+        let perm: Vec<i64> = perm.iter().map(|&i| i as i64).collect();
         let idx = Tensor::f_from_slice(&perm)?.f_to_device(self.code.device())?;
         let curves = perm.iter().map(|&i| self.curves[i as usize]).collect();
         Ok(Serialization {
@@ -287,5 +297,13 @@ mod tests {
         let s2 = Serialization::encode(&grid, &batch, 2, &Curve::ALL, Some(&mut rng2), Device::Cpu).unwrap();
         assert_eq!(s.curves, s2.curves);
         assert!(Serialization::encode(&[[-1, 0, 0]], &[0], 1, &Curve::ALL, None, Device::Cpu).is_err());
+        // A given permutation reorders rows (new row j = old row perm[j]); anything else is refused.
+        let p = s2.permuted(&[2, 0, 3, 1]).unwrap();
+        assert_eq!(p.curves, vec![s.curves[2], s.curves[0], s.curves[3], s.curves[1]]);
+        assert!(p.code.get(0).equal(&s.code.get(2)) && p.order.get(3).equal(&s.order.get(1)));
+        for bad in [&[0usize, 0, 1, 2][..], &[0, 1, 2], &[0, 1, 2, 4]] {
+            let s3 = Serialization::encode(&grid, &batch, 2, &Curve::ALL, None, Device::Cpu).unwrap();
+            assert!(s3.permuted(bad).is_err(), "{bad:?}");
+        }
     }
 }

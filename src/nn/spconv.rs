@@ -4,9 +4,10 @@
 //!
 //! Weights are stored as `kernel [k³, C_in, C_out]` (offset-major, see [`crate::nn::kmap`] for the
 //! offset order). [`kernel_to_spconv`] / [`kernel_from_spconv`] convert to spconv-2.x's
-//! `[C_out, kx, ky, kz, C_in]`; [`kernel_to_dense`] to `conv3d`'s `[C_out, C_in, kx, ky, kz]`. The sign
-//! convention of spconv's offsets was not checked against a spconv checkpoint (spec open point 3); we
-//! use the cross-correlation convention of `conv3d`, which the tests pin.
+//! `[C_out, kx, ky, kz, C_in]`; [`kernel_to_dense`] to `conv3d`'s `[C_out, C_in, kx, ky, kz]`. Offsets
+//! follow the cross-correlation convention of `conv3d` (no kernel flip), which is spconv 2.3.8's
+//! (spec open point 3, settled by the `spconv_ops` reference fixture: `tests/reference_fixtures.rs`
+//! reproduces its SubMConv3d, strided SparseConv3d and SparseInverseConv3d outputs to ≤ 1e-5).
 use crate::error::{Error, Result};
 use crate::nn::kmap::KernelMap;
 use crate::nn::layers::{init_bias, init_weight, WeightInit};

@@ -8,7 +8,7 @@ use crate::nn::attention::AttnPrecision;
 use crate::nn::kmap::KmapBackend;
 use crate::nn::layers::{Linear, WeightInit};
 use crate::nn::ptv3::block::{Block, BlockSpec};
-use crate::nn::ptv3::level::Hierarchy;
+use crate::nn::ptv3::level::{Hierarchy, ShufflePlan};
 use crate::nn::ptv3::{PointBatch, Ptv3, Ptv3Config};
 use crate::nn::serialize::Curve;
 use crate::nn::spconv::ExecPolicy;
@@ -94,7 +94,7 @@ impl Predictor {
     ) -> Result<Tensor> {
         let dummy = vec![0f32; cells.len()];
         let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, x0.device())?;
-        let h = Hierarchy::build(&pb, 1, &self.orders, true, KmapBackend::Auto, rng)?;
+        let h = Hierarchy::build(&pb, 1, &self.orders, ShufflePlan::ALWAYS, KmapBackend::Auto, rng, None)?;
         let level = &h.levels[0];
         let mut x = x0.shallow_clone();
         for b in &self.blocks {

@@ -41,8 +41,14 @@ pub struct Ptv3Config {
     pub in_channels: i64,
     /// Serialization curves (§A2); block `i` of a stage uses row `i mod len`.
     pub orders: Vec<Curve>,
-    /// Shuffle the order rows at every forward and after every pooling (Pointcept does, also in eval).
+    /// Shuffle the order rows at every forward (Pointcept does, also in eval) and, unless
+    /// `shuffle_pooled_orders` says otherwise, after every pooling.
     pub shuffle_orders: bool,
+    /// Shuffle after every pooling; unset = as `shuffle_orders`. Pointcept PT-v3m1 shuffles there
+    /// even with `shuffle_orders: false` (its `SerializedPooling` keeps its own default of `True`),
+    /// so the `pointcept-m1` preset sets `true`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shuffle_pooled_orders: Option<bool>,
     /// Stem SubMConv3d kernel (§A3: 5).
     pub stem_kernel: usize,
     /// xCPE SubMConv3d kernel (§A4: 3).
@@ -93,6 +99,7 @@ impl Ptv3Config {
             in_channels: 5,
             orders: Curve::ALL.to_vec(),
             shuffle_orders: true,
+            shuffle_pooled_orders: None,
             stem_kernel: 5,
             cpe_kernel: 3,
             enc_depths: vec![2, 2, 2, 6, 2],
@@ -132,12 +139,41 @@ impl Ptv3Config {
         }
     }
 
-    /// Preset by name (`tiny`, `nuscenes-base`).
+    /// Pointcept's released PT-v3m1 (`semseg-pt-v3m1-0-base`, nuScenes), quirks included, for
+    /// loading Pointcept / Sonata checkpoints and reproducing their outputs (each switch is listed in
+    /// docs/ARCHITECTURE.md, "Pointcept PT-v3m1 compatibility"):
+    /// * 4 input channels `[x, y, z, intensity / 255]` (ours add Δt);
+    /// * the first decoder block's xCPE convolves the projected skip features only
+    ///   (`unpool_cpe_input: skip-only`: m1 does not refresh its sparse tensor after the sum);
+    /// * the curve rows are shuffled after every pooling, whatever `shuffle_orders` says
+    ///   (`shuffle_pooled_orders: true`).
+    pub fn pointcept_m1() -> Self {
+        Ptv3Config {
+            in_channels: 4,
+            unpool_cpe_input: UnpoolCpeInput::SkipOnly,
+            shuffle_pooled_orders: Some(true),
+            ..Self::nuscenes_base()
+        }
+    }
+
+    /// Preset by name (`tiny`, `nuscenes-base`, `pointcept-m1`).
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "tiny" => Ok(Self::tiny()),
             "nuscenes-base" | "base" => Ok(Self::nuscenes_base()),
-            _ => Err(Error::config("model.preset", format!("unknown preset {name:?} (expected tiny | nuscenes-base)"))),
+            "pointcept-m1" => Ok(Self::pointcept_m1()),
+            _ => Err(Error::config(
+                "model.preset",
+                format!("unknown preset {name:?} (expected tiny | nuscenes-base | pointcept-m1)"),
+            )),
+        }
+    }
+
+    /// Where the curve rows are permuted (see `shuffle_orders`, `shuffle_pooled_orders`).
+    pub fn shuffle_plan(&self) -> crate::nn::ptv3::level::ShufflePlan {
+        crate::nn::ptv3::level::ShufflePlan {
+            input: self.shuffle_orders,
+            pooled: self.shuffle_pooled_orders.unwrap_or(self.shuffle_orders),
         }
     }
 
@@ -327,6 +363,11 @@ mod tests {
         assert_eq!(base, Ptv3Config::default());
         let seg = parse(include_str!("../../../configs/model/ptv3-nuscenes-base-segdec.yaml"));
         assert_eq!(seg, Ptv3Config::nuscenes_base());
+        let m1 = parse(include_str!("../../../configs/model/ptv3-pointcept-m1.yaml"));
+        assert_eq!(m1, Ptv3Config::pointcept_m1());
+        assert_eq!(m1.shuffle_plan(), crate::nn::ptv3::level::ShufflePlan::ALWAYS);
+        let no_input_shuffle = Ptv3Config { shuffle_orders: false, ..m1 };
+        assert_eq!(no_input_shuffle.shuffle_plan(), crate::nn::ptv3::level::ShufflePlan { input: false, pooled: true });
         let tiny = parse(include_str!("../../../configs/model/ptv3-tiny.yaml"));
         assert_eq!(tiny, Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 2 }));
     }

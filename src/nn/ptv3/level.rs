@@ -64,7 +64,7 @@ impl SparseLevel {
 
     /// Serialized pooling geometry (stride 2): `code >> 3`, clusters by row 0, parent cells
     /// `grid[head] >> 1`, mean coordinates, re-sorted and (optionally) re-shuffled orders.
-    pub fn pool(&self, rng: Option<&mut Rng>) -> Result<(SparseLevel, Clusters)> {
+    pub fn pool(&self, perm: Option<Vec<usize>>) -> Result<(SparseLevel, Clusters)> {
         let shift = if self.ser.depth >= 1 { 3 } else { 0 };
         let code = self.ser.code.f_bitwise_right_shift_tensor_scalar(shift)?; // [R, N]
         let clusters = Clusters::from_keys(&code.f_get(0)?)?;
@@ -76,8 +76,8 @@ impl SparseLevel {
             self.ser.depth.saturating_sub(1),
             self.ser.curves.clone(),
         )?;
-        let ser = match rng {
-            Some(r) => ser.shuffled(r)?,
+        let ser = match perm {
+            Some(p) => ser.permuted(&p)?,
             None => ser,
         };
         let b = self.counts.len() as i64;
@@ -97,6 +97,29 @@ impl SparseLevel {
     }
 }
 
+/// Where PTv3 permutes its curve rows (Pointcept's `shuffle_orders`): at the input serialization
+/// and after every pooling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShufflePlan {
+    pub input: bool,
+    pub pooled: bool,
+}
+
+impl ShufflePlan {
+    pub const NEVER: ShufflePlan = ShufflePlan { input: false, pooled: false };
+    pub const ALWAYS: ShufflePlan = ShufflePlan { input: true, pooled: true };
+}
+
+/// Row permutations to apply instead of random draws, to replay a forward of another
+/// implementation exactly (Pointcept draws them with `torch.randperm`): `input` at level 0 (when the
+/// plan shuffles it), `pooled[s − 1]` after the pooling into level `s` (when the plan shuffles
+/// pooled levels). New row `j` is old row `perm[j]`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct GivenPerms {
+    pub input: Option<Vec<usize>>,
+    pub pooled: Vec<Vec<usize>>,
+}
+
 /// All levels of one forward pass and the poolings between them.
 #[derive(Debug)]
 pub struct Hierarchy {
@@ -108,15 +131,16 @@ pub struct Hierarchy {
 }
 
 impl Hierarchy {
-    /// Build `stages` levels for `batch`. With `shuffle`, the curve rows are permuted by `rng` at level
-    /// 0 and after every pooling.
+    /// Build `stages` levels for `batch`. Where `shuffle` says so, the curve rows are permuted by
+    /// `rng` (at level 0 and after every pooling), or by `given` when it is passed.
     pub fn build(
         batch: &PointBatch,
         stages: usize,
         curves: &[Curve],
-        shuffle: bool,
+        shuffle: ShufflePlan,
         backend: KmapBackend,
         rng: &mut Rng,
+        given: Option<&GivenPerms>,
     ) -> Result<Self> {
         if batch.is_empty() {
             return Err(Error::data("point batch", "no points"));
@@ -142,8 +166,15 @@ impl Hierarchy {
         let local: Vec<[i64; 3]> =
             batch.grid_host.iter().map(|g| [g[0] - origin[0], g[1] - origin[1], g[2] - origin[2]]).collect();
         let device = batch.device();
-        let ser =
-            Serialization::encode(&local, &batch.batch_host, batch.num_samples(), curves, shuffle.then_some(&mut *rng), device)?;
+        let ser = match (shuffle.input, given) {
+            (true, Some(g)) => {
+                let perm = g.input.as_ref().ok_or_else(|| Error::runtime("given permutations lack the input one"))?;
+                Serialization::encode(&local, &batch.batch_host, batch.num_samples(), curves, None, device)?.permuted(perm)?
+            }
+            (input, _) => {
+                Serialization::encode(&local, &batch.batch_host, batch.num_samples(), curves, input.then_some(&mut *rng), device)?
+            }
+        };
         let flat: Vec<i64> = local.iter().flatten().copied().collect();
         let level0 = SparseLevel {
             stage: 0,
@@ -158,8 +189,15 @@ impl Hierarchy {
         };
         let mut levels = vec![level0];
         let mut pools = Vec::new();
-        for _ in 1..stages {
-            let (next, clusters) = levels.last().expect("level 0 exists").pool(shuffle.then_some(&mut *rng))?;
+        for s in 1..stages {
+            let perm = match (shuffle.pooled, given) {
+                (false, _) => None,
+                (true, Some(g)) => Some(g.pooled.get(s - 1).cloned().ok_or_else(|| {
+                    Error::runtime(format!("given permutations lack the one after pooling {s} ({} given)", g.pooled.len()))
+                })?),
+                (true, None) => Some(rng.permutation(curves.len())),
+            };
+            let (next, clusters) = levels.last().expect("level 0 exists").pool(perm)?;
             levels.push(next);
             pools.push(clusters);
         }

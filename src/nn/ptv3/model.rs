@@ -18,7 +18,7 @@ use crate::nn::attention::AttnPrecision;
 use crate::nn::ptv3::batch::PointBatch;
 use crate::nn::ptv3::block::{Block, BlockSpec, Embedding};
 use crate::nn::ptv3::config::{Ptv3Config, Ptv3Mode};
-use crate::nn::ptv3::level::Hierarchy;
+use crate::nn::ptv3::level::{GivenPerms, Hierarchy};
 use crate::nn::ptv3::pooling::{SerializedPooling, SerializedUnpooling};
 use crate::nn::ptv3::timing;
 use crate::util::rng::Rng;
@@ -88,6 +88,11 @@ pub struct Ptv3Output {
     pub pooling_inverse: Vec<Tensor>,
     /// Encoder–decoder mode: `[N_0, dec_channels[0]]` per input point.
     pub decoder: Option<Tensor>,
+    /// Encoder–decoder mode: every decoder stage's output in execution order (`dec{S−2}` … `dec0`,
+    /// the last one is `decoder`), `[N_s, dec_channels[s]]`.
+    pub decoder_stages: Vec<Tensor>,
+    /// The stem's output `[N_0, enc_channels[0]]` (before the first stage's blocks).
+    pub embedding: Tensor,
     /// Encoder-only mode: the up-cast features (at level `num_stages − 1 − up_cast_level`).
     pub upcast: Option<Upcast>,
 }
@@ -156,6 +161,12 @@ impl Ptv3 {
     /// Forward one batch. `rng` drives the curve shuffles and the drop-path masks (same seed, same
     /// input → same output); `train` selects batch statistics in BatchNorm and enables drop-path.
     pub fn forward(&self, batch: &PointBatch, rng: &mut Rng, train: bool) -> Result<Ptv3Output> {
+        self.forward_with(batch, rng, train, None)
+    }
+
+    /// [`Self::forward`] with the curve-row permutations given instead of drawn (where the config
+    /// shuffles), to replay another implementation's forward exactly (see [`GivenPerms`]).
+    pub fn forward_with(&self, batch: &PointBatch, rng: &mut Rng, train: bool, given: Option<&GivenPerms>) -> Result<Ptv3Output> {
         let _span = tracing::debug_span!("ptv3", points = batch.len(), train).entered();
         if batch.channels() != self.cfg.in_channels {
             return Err(Error::data(
@@ -167,16 +178,16 @@ impl Ptv3 {
             return Err(Error::data("point batch", format!("batch on {:?}, model on {:?}", batch.device(), self.device)));
         }
         if self.autocast {
-            tch::autocast(true, || self.forward_inner(batch, rng, train))
+            tch::autocast(true, || self.forward_inner(batch, rng, train, given))
         } else {
-            self.forward_inner(batch, rng, train)
+            self.forward_inner(batch, rng, train, given)
         }
     }
 
-    fn forward_inner(&self, batch: &PointBatch, rng: &mut Rng, train: bool) -> Result<Ptv3Output> {
+    fn forward_inner(&self, batch: &PointBatch, rng: &mut Rng, train: bool, given: Option<&GivenPerms>) -> Result<Ptv3Output> {
         let cfg = &self.cfg;
         let t = timing::start();
-        let h = Hierarchy::build(batch, cfg.num_stages(), &cfg.orders, cfg.shuffle_orders, cfg.kmap, rng)?;
+        let h = Hierarchy::build(batch, cfg.num_stages(), &cfg.orders, cfg.shuffle_plan(), cfg.kmap, rng, given)?;
         timing::stop(timing::Part::Hierarchy, t);
         if train && h.levels.iter().any(|l| l.len() < 2) {
             return Err(Error::data(
@@ -185,7 +196,8 @@ impl Ptv3 {
             ));
         }
         // Stem and encoder.
-        let mut x = self.embedding.forward(&batch.feat, &h.levels[0], train)?; // [N0, C0]
+        let embedding = self.embedding.forward(&batch.feat, &h.levels[0], train)?; // [N0, C0]
+        let mut x = embedding.shallow_clone();
         let mut enc_feats = Vec::with_capacity(self.enc.len());
         for (s, stage) in self.enc.iter().enumerate() {
             let level = &h.levels[s];
@@ -198,6 +210,7 @@ impl Ptv3 {
             enc_feats.push(x.shallow_clone());
         }
         // Decoder (encoder–decoder mode).
+        let mut decoder_stages = Vec::with_capacity(self.dec.len());
         let decoder = if self.dec.is_empty() {
             None
         } else {
@@ -211,6 +224,7 @@ impl Ptv3 {
                     cpe_in = feat.shallow_clone();
                 }
                 y = feat;
+                decoder_stages.push(y.shallow_clone());
             }
             Some(y)
         };
@@ -251,7 +265,7 @@ impl Ptv3 {
             })
             .collect::<Result<Vec<_>>>()?;
         let pooling_inverse = h.pools.iter().map(|p| p.inverse.shallow_clone()).collect();
-        Ok(Ptv3Output { levels, pooling_inverse, decoder, upcast })
+        Ok(Ptv3Output { levels, pooling_inverse, decoder, decoder_stages, embedding, upcast })
     }
 
     /// Output channels: decoder level 0, or the up-cast width.

@@ -40,9 +40,10 @@ fn forward_shapes_in_both_modes() {
         &b,
         5,
         &crate::nn::serialize::Curve::ALL,
-        true,
+        crate::nn::ptv3::level::ShufflePlan::ALWAYS,
         Default::default(),
         &mut Rng::new(0),
+        None,
     )
     .unwrap();
     let sizes: Vec<i64> = h.levels.iter().map(|l| l.len()).collect();
