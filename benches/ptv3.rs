@@ -1,7 +1,8 @@
 //! PTv3 forward / forward+backward benchmark on one procedural LiDAR-like scan.
 //!
-//! `cargo bench --bench ptv3 -- --config tiny|nuscenes-base --device cpu|cuda[:N] --points 30000 --iters 2
-//!  [--mode encoder-only|encoder-decoder] [--spconv-exec auto|pairs|im2col] [--warmup 1] [--seed 0]`
+//! `cargo bench --bench ptv3 -- --config tiny|nuscenes-base|pointcept-m1 --device cpu|cuda[:N] --points 30000
+//!  --iters 2 [--input SWEEP.pcd.bin] [--mode encoder-only|encoder-decoder] [--spconv-exec auto|pairs|im2col]
+//!  [--warmup 1] [--seed 0]`
 //!
 //! Reports wall time per iteration, the forward-time shares of kernel-map building, sparse convolution
 //! and patch attention (opt-in timers; on CUDA they synchronise), and host peak / current memory
@@ -15,6 +16,8 @@
 //! Figures measured with it are in issue notes and `docs/results/` (each with its date, commit, machine
 //! and command); none are kept here, where they would go stale.
 use ghostpoint::nn::ptv3::procedural_scan::{concat, synthetic_scan};
+use ghostpoint::nn::ptv3::flops::forward_flops;
+use ghostpoint::nn::ptv3::level::Hierarchy;
 use ghostpoint::nn::ptv3::{timing, PointBatch, Ptv3, Ptv3Config, Ptv3Mode};
 use ghostpoint::nn::spconv::ExecPolicy;
 use ghostpoint::util::procstat::{cpu_secs, mem_mib};
@@ -49,6 +52,12 @@ struct Args {
     /// Sparse-convolution execution.
     #[arg(long = "spconv-exec", value_enum, default_value = "auto")]
     exec: ExecArg,
+    /// A real sweep (nuScenes `.pcd.bin`: x, y, z, intensity, ring) instead of the procedural scan,
+    /// preprocessed as Pointcept's nuScenes pipeline: the whole sweep, 0.05 m grid, the first point
+    /// per voxel in file order, features x, y, z, intensity/255 (the model gets 4 input channels).
+    /// `--points` is then ignored.
+    #[arg(long)]
+    input: Option<std::path::PathBuf>,
     /// Passed by `cargo bench`; ignored.
     #[arg(long, hide = true)]
     bench: bool,
@@ -116,10 +125,29 @@ fn scan(rng_seed: u64, target: usize) -> ghostpoint::nn::ptv3::procedural_scan::
     }
 }
 
+/// GFLOP/s of a float32 `[4096, 512] × [512, 2048]` matmul on `device` (best of 5 after a warm-up).
+fn gemm_gflops(device: Device) -> f64 {
+    let a = tch::Tensor::randn([4096, 512], (Kind::Float, device));
+    let b = tch::Tensor::randn([512, 2048], (Kind::Float, device));
+    let _ = a.matmul(&b);
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        sync(device);
+        let t = Instant::now();
+        let _c = a.matmul(&b);
+        sync(device);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    2.0 * 4096.0 * 512.0 * 2048.0 / best / 1e9
+}
+
 fn main() {
     let a = Args::parse();
     let cfg = match Ptv3Config::preset(&a.config) {
-        Ok(c) => Ptv3Config { spconv_exec: a.exec_policy(), ..c.with_mode(a.ptv3_mode()) },
+        Ok(c) => {
+            let in_channels = if a.input.is_some() { 4 } else { c.in_channels };
+            Ptv3Config { spconv_exec: a.exec_policy(), in_channels, ..c.with_mode(a.ptv3_mode()) }
+        }
         Err(e) => {
             eprintln!("ptv3 bench: {e}");
             std::process::exit(2);
@@ -133,10 +161,20 @@ fn main() {
 
 fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
     let t = Instant::now();
-    let s = scan(a.seed, a.points);
-    let (p, g, o) = concat(&[s]);
-    let batch = PointBatch::from_parts(&p, &g, &o, a.device)?;
-    println!("scan: {} points after 0.05 m grid sampling ({:.2} s to generate)", batch.len(), t.elapsed().as_secs_f64());
+    let batch = match &a.input {
+        Some(path) => {
+            let (raw, _) = ghostpoint::data::pcd::read(path)?;
+            let b = PointBatch::pointcept_grid_sample(&raw, 0.05, a.device)?;
+            println!("sweep {}: {} points, {} after 0.05 m grid sampling (first point per voxel)", path.display(), raw.len(), b.len());
+            b
+        }
+        None => {
+            let (p, g, o) = concat(&[scan(a.seed, a.points)]);
+            let b = PointBatch::from_parts(&p, &g, &o, a.device)?;
+            println!("scan: {} points after 0.05 m grid sampling ({:.2} s to generate)", b.len(), t.elapsed().as_secs_f64());
+            b
+        }
+    };
     let vs = nn::VarStore::new(a.device);
     let model = Ptv3::new(&vs.root(), cfg)?;
     let params: i64 = vs.trainable_variables().iter().map(|v| v.numel() as i64).sum();
@@ -149,6 +187,21 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
         tch::get_num_threads()
     );
     let cuda = if let Device::Cuda(i) = a.device { Some(i) } else { None };
+    // The work of one forward on this input and the rate a plain GEMM reaches here: their ratio is
+    // the floor a forward cannot beat on this machine (backward ≈ 2× the forward's FLOPs).
+    let h = Hierarchy::build(&batch, cfg.num_stages(), &cfg.orders, cfg.shuffle_plan(), cfg.kmap, &mut Rng::new(a.seed), None)?;
+    let flops = forward_flops(cfg, &h)?;
+    drop(h);
+    let gemm = gemm_gflops(a.device);
+    let floor = flops.total() / 1e9 / gemm;
+    println!(
+        "work: forward {:.1} GFLOP (linear {:.1}, attention {:.1}, sparse conv {:.1}); GEMM [4096×512]·[512×2048] here {gemm:.1} GFLOP/s → floor {floor:.2} s forward, {:.2} s forward+backward",
+        flops.total() / 1e9,
+        flops.linear / 1e9,
+        flops.attention / 1e9,
+        flops.sparse_conv / 1e9,
+        3.0 * floor
+    );
     let mut rng = Rng::new(a.seed);
     let mut rows = Vec::new();
     for (name, train) in [("forward", false), ("forward+backward", true)] {
@@ -220,11 +273,14 @@ fn run(a: &Args, cfg: &Ptv3Config) -> ghostpoint::Result<()> {
         ));
     }
     println!(
-        "{{\"config\":\"{}\",\"device\":\"{:?}\",\"points\":{},\"params\":{params},\"iters\":{},\"results\":[{}]}}",
+        "{{\"config\":\"{}\",\"input\":{},\"device\":\"{:?}\",\"points\":{},\"params\":{params},\"iters\":{},\"forward_flops\":{},\"gemm_gflops\":{gemm:.2},\"floor_forward_s\":{floor:.4},\"floor_fwd_bwd_s\":{:.4},\"results\":[{}]}}",
         a.config,
+        a.input.as_ref().map_or("null".to_string(), |p| serde_json::to_string(&p.display().to_string()).unwrap_or_default()),
         a.device,
         batch.len(),
         a.iters,
+        serde_json::to_string(&flops).unwrap_or_default(),
+        3.0 * floor,
         rows.join(",")
     );
     Ok(())

@@ -158,6 +158,14 @@ fn ptv3_m1_loads_pointcept_weights_and_reproduces_its_forward() {
 
     let batch = fixture_batch(&input);
     assert_eq!(batch.len(), 15_741);
+    // Our Pointcept-style preprocessing of the raw sweep (meta.json `input`: |x|, |y| < 15 m, 0.05 m
+    // grid, the first point per voxel) gives the fixture's input bit for bit.
+    let sweep = dir.join("../../real/nuscenes/mmdet3d_demo/n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin");
+    let (raw, _) = ghostpoint::data::pcd::read(&sweep).unwrap();
+    let crop: Vec<[f32; 5]> = raw.into_iter().filter(|p| p[0].abs() < 15.0 && p[1].abs() < 15.0).collect();
+    assert_eq!(crop.len(), 27_338, "meta.json input.n_cropped");
+    let ours = PointBatch::pointcept_grid_sample(&crop, 0.05, Device::Cpu).unwrap();
+    assert!(ours.feat.equal(&batch.feat) && ours.grid.equal(&batch.grid) && ours.coord.equal(&batch.coord));
     let perms = pool_perms(&out);
 
     // Geometry: the same codes, orders and inverses at level 0 (rows follow config.order), the same

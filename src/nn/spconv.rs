@@ -83,10 +83,12 @@ pub enum Exec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ExecPolicy {
-    /// CPU: im2col for `C_in < 256` (levels 0-2 of nuScenes-base, where it removes the per-offset
-    /// launches and the scatter; the stem with 125 offsets gains most), pairs for the wide deep levels
-    /// (im2col would spend most FLOPs on empty offsets there). CUDA: im2col while the column matrix
-    /// stays under 2^26 elements, pairs above (memory). See `benches/ptv3.rs` for measurements.
+    /// CPU: pairs. LiDAR grids fill 2–6 of a 3×3×3 kernel's 27 offsets (the real nuScenes sweep at
+    /// 0.05 m, centre included: 2.4 at level 0 to 6.2 at level 4; 4.1 of 125 for the stem), so im2col spends most of
+    /// its FLOPs and memory traffic on zero rows: measured 2026-12-17 with `benches/ptv3.rs` on that
+    /// sweep and on the procedural scan, pairs gave the faster forward at every level and in total,
+    /// and in GhostPoint's predictor on Q (issue 12 note). CUDA: im2col while the column matrix stays
+    /// under 2^26 elements, pairs above (memory); not yet measured on a GPU.
     #[default]
     Auto,
     Pairs,
@@ -98,7 +100,6 @@ impl ExecPolicy {
         match self {
             ExecPolicy::Pairs => Exec::Pairs,
             ExecPolicy::Im2col => Exec::Im2col,
-            ExecPolicy::Auto if device == Device::Cpu && c_in < 256 => Exec::Im2col,
             ExecPolicy::Auto if device == Device::Cpu => Exec::Pairs,
             ExecPolicy::Auto => {
                 if map.n_out * map.volume() as i64 * c_in <= 1 << 26 {

@@ -100,6 +100,34 @@ impl PointBatch {
         })
     }
 
+    /// One sweep `[x, y, z, intensity (0–255), …]` preprocessed as Pointcept's nuScenes pipeline
+    /// (GridSample, train mode, `hash_type: fnv` irrelevant here): `grid = floor((xyz − min xyz) / cell)`
+    /// in float64 from the float32 coordinates, the first point of each voxel in file order (kept
+    /// points stay in file order), features `[x, y, z, intensity / 255]` (4 channels), one sample.
+    /// Bit-exact against the reference fixture's input (`tests/reference_fixtures.rs`).
+    pub fn pointcept_grid_sample(points: &[[f32; 5]], cell: f64, device: Device) -> Result<Self> {
+        if points.is_empty() {
+            return Err(Error::data("sweep", "no points"));
+        }
+        let mut min = [f64::INFINITY; 3];
+        for p in points {
+            for a in 0..3 {
+                min[a] = min[a].min(p[a] as f64);
+            }
+        }
+        let mut seen: FxHashSet<[i32; 3]> = FxHashSet::default();
+        let (mut feat, mut coord, mut grid) = (Vec::new(), Vec::new(), Vec::new());
+        for p in points {
+            let g = [0, 1, 2].map(|a| ((p[a] as f64 - min[a]) / cell).floor() as i32);
+            if seen.insert(g) {
+                feat.extend_from_slice(&[p[0], p[1], p[2], p[3] / 255.0]);
+                coord.push([p[0], p[1], p[2]]);
+                grid.push(g);
+            }
+        }
+        Self::from_rows(&feat, 4, &coord, &grid, &[grid.len()], device)
+    }
+
     pub fn len(&self) -> usize {
         self.grid_host.len()
     }

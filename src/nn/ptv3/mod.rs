@@ -4,6 +4,7 @@ pub mod batch;
 pub mod block;
 pub mod config;
 pub mod export;
+pub mod flops;
 pub mod level;
 pub mod model;
 pub mod params;
