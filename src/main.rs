@@ -134,6 +134,10 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{} bad scan(s) skipped, listed in {}", n.skipped, list.display());
             }
         }
+        Command::Model(a) if ghostpoint::nn::spunet::is_spunet_file(std::path::Path::new(&a.config)).unwrap_or(false) => {
+            let cfg = ghostpoint::config::load::<ghostpoint::nn::spunet::SpUnetConfig>(Some(std::path::Path::new(&a.config)), &[])?;
+            print!("{}", ghostpoint::nn::spunet::param_table(&cfg)?);
+        }
         Command::Model(a) => {
             let cfg = if std::path::Path::new(&a.config).exists() {
                 ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(std::path::Path::new(&a.config)), &[])?

@@ -208,3 +208,86 @@ fn ptv3_m1_loads_pointcept_weights_and_reproduces_its_forward() {
     let y2 = tch::no_grad(|| model2.forward_with(&batch, &mut Rng::new(0), false, Some(&perms))).unwrap();
     assert!(max_abs_diff(y2.decoder.as_ref().unwrap(), &out["feat"]) > 0.1);
 }
+
+/// Rows of `ours` reordered to the reference's rows, matched by `(b, i0, i1, i2)` index.
+fn match_rows(ours_batch: &Tensor, ours_grid: &Tensor, theirs: &Tensor) -> Tensor {
+    let ours: Vec<[i64; 4]> = Vec::<i64>::try_from(ours_batch)
+        .unwrap()
+        .into_iter()
+        .zip(rows3(ours_grid).unwrap())
+        .map(|(b, g)| [b, g[0], g[1], g[2]])
+        .collect();
+    let row_of: HashMap<[i64; 4], i64> = ours.iter().enumerate().map(|(i, r)| (*r, i as i64)).collect();
+    let theirs = index_rows(theirs);
+    assert_eq!(ours.len(), theirs.len(), "output sites");
+    Tensor::from_slice(&theirs.iter().map(|r| *row_of.get(r).unwrap_or_else(|| panic!("site {r:?} missing"))).collect::<Vec<_>>())
+}
+
+/// OpenPCDet's VoxelResBackBone8x + HeightCompression on ≈2,000 voxels of the real sweep (fixture 3):
+/// our voxelization reproduces spconv's Point2VoxelCPU3d + MeanVFE, the CNN loads OpenPCDet's
+/// state_dict by name and reproduces every scale, the encoded tensor and the BEV window.
+#[test]
+fn voxel_res_backbone_8x_loads_openpcdet_weights_and_reproduces_its_outputs() {
+    use ghostpoint::nn::spunet::{load_openpcdet, SpUnet, SpUnetConfig};
+    let Some(dir) = common::shared("voxel_res_backbone_8x_loads_openpcdet_weights_and_reproduces_its_outputs") else { return };
+    let dir = dir.join("data/reference/openpcdet_voxelres8x");
+    let input = read(&dir.join("input.safetensors"));
+    let out = read(&dir.join("output.safetensors"));
+    let cfg = SpUnetConfig::default();
+
+    // Voxelization: the same voxels in the same (first-appearance) order, counts and means.
+    let pts: Vec<f32> = Vec::try_from(&input["points"].contiguous().view([-1])).unwrap();
+    let v = cfg.grid().voxelize(&pts, 5, cfg.max_points_per_voxel, cfg.max_voxels).unwrap();
+    let coords = input["voxel_coords"].to_kind(Kind::Int64);
+    let n = coords.size()[0];
+    assert_eq!(v.coords.len() as i64, n, "meta.json: 2,004 voxels");
+    let zyx = Tensor::from_slice(&v.coords.iter().flat_map(|c| c.map(|x| x as i64)).collect::<Vec<_>>()).view([n, 3]);
+    assert!(zyx.equal(&coords.narrow(1, 1, 3)), "voxel coordinates and their order");
+    let counts: Vec<i32> = Vec::try_from(&input["voxel_num_points"]).unwrap();
+    assert_eq!(v.num_points.iter().map(|&c| c as i32).collect::<Vec<_>>(), counts);
+    let feat = Tensor::from_slice(&v.features.concat()).view([n, 5]);
+    let dv = max_abs_diff(&feat, &input["voxel_features"]);
+    assert!(dv <= 1e-5, "mean VFE differs by {dv:.2e} (features up to 255)");
+
+    let vs = nn::VarStore::new(Device::Cpu);
+    let model = SpUnet::new(&vs.root(), &cfg).unwrap();
+    let report = load_openpcdet(&vs, &dir.join("model.safetensors")).unwrap();
+    assert!(report.missing.is_empty() && report.unexpected.is_empty(), "{report:?}");
+    let batch = coords.select(1, 0);
+    let y = tch::no_grad(|| model.forward(&input["voxel_features"], &batch, &coords.narrow(1, 1, 3), false)).unwrap();
+
+    // x_conv1 keeps the input rows; x_conv2..4 and the encoded tensor come in spconv's hash order.
+    let d1 = max_abs_diff(&y.x_conv[0].feat, &out["x_conv1.features"]);
+    assert!(out["x_conv1.indices"].equal(&input["voxel_coords"]));
+    let mut worst = d1;
+    for s in 1..4 {
+        let t = &y.x_conv[s];
+        let perm = match_rows(&t.batch, &t.grid, &out[&format!("x_conv{}.indices", s + 1)]);
+        let d = max_abs_diff(&t.feat.index_select(0, &perm), &out[&format!("x_conv{}.features", s + 1)]);
+        println!("x_conv{}: {} rows, max |diff| {d:.2e}", s + 1, perm.size()[0]);
+        worst = worst.max(d);
+    }
+    let e = &y.encoded;
+    assert_eq!(e.shape, [2, 180, 180]);
+    let perm = match_rows(&e.batch, &e.grid, &out["encoded_spconv_tensor.indices"]);
+    let de = max_abs_diff(&e.feat.index_select(0, &perm), &out["encoded_spconv_tensor.features"]);
+    println!("x_conv1 max |diff| {d1:.2e}; encoded ({} rows) {de:.2e}", perm.size()[0]);
+    assert!(worst.max(de) <= 1e-4, "a scale differs by {:.2e}", worst.max(de));
+    // Not vacuous: the outputs are far from zero, and the same network with its own random weights
+    // lands far from the reference.
+    assert!(out["encoded_spconv_tensor.features"].abs().max().double_value(&[]) > 0.1);
+    let vs_random = nn::VarStore::new(Device::Cpu);
+    let random = SpUnet::new(&vs_random.root(), &cfg).unwrap();
+    let yr = tch::no_grad(|| random.forward(&input["voxel_features"], &batch, &coords.narrow(1, 1, 3), false)).unwrap();
+    assert!(max_abs_diff(&yr.x_conv[0].feat, &out["x_conv1.features"]) > 0.1);
+
+    // Height compression: [1, 256, 180, 180], channel c·2 + d; the stored 20 × 20 window at (80, 80)
+    // and exact zeros outside it.
+    let bev = e.height_compression(1).unwrap();
+    assert_eq!(bev.size(), vec![1, 256, 180, 180]);
+    let win = bev.narrow(2, 80, 20).narrow(3, 80, 20);
+    let dw = max_abs_diff(&win, &out["spatial_features_window"]);
+    assert!(dw <= 1e-4, "BEV window differs by {dw:.2e}");
+    let outside = bev.abs().sum(Kind::Double).double_value(&[]) - win.abs().sum(Kind::Double).double_value(&[]);
+    assert_eq!(outside, 0.0, "the BEV is zero outside the window");
+}

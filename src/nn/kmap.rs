@@ -42,8 +42,10 @@ impl KmapBackend {
 /// Neighbour pairs of one sparse convolution, concatenated over kernel offsets.
 #[derive(Debug)]
 pub struct KernelMap {
-    /// Kernel size per axis (cubic kernels).
+    /// Kernel size (cubic kernels: every axis; otherwise the first axis, see `dims`).
     pub k: usize,
+    /// Kernel size per axis; the offsets run axis-0-major over them.
+    pub dims: [usize; 3],
     /// Rows of the input / output feature matrices.
     pub n_in: i64,
     pub n_out: i64,
@@ -61,7 +63,7 @@ pub struct KernelMap {
 
 impl KernelMap {
     pub fn volume(&self) -> usize {
-        self.k * self.k * self.k
+        self.dims.iter().product()
     }
 
     /// Total number of (input, output) products including the identity offset.
@@ -115,6 +117,7 @@ impl KernelMap {
         let n = keys.len() as i64;
         Ok(KernelMap {
             k,
+            dims: [k; 3],
             n_in: n,
             n_out: n,
             in_idx: Tensor::f_from_slice(&ins)?.f_to_device(device)?,
@@ -162,6 +165,7 @@ impl KernelMap {
         };
         Ok(KernelMap {
             k,
+            dims: [k; 3],
             n_in: n,
             n_out: n,
             in_idx: cat(&ins)?,
@@ -190,25 +194,42 @@ impl KernelMap {
         p: i64,
         in_shape: Option<[i64; 3]>,
     ) -> Result<(Self, Tensor, Tensor)> {
-        if k == 0 || s < 1 || p < 0 || p >= k as i64 {
-            return Err(Error::runtime(format!("strided sparse conv needs k ≥ 1, s ≥ 1, 0 ≤ p < k (k={k}, s={s}, p={p})")));
+        Self::strided_axes(batch, grid, [k; 3], [s; 3], [p; 3], in_shape)
+    }
+
+    /// Strided map with a kernel size, stride and padding per axis (spconv's
+    /// `SparseConv3d(kernel_size=(3, 1, 1), stride=(2, 1, 1), padding=(0, 1, 1))` and the like): on
+    /// axis `a`, output `o` receives input `i = o·s_a − p_a + κ_a`.
+    pub fn strided_axes(
+        batch: &Tensor,
+        grid: &Tensor,
+        k: [usize; 3],
+        s: [i64; 3],
+        p: [i64; 3],
+        in_shape: Option<[i64; 3]>,
+    ) -> Result<(Self, Tensor, Tensor)> {
+        if (0..3).any(|a| k[a] == 0 || s[a] < 1 || p[a] < 0 || p[a] >= k[a] as i64) {
+            return Err(Error::runtime(format!(
+                "strided sparse conv needs k ≥ 1, s ≥ 1, 0 ≤ p < k on every axis (k={k:?}, s={s:?}, p={p:?})"
+            )));
         }
         let g = grid.f_to_kind(Kind::Int64)?;
         let b = batch.f_to_kind(Kind::Int64)?;
         let device = g.device();
+        let on_device = |v: &[i64]| -> Result<Tensor> { Ok(Tensor::f_from_slice(v)?.f_to_device(device)?) };
+        let (st, pt) = (on_device(&s)?, on_device(&p)?);
         let (mut ins, mut keys, mut counts) = (Vec::new(), Vec::new(), Vec::new());
-        for kappa in cube(k) {
-            let kt = Tensor::f_from_slice(&kappa)?.f_to_device(device)?;
-            let num = g.f_add_scalar(p)?.f_sub(&kt)?; // [N,3] = o·s
-            let mut ok = num.f_ge(0)?.f_logical_and(&num.f_remainder(s)?.f_eq(0)?)?;
+        for kappa in boxed(k) {
+            let num = g.f_add(&pt)?.f_sub(&on_device(&kappa)?)?; // [N,3] = o·s
+            let mut ok = num.f_ge(0)?.f_logical_and(&num.f_remainder_tensor(&st)?.f_eq(0)?)?;
             if let Some(d) = in_shape {
                 // o < (D + 2p − k)/s + 1  ⇔  o·s ≤ D + 2p − k (o·s is a multiple of s here).
-                let last: Vec<i64> = d.iter().map(|&d| d + 2 * p - k as i64).collect();
-                ok = ok.f_logical_and(&num.f_le_tensor(&Tensor::f_from_slice(&last)?.f_to_device(device)?)?)?;
+                let last: Vec<i64> = (0..3).map(|a| d[a] + 2 * p[a] - k[a] as i64).collect();
+                ok = ok.f_logical_and(&num.f_le_tensor(&on_device(&last)?)?)?;
             }
             let ok = ok.f_all_dim(1, false)?;
             let rows = ok.f_nonzero()?.f_view([-1])?;
-            let o = num.f_index_select(0, &rows)?.f_floor_divide_scalar(s)?;
+            let o = num.f_index_select(0, &rows)?.f_floor_divide(&st)?;
             keys.push(pack_keys(&b.f_index_select(0, &rows)?, &o, 0)?);
             counts.push(rows.size1()?);
             ins.push(rows);
@@ -216,7 +237,8 @@ impl KernelMap {
         let u = unique(&Tensor::f_cat(&keys, 0)?)?;
         let (ob, og) = unpack_keys(&u.keys, 0)?;
         let map = KernelMap {
-            k,
+            k: k[0],
+            dims: k,
             n_in: g.size()[0],
             n_out: u.keys.size1()?,
             in_idx: Tensor::f_cat(&ins, 0)?,
@@ -236,6 +258,7 @@ impl KernelMap {
         }
         Ok(KernelMap {
             k: self.k,
+            dims: self.dims,
             n_in: self.n_out,
             n_out: self.n_in,
             in_idx: self.out_idx.shallow_clone(),
@@ -251,6 +274,19 @@ impl KernelMap {
 pub fn offsets(k: usize) -> Vec<[i64; 3]> {
     let r = (k / 2) as i64;
     cube(k).into_iter().map(|c| [c[0] - r, c[1] - r, c[2] - r]).collect()
+}
+
+/// Kernel indices (κ0, κ1, κ2) ∈ {0..k0−1} × {0..k1−1} × {0..k2−1}, axis-0-major.
+pub fn boxed(k: [usize; 3]) -> Vec<[i64; 3]> {
+    let mut v = Vec::with_capacity(k.iter().product());
+    for a in 0..k[0] as i64 {
+        for b in 0..k[1] as i64 {
+            for c in 0..k[2] as i64 {
+                v.push([a, b, c]);
+            }
+        }
+    }
+    v
 }
 
 /// Kernel indices (κx, κy, κz) ∈ {0..k−1}³, x-major.

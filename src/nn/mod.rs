@@ -8,4 +8,5 @@ pub mod ptv3;
 pub mod segment;
 pub mod serialize;
 pub mod spconv;
+pub mod spunet;
 pub mod voxel;

@@ -208,11 +208,12 @@ pub fn kernel_to_spconv(kernel: &Tensor, k: usize) -> Result<Tensor> {
     Ok(kernel.f_view([k, k, k, c_in, c_out])?.f_permute([4, 0, 1, 2, 3])?.f_contiguous()?)
 }
 
-/// `[C_out, kx, ky, kz, C_in] → [k³, C_in, C_out]`.
+/// `[C_out, k0, k1, k2, C_in] → [k0·k1·k2, C_in, C_out]` (offsets axis-0-major, as
+/// [`crate::nn::kmap::boxed`]; cubic kernels as [`crate::nn::kmap::cube`]).
 pub fn kernel_from_spconv(w: &Tensor) -> Result<Tensor> {
     let s = w.size();
-    if s.len() != 5 || s[1] != s[2] || s[2] != s[3] {
-        return Err(Error::runtime(format!("spconv weight must be [out, k, k, k, in], got {s:?}")));
+    if s.len() != 5 {
+        return Err(Error::runtime(format!("spconv weight must be [out, k0, k1, k2, in], got {s:?}")));
     }
     Ok(w.f_permute([1, 2, 3, 4, 0])?.f_contiguous()?.f_view([s[1] * s[2] * s[3], s[4], s[0]])?)
 }
@@ -379,6 +380,45 @@ mod tests {
             let dense_c = scatter_dense(&xc, &og, dn);
             let ytd = dense_c.conv_transpose3d(&wdt, None::<Tensor>, [s, s, s], [p, p, p], [0, 0, 0], 1, [1, 1, 1]);
             assert!(max_diff(&yt, &gather_dense(&ytd, &grid)) < 1e-9, "transposed k{k}");
+        }
+    }
+
+    /// Per-axis kernels, strides and paddings (VoxelResBackBone8x's conv4 and conv_out) against a
+    /// dense `conv3d`, inside the spatial shape: values at the produced sites, exact zeros elsewhere.
+    #[test]
+    fn per_axis_strided_equals_dense_conv3d() {
+        tch::manual_seed(5);
+        let mut rng = Rng::new(6);
+        let d = 9i64;
+        let grid: Vec<[i64; 3]> = crate::nn::kmap::cube(d as usize).into_iter().filter(|_| rng.uniform() < 0.2).collect();
+        let n = grid.len() as i64;
+        let x = Tensor::randn([n, 2], (Kind::Double, Device::Cpu));
+        for (k, s, p) in [([3usize, 1, 1], [2i64, 1, 1], [0i64, 0, 0]), ([3, 3, 3], [2, 2, 2], [0, 1, 1])] {
+            let vol = k.iter().product::<usize>() as i64;
+            let w = Tensor::randn([vol, 2, 3], (Kind::Double, Device::Cpu));
+            let (map, _, og) = KernelMap::strided_axes(
+                &Tensor::zeros([n], (Kind::Int64, Device::Cpu)),
+                &Tensor::from_slice2(&grid),
+                k,
+                s,
+                p,
+                Some([d; 3]),
+            )
+            .unwrap();
+            let og = crate::nn::kmap::rows3(&og).unwrap();
+            let y = apply_kernel_with(&x, &w, None, &map, ExecPolicy::Pairs).unwrap();
+            let ki = k.map(|v| v as i64);
+            let wd = w.view([ki[0], ki[1], ki[2], 2, 3]).permute([4, 3, 0, 1, 2]);
+            let yd = scatter_dense(&x, &grid, d).conv3d(&wd, None::<Tensor>, s, p, [1, 1, 1], 1); // [1, 3, D0, D1, D2]
+            let shp = yd.size();
+            let at = |g: &[i64; 3]| ((g[0] * shp[3]) + g[1]) * shp[4] + g[2];
+            let flat = yd.reshape([3, -1]).transpose(0, 1);
+            let want = flat.index_select(0, &Tensor::from_slice(&og.iter().map(at).collect::<Vec<_>>()));
+            assert!(max_diff(&y, &want) < 1e-9, "{k:?} {s:?} {p:?}");
+            let produced: std::collections::HashSet<i64> = og.iter().map(at).collect();
+            let rest: Vec<i64> = (0..shp[2] * shp[3] * shp[4]).filter(|i| !produced.contains(i)).collect();
+            assert_eq!(flat.index_select(0, &Tensor::from_slice(&rest)).abs().max().double_value(&[]), 0.0, "{k:?}");
+            assert_eq!(map.volume() as i64, vol);
         }
     }
 
