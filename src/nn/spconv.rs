@@ -172,18 +172,20 @@ pub fn apply_pairs(x: &Tensor, kernel: &Tensor, bias: Option<&Tensor>, map: &Ker
             map.k, map.n_in
         )));
     }
-    let mut parts = Vec::new();
-    let mut start = 0i64;
+    // One split and one unbind rather than a narrow / select per offset: their backward nodes
+    // concatenate the offsets' gradients once, where per-offset narrows would each fill a zero
+    // tensor of the whole gathered matrix (k³ × P × C_in).
     let gathered = x.f_index_select(0, &map.in_idx)?; // [P, C_in]
+    let chunks = gathered.f_split_with_sizes(&map.counts, 0)?; // k³ × [P_κ, C_in]
+    let weights = kernel.f_unbind(0)?; // k³ × [C_in, C_out]
+    let mut parts = Vec::new();
     for (kappa, &c) in map.counts.iter().enumerate() {
         if c > 0 {
-            parts.push(gathered.f_narrow(0, start, c)?.f_matmul(&kernel.f_get(kappa as i64)?)?);
-            // [c, C_out]
+            parts.push(chunks[kappa].f_matmul(&weights[kappa])?); // [c, C_out]
         }
-        start += c;
     }
     let base = match map.identity {
-        Some(centre) => x.f_matmul(&kernel.f_get(centre as i64)?)?, // [N, C_out]
+        Some(centre) => x.f_matmul(&weights[centre])?, // [N, C_out]
         None => {
             let kind = parts.first().map(|t| t.kind()).unwrap_or(x.kind());
             Tensor::f_zeros([map.n_out, c_out], (kind, x.device()))?
