@@ -134,17 +134,15 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{} bad scan(s) skipped, listed in {}", n.skipped, list.display());
             }
         }
-        Command::Model(a) if ghostpoint::nn::spunet::is_spunet_file(std::path::Path::new(&a.config)).unwrap_or(false) => {
-            let cfg = ghostpoint::config::load::<ghostpoint::nn::spunet::SpUnetConfig>(Some(std::path::Path::new(&a.config)), &[])?;
-            print!("{}", ghostpoint::nn::spunet::param_table(&cfg)?);
-        }
         Command::Model(a) => {
-            let cfg = if std::path::Path::new(&a.config).exists() {
-                ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(std::path::Path::new(&a.config)), &[])?
-            } else {
-                ghostpoint::nn::ptv3::Ptv3Config::preset(&a.config)?
-            };
-            print!("{}", ghostpoint::nn::ptv3::ParamTable::for_config(&cfg)?);
+            use ghostpoint::nn::ModelFile;
+            let path = std::path::Path::new(&a.config);
+            let file =
+                if path.exists() { ModelFile::load(path)? } else { ModelFile::Ptv3(ghostpoint::nn::ptv3::Ptv3Config::preset(&a.config)?) };
+            match file {
+                ModelFile::Ptv3(cfg) => print!("{}", ghostpoint::nn::ptv3::ParamTable::for_config(&cfg)?),
+                ModelFile::Spunet(cfg) => print!("{}", ghostpoint::nn::spunet::param_table(&cfg)?),
+            }
         }
         Command::Eval(EvalCommand::Nuscenes(a)) => {
             let (out_dir, summary) = match &a.out {

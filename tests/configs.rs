@@ -21,8 +21,10 @@ fn all_pretrain_and_model_configs_load() {
         ghostpoint::data::source::DataSource::Nuscenes(v) => assert_eq!(v.dataroot, std::path::PathBuf::from("/x/y")),
         other => panic!("{other:?}"),
     }
+    let mut spunet = 0;
     for e in std::fs::read_dir(dir.join("model")).unwrap().flatten() {
-        ghostpoint::config::load::<ghostpoint::nn::ptv3::Ptv3Config>(Some(&e.path()), &[])
-            .unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
+        let m = ghostpoint::nn::ModelFile::load(&e.path()).unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
+        spunet += matches!(m, ghostpoint::nn::ModelFile::Spunet(_)) as usize;
     }
+    assert_eq!(spunet, 2, "spunet-nuscenes.yaml and spunet-waymo.yaml");
 }

@@ -10,3 +10,21 @@ pub mod serialize;
 pub mod spconv;
 pub mod spunet;
 pub mod voxel;
+
+/// A network config file of its own (`configs/model/*.yaml`, `ghostpoint model --config`): a file with
+/// `type: spunet` at its top level is the sparse CNN, any other is PTv3.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ModelFile {
+    Ptv3(ptv3::Ptv3Config),
+    Spunet(spunet::SpUnetConfig),
+}
+
+impl ModelFile {
+    pub fn load(path: &std::path::Path) -> crate::error::Result<Self> {
+        Ok(if spunet::is_spunet_file(path)? {
+            ModelFile::Spunet(crate::config::load(Some(path), &[])?)
+        } else {
+            ModelFile::Ptv3(crate::config::load(Some(path), &[])?)
+        })
+    }
+}
