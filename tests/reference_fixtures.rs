@@ -57,17 +57,7 @@ fn spconv_subm_strided_and_inverse_equal_spconv() {
     // order, so rows are matched by index) and the same values.
     let (down, ob, og) = KernelMap::strided_in(&batch, &grid, 3, 2, 1, Some([24, 24, 24])).unwrap();
     let y2 = apply_kernel(&y1, &kernel_from_spconv(&t["down.weight"]).unwrap(), Some(&t["down.bias"]), &down).unwrap();
-    let ours: Vec<[i64; 4]> = Vec::<i64>::try_from(&ob)
-        .unwrap()
-        .into_iter()
-        .zip(rows3(&og).unwrap())
-        .map(|(b, g)| [b, g[0], g[1], g[2]])
-        .collect();
-    let theirs = index_rows(&t["stage2_down.indices"]);
-    assert_eq!(ours.len(), theirs.len(), "strided output sites");
-    let row_of: HashMap<[i64; 4], i64> = ours.iter().enumerate().map(|(i, r)| (*r, i as i64)).collect();
-    let perm: Vec<i64> = theirs.iter().map(|r| *row_of.get(r).unwrap_or_else(|| panic!("spconv site {r:?} missing"))).collect();
-    let y2_theirs_order = y2.index_select(0, &Tensor::from_slice(&perm));
+    let y2_theirs_order = y2.index_select(0, &match_rows(&ob, &og, &t["stage2_down.indices"]));
     let d2 = max_abs_diff(&y2_theirs_order, &t["stage2_down.features"]);
     assert!(d2 <= 1e-5, "strided: max |diff| {d2}");
     // Without the spatial shape, inputs in the last cell reach one more output cell (o = 12).

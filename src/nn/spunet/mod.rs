@@ -24,6 +24,7 @@ use crate::nn::spconv::{apply_kernel, kernel_from_spconv};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn, Kind, Tensor};
+pub use crate::nn::ptv3::export::LoadReport;
 pub use voxelize::{VoxelGrid, Voxels};
 
 /// The `type` key that marks a model config as the sparse CNN (an untagged one is PTv3).
@@ -143,7 +144,7 @@ impl SparseTensor {
     /// CenterPoint's height compression (spec B3): the dense `[B, C, D, H, W]` grid viewed as
     /// `[B, C·D, H, W]`, BEV channel `c·D + d`.
     pub fn height_compression(&self, batch_size: i64) -> Result<Tensor> {
-        let (m, c) = self.feat.size2()?;
+        let (_, c) = self.feat.size2()?;
         let [d, h, w] = self.shape;
         let flat = self
             .batch
@@ -153,7 +154,6 @@ impl SparseTensor {
             .f_add(&self.grid.f_select(1, 2)?)?;
         let dense = Tensor::f_zeros([batch_size * d * h * w, c], (self.feat.kind(), self.feat.device()))?
             .f_index_put(&[Some(flat)], &self.feat, false)?; // [B·D·H·W, C]
-        let _ = m;
         Ok(dense.f_view([batch_size, d, h, w, c])?.f_permute([0, 4, 1, 2, 3])?.f_reshape([batch_size, c * d, h, w])?)
     }
 }
@@ -332,13 +332,6 @@ impl SpUnet {
         let encoded = self.conv_out.forward(&x.feat, &x.batch, &x.grid, x.shape, train)?;
         Ok(SpUnetOutput { x_conv, encoded })
     }
-}
-
-/// What a name-by-name load found.
-#[derive(Debug, Default)]
-pub struct LoadReport {
-    pub missing: Vec<String>,
-    pub unexpected: Vec<String>,
 }
 
 /// Load an OpenPCDet-named safetensors file into `vs` (names equal; `num_batches_tracked` counters
