@@ -214,6 +214,14 @@ pub struct SynthArgs {
     /// Non-key sweeps between keyframes (2 Hz keyframes; 9 = real nuScenes 20 Hz).
     #[arg(long)]
     pub sweeps_per_keyframe: Option<usize>,
+    /// Write only the 13 tables (no ray casting, no point files) of `--scenes` scenes of
+    /// `--scene-seconds` (2 keyframes a second, `--sweeps-per-keyframe` sweeps between): a
+    /// trainval-sized table set for measuring what opening one costs.
+    #[arg(long)]
+    pub tables_only: bool,
+    /// Objects a scene with `--tables-only` (nuScenes trainval: ≈ 76).
+    #[arg(long, default_value_t = 80, requires = "tables_only")]
+    pub objects_per_scene: usize,
     /// 32 (HDL-32E) or 16.
     #[arg(long)]
     pub beams: Option<usize>,
@@ -405,6 +413,17 @@ pub enum BenchCommand {
     /// Training steps of DOS, PointINS and GhostPoint on the same scans, round-robin in one process:
     /// median step time, its split, and the method ratios.
     Pretrain(BenchPretrainArgs),
+    /// Open a nuScenes table set with every link check (what every command does first): seconds,
+    /// row counts and the process's peak memory, as one JSON line.
+    Tables(BenchTablesArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchTablesArgs {
+    #[arg(long)]
+    pub dataroot: PathBuf,
+    #[arg(long, default_value = "v1.0-trainval")]
+    pub version: String,
 }
 
 #[derive(Args, Debug)]

@@ -94,6 +94,31 @@ fn run(cli: Cli) -> Result<()> {
                 s.write_seconds
             );
         }
+        Command::Synth(a) if a.tables_only => {
+            use ghostpoint_synth::nuscenes_tree::tables_only::{write_tables_only, TablesSpec};
+            let sim = synth_config(&a)?;
+            let t0 = std::time::Instant::now();
+            let s = write_tables_only(&TablesSpec {
+                out: a.out.clone(),
+                version: a.version.clone(),
+                seed: sim.seed,
+                scenes: sim.scenes,
+                keyframes_per_scene: ((sim.scene_seconds * 2.0).round() as usize).max(1),
+                sweeps_per_keyframe: sim.sweeps_per_keyframe,
+                objects_per_scene: a.objects_per_scene,
+            })?;
+            println!(
+                "wrote the tables of {} ({}): {} scenes, {} keyframes, {} sweeps, {} annotations, {:.1} MB in {:.1} s (no point files)",
+                a.out.display(),
+                a.version,
+                s.scenes,
+                s.samples,
+                s.sweeps,
+                s.annotations,
+                s.bytes as f64 / 1e6,
+                t0.elapsed().as_secs_f64()
+            );
+        }
         Command::Synth(a) => {
             let sim = synth_config(&a)?;
             let spec = TreeSpec { out: a.out.clone(), version: a.version.clone(), sim };
@@ -179,6 +204,20 @@ fn run(cli: Cli) -> Result<()> {
                 print!("{}", tasks::bench_pretrain::render(&r));
                 println!("{}", serde_json::to_string(&r).unwrap_or_default());
             }
+        }
+        Command::Bench(BenchCommand::Tables(a)) => {
+            let t0 = std::time::Instant::now();
+            let db = ghostpoint::data::nuscenes::db::NuScenesDb::load(&a.dataroot, &a.version)?;
+            let secs = t0.elapsed().as_secs_f64();
+            let hwm = ghostpoint::util::procstat::mem_mib("VmHWM:").unwrap_or(-1.0);
+            println!(
+                "{}",
+                serde_json::json!({
+                    "tool": "ghostpoint", "dataroot": a.dataroot, "version": a.version, "open_s": secs, "peak_rss_mib": hwm,
+                    "scenes": db.scene.len(), "samples": db.sample.len(), "sample_data": db.sample_data.len(),
+                    "annotations": db.sample_annotation.len(), "instances": db.instance.len(), "ego_poses": db.ego_pose.len(),
+                })
+            );
         }
         Command::Bench(BenchCommand::Loader(a)) => {
             let view =

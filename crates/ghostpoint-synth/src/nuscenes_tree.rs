@@ -18,6 +18,8 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+pub mod tables_only;
+
 /// Map locations cycled over the logs (the real dataset's four).
 const LOCATIONS: [&str; 4] = ["singapore-onenorth", "boston-seaport", "singapore-queenstown", "singapore-hollandvillage"];
 /// Map mask resolution (the devkit's MapMask default), metres per pixel.
@@ -377,11 +379,7 @@ pub fn write_tree(spec: &TreeSpec, progress: &indicatif::ProgressBar) -> Result<
     spec.sim.validate()?;
     let names = scene_names(&spec.version, spec.sim.scenes)?;
     let tok = Tok { seed: spec.sim.seed };
-    let statics = StaticTokens {
-        lidar_sensor: tok.make(T_STATIC, 0, 0),
-        category: NUSCENES_CATEGORIES.iter().enumerate().map(|(i, (n, _, _))| (*n, tok.make(T_STATIC, 1, i as u64))).collect(),
-        attribute: NUSCENES_ATTRIBUTES.iter().enumerate().map(|(i, (n, _))| (*n, tok.make(T_STATIC, 2, i as u64))).collect(),
-    };
+    let statics = StaticTokens::new(&tok);
     let results: Vec<Result<SceneRows>> = names
         .par_iter()
         .enumerate()
@@ -415,7 +413,25 @@ pub fn write_tree(spec: &TreeSpec, progress: &indicatif::ProgressBar) -> Result<
         all.summary.points += s.points;
         all.summary.bytes += s.bytes;
     }
-    let dir = spec.out.join(&spec.version);
+    all.summary.bytes += write_tables(&spec.out.join(&spec.version), &statics, &all)?;
+    let splits = splits_for(&spec.version, &names);
+    files::write_json_atomic(spec.out.join(&spec.version).join("splits.json"), &splits)?;
+    files::write_json_atomic(spec.out.join("truth/instances.json"), &truth_index)?;
+    Ok(all.summary)
+}
+
+impl StaticTokens {
+    fn new(tok: &Tok) -> Self {
+        StaticTokens {
+            lidar_sensor: tok.make(T_STATIC, 0, 0),
+            category: NUSCENES_CATEGORIES.iter().enumerate().map(|(i, (n, _, _))| (*n, tok.make(T_STATIC, 1, i as u64))).collect(),
+            attribute: NUSCENES_ATTRIBUTES.iter().enumerate().map(|(i, (n, _))| (*n, tok.make(T_STATIC, 2, i as u64))).collect(),
+        }
+    }
+}
+
+/// The 13 tables (and lidarseg / panoptic) of `all` with the static ones, into `dir`; bytes written.
+fn write_tables(dir: &Path, statics: &StaticTokens, all: &SceneRows) -> Result<u64> {
     let category: Vec<Category> = NUSCENES_CATEGORIES
         .iter()
         .map(|(n, i, d)| Category {
@@ -435,24 +451,26 @@ pub fn write_tree(spec: &TreeSpec, progress: &indicatif::ProgressBar) -> Result<
         .collect();
     let sensor = vec![Sensor { token: statics.lidar_sensor.clone(), channel: "LIDAR_TOP".into(), modality: "lidar".into() }];
     let mut b = 0;
-    b += write_table(&dir, "category", &category)?;
-    b += write_table(&dir, "attribute", &attribute)?;
-    b += write_table(&dir, "visibility", &visibility)?;
-    b += write_table(&dir, "instance", &all.instance)?;
-    b += write_table(&dir, "sensor", &sensor)?;
-    b += write_table(&dir, "calibrated_sensor", &all.calibrated_sensor)?;
-    b += write_table(&dir, "ego_pose", &all.ego_pose)?;
-    b += write_table(&dir, "log", &all.log)?;
-    b += write_table(&dir, "scene", &all.scene)?;
-    b += write_table(&dir, "sample", &all.sample)?;
-    b += write_table(&dir, "sample_data", &all.sample_data)?;
-    b += write_table(&dir, "sample_annotation", &all.sample_annotation)?;
-    b += write_table(&dir, "map", &all.map)?;
-    b += write_table(&dir, "lidarseg", &all.lidarseg)?;
-    b += write_table(&dir, "panoptic", &all.panoptic)?;
-    let splits = splits_for(&spec.version, &names);
-    files::write_json_atomic(dir.join("splits.json"), &splits)?;
-    files::write_json_atomic(spec.out.join("truth/instances.json"), &truth_index)?;
-    all.summary.bytes += b;
-    Ok(all.summary)
+    b += write_table(dir, "category", &category)?;
+    b += write_table(dir, "attribute", &attribute)?;
+    b += write_table(dir, "visibility", &visibility)?;
+    b += write_table(dir, "instance", &all.instance)?;
+    b += write_table(dir, "sensor", &sensor)?;
+    b += write_table(dir, "calibrated_sensor", &all.calibrated_sensor)?;
+    b += write_table(dir, "ego_pose", &all.ego_pose)?;
+    b += write_table(dir, "log", &all.log)?;
+    b += write_table(dir, "scene", &all.scene)?;
+    b += write_table(dir, "sample", &all.sample)?;
+    b += write_table(dir, "sample_data", &all.sample_data)?;
+    b += write_table(dir, "sample_annotation", &all.sample_annotation)?;
+    b += write_table(dir, "map", &all.map)?;
+    // The label tables exist only with labels: the devkit lists `lidarseg/<version>/` whenever
+    // `lidarseg.json` exists.
+    if !all.lidarseg.is_empty() {
+        b += write_table(dir, "lidarseg", &all.lidarseg)?;
+    }
+    if !all.panoptic.is_empty() {
+        b += write_table(dir, "panoptic", &all.panoptic)?;
+    }
+    Ok(b)
 }

@@ -5,11 +5,11 @@ use super::schema::*;
 use crate::error::{Error, Result};
 use crate::geom::transform::{Pose, Quat};
 use serde::de::DeserializeOwned;
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// A token → row index map for one table.
-pub type Index = HashMap<Token, usize>;
+/// A token → row index map for one table (Fx hashing: tokens are not attacker-chosen keys here, and
+/// SipHash cost a trainval-sized open a second).
+pub type Index = crate::geom::hash::FxHashMap<Token, usize>;
 
 pub struct NuScenesDb {
     pub dataroot: PathBuf,
@@ -56,7 +56,7 @@ pub struct Indices {
     pub sample_annotation: Index,
 }
 
-fn read_table<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Vec<T>> {
+fn read_table<T: DeserializeOwned + Send>(dir: &Path, name: &str) -> Result<Vec<T>> {
     let path = dir.join(format!("{name}.json"));
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
@@ -68,12 +68,17 @@ fn read_table<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Vec<T>> {
         }
         Err(e) => return Err(Error::io(&path, e)),
     };
-    let mut de = serde_json::Deserializer::from_slice(&bytes);
-    serde_path_to_error::deserialize(&mut de)
-        .map_err(|e| Error::data(&path, format!("table '{name}': at {}: {}", e.path(), e.inner())))
+    // The plain parse first; only a table that fails is parsed again to name the failing path
+    // (tracking the path of every element slows a trainval-sized open by seconds).
+    let fast = serde_json::from_slice(&bytes).ok();
+    fast.map(Ok).unwrap_or_else(|| {
+        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        serde_path_to_error::deserialize(&mut de)
+            .map_err(|e| Error::data(&path, format!("table '{name}': at {}: {}", e.path(), e.inner())))
+    })
 }
 
-fn read_optional<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Vec<T>> {
+fn read_optional<T: DeserializeOwned + Send>(dir: &Path, name: &str) -> Result<Vec<T>> {
     if dir.join(format!("{name}.json")).exists() {
         read_table(dir, name)
     } else {
@@ -82,7 +87,7 @@ fn read_optional<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Vec<T>> 
 }
 
 fn index_of<T>(rows: &[T], table: &str, dir: &Path, token: impl Fn(&T) -> &str) -> Result<Index> {
-    let mut m = HashMap::with_capacity(rows.len());
+    let mut m = crate::geom::hash::map_with_capacity(rows.len());
     for (i, r) in rows.iter().enumerate() {
         if m.insert(token(r).to_string(), i).is_some() {
             return Err(Error::data(dir.join(format!("{table}.json")), format!("duplicate token {} (row {i})", token(r))));
@@ -107,7 +112,8 @@ pub const MAX_BOX_SIZE_M: f64 = 100.0;
 /// A row's `rotation` must be a quaternion of finite, non-zero norm (it is normalised when used; a zero
 /// quaternion would become NaN) and its `translation` finite.
 fn check_pose(dir: &Path, table: &str, i: usize, token: &str, q: [f64; 4], t: [f64; 3]) -> Result<()> {
-    let bad = |key: &str, msg: String| Error::data(dir.join(format!("{table}.json")), format!("row {i} (token {token}): {key} {msg}"));
+    let bad =
+        |key: &str, msg: String| Error::data(dir.join(format!("{table}.json")), format!("row {i} (token {token}): {key} {msg}"));
     let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
     if !(norm.is_finite() && norm > 1e-6) {
         return Err(bad("rotation", format!("{q:?} is not a rotation quaternion (norm {norm})")));
@@ -148,19 +154,41 @@ impl NuScenesDb {
                 format!("not a nuScenes version folder (expected <dataroot>/{version}/ with the 13 tables)"),
             ));
         }
-        let category: Vec<Category> = read_table(&dir, "category")?;
-        let attribute: Vec<Attribute> = read_table(&dir, "attribute")?;
-        let visibility: Vec<Visibility> = read_table(&dir, "visibility")?;
-        let instance: Vec<Instance> = read_table(&dir, "instance")?;
-        let sensor: Vec<Sensor> = read_table(&dir, "sensor")?;
-        let calibrated_sensor: Vec<CalibratedSensor> = read_table(&dir, "calibrated_sensor")?;
-        let ego_pose: Vec<EgoPose> = read_table(&dir, "ego_pose")?;
-        let log: Vec<Log> = read_table(&dir, "log")?;
-        let scene: Vec<Scene> = read_table(&dir, "scene")?;
-        let sample: Vec<Sample> = read_table(&dir, "sample")?;
-        let sample_data: Vec<SampleData> = read_table(&dir, "sample_data")?;
-        let sample_annotation: Vec<SampleAnnotation> = read_table(&dir, "sample_annotation")?;
-        let map: Vec<Map> = read_table(&dir, "map")?;
+        // The annotation table is most of the bytes (≈ 75 % of trainval's): parse it beside the rest.
+        let (sample_annotation, rest) = rayon::join(
+            || read_table::<SampleAnnotation>(&dir, "sample_annotation"),
+            || -> Result<_> {
+                Ok((
+                    read_table::<Category>(&dir, "category")?,
+                    read_table::<Attribute>(&dir, "attribute")?,
+                    read_table::<Visibility>(&dir, "visibility")?,
+                    read_table::<Instance>(&dir, "instance")?,
+                    read_table::<Sensor>(&dir, "sensor")?,
+                    read_table::<CalibratedSensor>(&dir, "calibrated_sensor")?,
+                    read_table::<EgoPose>(&dir, "ego_pose")?,
+                    read_table::<Log>(&dir, "log")?,
+                    read_table::<Scene>(&dir, "scene")?,
+                    read_table::<Sample>(&dir, "sample")?,
+                    read_table::<SampleData>(&dir, "sample_data")?,
+                    read_table::<Map>(&dir, "map")?,
+                ))
+            },
+        );
+        let (
+            category,
+            attribute,
+            visibility,
+            instance,
+            sensor,
+            calibrated_sensor,
+            ego_pose,
+            log,
+            scene,
+            sample,
+            sample_data,
+            map,
+        ) = rest?;
+        let sample_annotation = sample_annotation?;
         let lidarseg: Vec<LabelFile> = read_optional(&dir, "lidarseg")?;
         let panoptic: Vec<LabelFile> = read_optional(&dir, "panoptic")?;
         let splits_path = dir.join("splits.json");
@@ -227,35 +255,44 @@ impl NuScenesDb {
                 sample_lidar[si] = i;
             }
         }
-        let mut sample_anns = vec![Vec::new(); sample.len()];
-        for (i, a) in sample_annotation.iter().enumerate() {
-            let si = link(&idx.sample, &a.sample_token, &dir, "sample_annotation", &a.token, "sample_token", "sample")?;
-            let ii = link(&idx.instance, &a.instance_token, &dir, "sample_annotation", &a.token, "instance_token", "instance")?;
-            link(
-                &idx.category,
-                &instance[ii].category_token,
-                &dir,
-                "instance",
-                &instance[ii].token,
-                "category_token",
-                "category",
-            )?;
-            if !a.visibility_token.is_empty() {
+        // Each annotation's links are independent: checked in parallel, its sample row kept.
+        use rayon::prelude::*;
+        let ann_sample: Vec<usize> = sample_annotation
+            .par_iter()
+            .map(|a| -> Result<usize> {
+                let si = link(&idx.sample, &a.sample_token, &dir, "sample_annotation", &a.token, "sample_token", "sample")?;
+                let ii =
+                    link(&idx.instance, &a.instance_token, &dir, "sample_annotation", &a.token, "instance_token", "instance")?;
                 link(
-                    &idx.visibility,
-                    &a.visibility_token,
+                    &idx.category,
+                    &instance[ii].category_token,
                     &dir,
-                    "sample_annotation",
-                    &a.token,
-                    "visibility_token",
-                    "visibility",
+                    "instance",
+                    &instance[ii].token,
+                    "category_token",
+                    "category",
                 )?;
-            }
-            for t in &a.attribute_tokens {
-                link(&idx.attribute, t, &dir, "sample_annotation", &a.token, "attribute_tokens", "attribute")?;
-            }
-            opt_link(&idx.sample_annotation, &a.prev, &dir, "sample_annotation", &a.token, "prev")?;
-            opt_link(&idx.sample_annotation, &a.next, &dir, "sample_annotation", &a.token, "next")?;
+                if !a.visibility_token.is_empty() {
+                    link(
+                        &idx.visibility,
+                        &a.visibility_token,
+                        &dir,
+                        "sample_annotation",
+                        &a.token,
+                        "visibility_token",
+                        "visibility",
+                    )?;
+                }
+                for t in &a.attribute_tokens {
+                    link(&idx.attribute, t, &dir, "sample_annotation", &a.token, "attribute_tokens", "attribute")?;
+                }
+                opt_link(&idx.sample_annotation, &a.prev, &dir, "sample_annotation", &a.token, "prev")?;
+                opt_link(&idx.sample_annotation, &a.next, &dir, "sample_annotation", &a.token, "next")?;
+                Ok(si)
+            })
+            .collect::<Result<_>>()?;
+        let mut sample_anns = vec![Vec::new(); sample.len()];
+        for (i, &si) in ann_sample.iter().enumerate() {
             sample_anns[si].push(i);
         }
         let lidarseg_by_sd = label_index(&lidarseg, &idx.sample_data, &dir, "lidarseg")?;
@@ -375,7 +412,7 @@ impl NuScenesDb {
 }
 
 fn label_index(rows: &[LabelFile], sd: &Index, dir: &Path, table: &str) -> Result<Index> {
-    let mut m = HashMap::with_capacity(rows.len());
+    let mut m = crate::geom::hash::map_with_capacity(rows.len());
     for (i, r) in rows.iter().enumerate() {
         link(sd, &r.sample_data_token, dir, table, &r.token, "sample_data_token", "sample_data")?;
         m.insert(r.sample_data_token.clone(), i);
