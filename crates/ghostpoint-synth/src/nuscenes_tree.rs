@@ -127,6 +127,31 @@ struct SceneRows {
     summary: TreeSummary,
 }
 
+impl SceneRows {
+    /// Append another scene's rows and add its counts; returns its truth-instance map.
+    fn absorb(&mut self, r: SceneRows) -> BTreeMap<u32, Token> {
+        self.scene.extend(r.scene);
+        self.log.extend(r.log);
+        self.map.extend(r.map);
+        self.sample.extend(r.sample);
+        self.sample_data.extend(r.sample_data);
+        self.ego_pose.extend(r.ego_pose);
+        self.calibrated_sensor.extend(r.calibrated_sensor);
+        self.instance.extend(r.instance);
+        self.sample_annotation.extend(r.sample_annotation);
+        self.lidarseg.extend(r.lidarseg);
+        self.panoptic.extend(r.panoptic);
+        let (a, s) = (&mut self.summary, r.summary);
+        a.scenes += s.scenes;
+        a.samples += s.samples;
+        a.sweeps += s.sweeps;
+        a.annotations += s.annotations;
+        a.points += s.points;
+        a.bytes += s.bytes;
+        r.truth_instances
+    }
+}
+
 fn visibility_token(frac: f32) -> &'static str {
     match frac {
         f if f < 0.4 => "1",
@@ -392,26 +417,7 @@ pub fn write_tree(spec: &TreeSpec, progress: &indicatif::ProgressBar) -> Result<
     let mut all = SceneRows::default();
     let mut truth_index: BTreeMap<String, BTreeMap<u32, Token>> = BTreeMap::new();
     for (r, name) in results.into_iter().zip(&names) {
-        let r = r?;
-        all.scene.extend(r.scene);
-        all.log.extend(r.log);
-        all.map.extend(r.map);
-        all.sample.extend(r.sample);
-        all.sample_data.extend(r.sample_data);
-        all.ego_pose.extend(r.ego_pose);
-        all.calibrated_sensor.extend(r.calibrated_sensor);
-        all.instance.extend(r.instance);
-        all.sample_annotation.extend(r.sample_annotation);
-        all.lidarseg.extend(r.lidarseg);
-        all.panoptic.extend(r.panoptic);
-        truth_index.insert(name.clone(), r.truth_instances);
-        let s = r.summary;
-        all.summary.scenes += s.scenes;
-        all.summary.samples += s.samples;
-        all.summary.sweeps += s.sweeps;
-        all.summary.annotations += s.annotations;
-        all.summary.points += s.points;
-        all.summary.bytes += s.bytes;
+        truth_index.insert(name.clone(), all.absorb(r?));
     }
     all.summary.bytes += write_tables(&spec.out.join(&spec.version), &statics, &all)?;
     let splits = splits_for(&spec.version, &names);

@@ -137,19 +137,7 @@ pub fn write_tables_only(spec: &TablesSpec) -> Result<TreeSummary> {
     let parts: Vec<SceneRows> = names.par_iter().enumerate().map(|(k, n)| scene_rows(spec, &tok, k, n, &statics)).collect();
     let mut all = SceneRows::default();
     for r in parts {
-        all.scene.extend(r.scene);
-        all.log.extend(r.log);
-        all.map.extend(r.map);
-        all.sample.extend(r.sample);
-        all.sample_data.extend(r.sample_data);
-        all.ego_pose.extend(r.ego_pose);
-        all.calibrated_sensor.extend(r.calibrated_sensor);
-        all.instance.extend(r.instance);
-        all.sample_annotation.extend(r.sample_annotation);
-        all.summary.scenes += 1;
-        all.summary.samples += r.summary.samples;
-        all.summary.sweeps += r.summary.sweeps;
-        all.summary.annotations += r.summary.annotations;
+        all.absorb(r);
     }
     // One map per location, as nuScenes has four for all its logs; a 1 × 1 raster each (the devkit
     // checks that the files exist when it opens the tables).
