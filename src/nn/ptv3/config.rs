@@ -74,8 +74,8 @@ pub struct Ptv3Config {
     pub init: WeightInit,
     /// Kernel-map builder (auto: hash on CPU, sorted keys on CUDA).
     pub kmap: KmapBackend,
-    /// Sparse-conv execution (auto: im2col on CPU; on CUDA im2col for small column matrices, pairs
-    /// for large ones).
+    /// Sparse-conv execution (auto: pairs on CPU; on CUDA im2col for small column matrices, pairs
+    /// for large ones; see `ExecPolicy`).
     pub spconv_exec: ExecPolicy,
     /// Run SDPA in bf16 on CUDA (as Pointcept's flash path); ignored on CPU.
     pub attn_bf16: bool,
