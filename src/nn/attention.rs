@@ -3,10 +3,12 @@
 //!
 //! Patch grouping follows Pointcept's flash path: a sample with `n ≤ K` points is one short patch of
 //! length `n` (no padding); a larger sample is cut into `ceil(n/K)` patches of `K`, the last one
-//! holding the **last K points** of the sample (its first points are computed twice, but each point
-//! reads its result back from one slot only: the earliest patch that owns it). The grouping depends
-//! only on the per-sample counts, so it is built once per level and patch size and shared by all
-//! blocks (encoder and decoder) at that level; each block then applies its curve's order.
+//! holding the **last K points** of the sample. Each point reads its result from the earliest patch
+//! that holds it, so the padded last patch (a "tail") keeps only its last `r = n − (P−1)·K` rows: it
+//! is computed with those `r` queries against its `K` keys, which gives the same rows as the whole
+//! `K × K` patch at `r / K` of its cost. The grouping depends only on the per-sample counts, so it is
+//! built once per level and patch size and shared by all blocks (encoder and decoder) at that level;
+//! each block then applies its curve's order.
 use crate::error::{Error, Result};
 use crate::nn::layers::{Linear, WeightInit};
 use tch::{nn, Kind, Tensor};
@@ -15,13 +17,17 @@ use tch::{nn, Kind, Tensor};
 #[derive(Debug)]
 pub struct PatchGrouping {
     pub k: i64,
-    /// Number of full patches (each of length `k`).
+    /// Number of full patches (each of length `k`, every row its own).
     pub num_full: i64,
     /// `[num_full · k]` int64 sequence positions of the full patches, patch-major.
     pub full: Tensor,
+    /// Padded last patches (samples with `n > k`, `n mod k ≠ 0`): `(key_start, rows)`: keys at
+    /// positions `key_start .. key_start + k`, queries (the rows it owns) the last `rows` of them.
+    pub tails: Vec<(i64, i64)>,
     /// Short patches (samples with `n < k`): `(start, len)` in sequence positions.
     pub short: Vec<(i64, i64)>,
-    /// `[N]` int64: slot (in `full` then the short patches, concatenated) that owns each position.
+    /// `[N]` int64: slot (in `full`, then the tails' rows, then the short patches, concatenated)
+    /// that owns each position.
     pub slot_of_pos: Tensor,
     /// Host copies (tests, diagnostics).
     pub full_host: Vec<i64>,
@@ -36,10 +42,10 @@ impl PatchGrouping {
             return Err(Error::runtime(format!("patch size {k} must be positive")));
         }
         let n: i64 = counts.iter().sum();
-        let mut full = Vec::new();
-        let mut short = Vec::new();
-        let mut slot = vec![0i64; n as usize];
-        let mut short_pos = Vec::new(); // positions of short-patch slots, in order
+        let (mut full, mut tails, mut short) = (Vec::new(), Vec::new(), Vec::new());
+        // Slot of each position, by part: 0 = full (index into `full`), 1 = tail rows, 2 = short.
+        let mut slot = vec![(0u8, 0i64); n as usize];
+        let (mut n_tail, mut n_short) = (0i64, 0i64);
         let mut start = 0i64;
         for &nb in counts {
             if nb < 0 {
@@ -51,35 +57,42 @@ impl PatchGrouping {
             if nb < k {
                 short.push((start, nb));
                 for j in start..start + nb {
-                    slot[j as usize] = -(short_pos.len() as i64) - 1; // fixed up below
-                    short_pos.push(j);
+                    slot[j as usize] = (2, n_short);
+                    n_short += 1;
                 }
             } else {
-                let patches = (nb + k - 1) / k;
-                for p in 0..patches {
-                    let base = full.len() as i64;
-                    let (ps, own_from) =
-                        if p + 1 < patches { (start + p * k, start + p * k) } else { (start + nb - k, start + p * k) };
-                    for j in ps..ps + k {
+                let complete = nb / k; // patches whose rows are all their own
+                for p in 0..complete {
+                    for j in start + p * k..start + (p + 1) * k {
+                        slot[j as usize] = (0, full.len() as i64);
                         full.push(j);
-                        if j >= own_from {
-                            slot[j as usize] = base + (j - ps);
-                        }
+                    }
+                }
+                let r = nb - complete * k;
+                if r > 0 {
+                    tails.push((start + nb - k, r));
+                    for j in start + nb - r..start + nb {
+                        slot[j as usize] = (1, n_tail);
+                        n_tail += 1;
                     }
                 }
             }
             start += nb;
         }
         let nf = full.len() as i64;
-        for s in slot.iter_mut() {
-            if *s < 0 {
-                *s = nf + (-*s - 1);
-            }
-        }
+        let slot: Vec<i64> = slot
+            .into_iter()
+            .map(|(part, i)| match part {
+                0 => i,
+                1 => nf + i,
+                _ => nf + n_tail + i,
+            })
+            .collect();
         Ok(PatchGrouping {
             k,
             num_full: nf / k,
             full: Tensor::f_from_slice(&full)?.f_to_device(device)?,
+            tails,
             short,
             slot_of_pos: Tensor::f_from_slice(&slot)?.f_to_device(device)?,
             full_host: full,
@@ -142,6 +155,10 @@ impl SerializedAttention {
             let pts = order.f_index_select(0, &g.full)?; // [P·K] point indices
             outs.push(self.patches(&qkv.f_index_select(0, &pts)?, g.num_full, g.k, d)?);
         }
+        for &(key_start, rows) in &g.tails {
+            let keys = qkv.f_index_select(0, &order.f_narrow(0, key_start, g.k)?)?; // [K, 3C]
+            outs.push(self.tail(&keys, rows, d)?);
+        }
         for &(start, len) in &g.short {
             let pts = order.f_narrow(0, start, len)?;
             outs.push(self.patches(&qkv.f_index_select(0, &pts)?, 1, len, d)?);
@@ -149,6 +166,26 @@ impl SerializedAttention {
         let slots = Tensor::f_cat(&outs, 0)?; // [S, C]
         let y = slots.f_index_select(0, &g.slot_of_pos.f_index_select(0, inverse)?)?; // [N, C]
         Ok(self.proj.forward(&y))
+    }
+
+    /// A padded last patch: the last `rows` of its `K` rows attend to all `K`: `qkv [K, 3C] → [rows, C]`.
+    fn tail(&self, qkv: &Tensor, rows: i64, d: i64) -> Result<Tensor> {
+        let (h, k) = (self.heads, qkv.size()[0]);
+        let qkv = qkv.f_view([1, k, 3, h, d])?.f_permute([2, 0, 3, 1, 4])?; // [3, 1, H, K, d]
+        let mut parts = qkv.f_unbind(0)?.into_iter();
+        let (Some(q), Some(mut kk), Some(mut v)) = (parts.next(), parts.next(), parts.next()) else {
+            return Err(Error::runtime("qkv must have three parts"));
+        };
+        let mut q = q.f_narrow(2, k - rows, rows)?; // [1, H, rows, d]
+        let kind = q.kind();
+        if self.precision == AttnPrecision::Bf16 {
+            q = q.f_to_kind(Kind::BFloat16)?;
+            kk = kk.f_to_kind(Kind::BFloat16)?;
+            v = v.f_to_kind(Kind::BFloat16)?;
+        }
+        let scale = (d as f64).powf(-0.5);
+        let y = Tensor::f_scaled_dot_product_attention(&q, &kk, &v, None::<Tensor>, 0.0, false, scale, false)?; // [1, H, rows, d]
+        Ok(y.f_to_kind(kind)?.f_permute([0, 2, 1, 3])?.f_reshape([rows, h * d])?)
     }
 
     /// Attention inside `p` patches of length `k`: `qkv [p·k, 3C] → [p·k, C]`.
@@ -186,8 +223,11 @@ mod tests {
         for counts in sizes.iter().map(|&n| vec![n]).chain(std::iter::once(sizes.to_vec())) {
             let g = PatchGrouping::new(&counts, k, Device::Cpu).unwrap();
             let n: i64 = counts.iter().sum();
-            // Slot → position table.
+            // Slot → position table: full patches, the tails' own rows, the short patches.
             let mut pos_of_slot = g.full_host.clone();
+            for &(ks, r) in &g.tails {
+                pos_of_slot.extend(ks + k - r..ks + k);
+            }
             for &(s, l) in &g.short {
                 pos_of_slot.extend(s..s + l);
             }
@@ -206,19 +246,21 @@ mod tests {
                 covered[p as usize] = true;
             }
             assert!(covered.iter().all(|&c| c));
-            // Patch counts and the last-K rule per sample.
+            // Patch counts and the last-K rule per sample: a tail's keys are the sample's last K
+            // positions and its rows the ones no full patch holds.
             let mut start = 0i64;
-            let mut patch = 0usize;
+            let (mut patch, mut tail) = (0i64, 0usize);
             for &nb in &counts {
                 if nb >= k {
-                    let np = ((nb + k - 1) / k) as usize;
-                    let last = &g.full_host[(patch + np - 1) * k as usize..(patch + np) * k as usize];
-                    assert_eq!(last, &(start + nb - k..start + nb).collect::<Vec<_>>()[..]);
-                    patch += np;
+                    patch += nb / k;
+                    if nb % k != 0 {
+                        assert_eq!(g.tails[tail], (start + nb - k, nb % k), "counts {counts:?}");
+                        tail += 1;
+                    }
                 }
                 start += nb;
             }
-            assert_eq!(patch as i64, g.num_full);
+            assert_eq!((patch, tail), (g.num_full, g.tails.len()));
             assert_eq!(g.short.len(), counts.iter().filter(|&&c| c < k).count());
         }
     }

@@ -12,8 +12,8 @@ use crate::nn::ptv3::level::{Hierarchy, SparseLevel};
 pub struct FlopCount {
     /// Dense layers: qkv, attention projection, MLP, xCPE linear, pooling / unpooling projections.
     pub linear: f64,
-    /// `softmax(QKᵀ)V` inside the patches: `4 · C · Σ_patches K_p²` per block (padded patches count
-    /// their full length).
+    /// `softmax(QKᵀ)V` inside the patches: `4 · C · Σ_patches queries · keys` per block (a padded last
+    /// patch computes only the rows it owns).
     pub attention: f64,
     /// Sparse convolutions as executed by pairs: `2 · pairs · C_in · C_out` (the centre offset's N
     /// identity pairs included).
@@ -30,7 +30,9 @@ impl FlopCount {
 fn block(level: &SparseLevel, c: f64, k: i64, r: f64, cpe: usize) -> Result<FlopCount> {
     let n = level.len() as f64;
     let g = level.patches(k)?;
-    let sq: f64 = g.num_full as f64 * (g.k * g.k) as f64 + g.short.iter().map(|&(_, l)| (l * l) as f64).sum::<f64>();
+    let sq: f64 = g.num_full as f64 * (g.k * g.k) as f64
+        + g.tails.iter().map(|&(_, r)| (r * g.k) as f64).sum::<f64>()
+        + g.short.iter().map(|&(_, l)| (l * l) as f64).sum::<f64>();
     let pairs = level.kmap(cpe)?.num_pairs() as f64; // identity included
     Ok(FlopCount {
         // xCPE linear C², qkv 3C², projection C², MLP 2·rC².
