@@ -94,37 +94,15 @@ fn run(cli: Cli) -> Result<()> {
                 s.write_seconds
             );
         }
-        Command::Synth(a) if a.tables_only => {
-            use ghostpoint_synth::nuscenes_tree::tables_only::{write_tables_only, TablesSpec};
-            let sim = synth_config(&a)?;
-            let t0 = std::time::Instant::now();
-            let s = write_tables_only(&TablesSpec {
-                out: a.out.clone(),
-                version: a.version.clone(),
-                seed: sim.seed,
-                scenes: sim.scenes,
-                keyframes_per_scene: ((sim.scene_seconds * 2.0).round() as usize).max(1),
-                sweeps_per_keyframe: sim.sweeps_per_keyframe,
-                objects_per_scene: a.objects_per_scene,
-            })?;
-            println!(
-                "wrote the tables of {} ({}): {} scenes, {} keyframes, {} sweeps, {} annotations, {:.1} MB in {:.1} s (no point files)",
-                a.out.display(),
-                a.version,
-                s.scenes,
-                s.samples,
-                s.sweeps,
-                s.annotations,
-                s.bytes as f64 / 1e6,
-                t0.elapsed().as_secs_f64()
-            );
-        }
         Command::Synth(a) => {
             let sim = synth_config(&a)?;
-            let spec = TreeSpec { out: a.out.clone(), version: a.version.clone(), sim };
-            let (s, secs) = tasks::synth::run(&spec)?;
+            let (s, secs) = if a.tables_only {
+                tasks::synth::tables_only(&a.out, &a.version, &sim, a.objects_per_scene)?
+            } else {
+                tasks::synth::run(&TreeSpec { out: a.out.clone(), version: a.version.clone(), sim })?
+            };
             println!(
-                "wrote {} ({}): {} scenes, {} keyframes, {} sweeps, {} annotations, {} points, {:.1} MB in {:.1} s",
+                "wrote {} ({}): {} scenes, {} keyframes, {} sweeps, {} annotations, {} points, {:.1} MB in {:.1} s{}",
                 a.out.display(),
                 a.version,
                 s.scenes,
@@ -133,7 +111,8 @@ fn run(cli: Cli) -> Result<()> {
                 s.annotations,
                 s.points,
                 s.bytes as f64 / 1e6,
-                secs
+                secs,
+                if a.tables_only { " (tables only: no point files)" } else { "" }
             );
         }
         Command::Inspect(a) => {

@@ -153,51 +153,33 @@ impl SerializedAttention {
         let mut outs = Vec::with_capacity(1 + g.short.len());
         if g.num_full > 0 {
             let pts = order.f_index_select(0, &g.full)?; // [P·K] point indices
-            outs.push(self.patches(&qkv.f_index_select(0, &pts)?, g.num_full, g.k, d)?);
+            outs.push(self.patches(&qkv.f_index_select(0, &pts)?, g.num_full, g.k, g.k, d)?);
         }
         for &(key_start, rows) in &g.tails {
             let keys = qkv.f_index_select(0, &order.f_narrow(0, key_start, g.k)?)?; // [K, 3C]
-            outs.push(self.tail(&keys, rows, d)?);
+            outs.push(self.patches(&keys, 1, g.k, rows, d)?);
         }
         for &(start, len) in &g.short {
             let pts = order.f_narrow(0, start, len)?;
-            outs.push(self.patches(&qkv.f_index_select(0, &pts)?, 1, len, d)?);
+            outs.push(self.patches(&qkv.f_index_select(0, &pts)?, 1, len, len, d)?);
         }
         let slots = Tensor::f_cat(&outs, 0)?; // [S, C]
         let y = slots.f_index_select(0, &g.slot_of_pos.f_index_select(0, inverse)?)?; // [N, C]
         Ok(self.proj.forward(&y))
     }
 
-    /// A padded last patch: the last `rows` of its `K` rows attend to all `K`: `qkv [K, 3C] → [rows, C]`.
-    fn tail(&self, qkv: &Tensor, rows: i64, d: i64) -> Result<Tensor> {
-        let (h, k) = (self.heads, qkv.size()[0]);
-        let qkv = qkv.f_view([1, k, 3, h, d])?.f_permute([2, 0, 3, 1, 4])?; // [3, 1, H, K, d]
-        let mut parts = qkv.f_unbind(0)?.into_iter();
-        let (Some(q), Some(mut kk), Some(mut v)) = (parts.next(), parts.next(), parts.next()) else {
-            return Err(Error::runtime("qkv must have three parts"));
-        };
-        let mut q = q.f_narrow(2, k - rows, rows)?; // [1, H, rows, d]
-        let kind = q.kind();
-        if self.precision == AttnPrecision::Bf16 {
-            q = q.f_to_kind(Kind::BFloat16)?;
-            kk = kk.f_to_kind(Kind::BFloat16)?;
-            v = v.f_to_kind(Kind::BFloat16)?;
-        }
-        let scale = (d as f64).powf(-0.5);
-        let y = Tensor::f_scaled_dot_product_attention(&q, &kk, &v, None::<Tensor>, 0.0, false, scale, false)?; // [1, H, rows, d]
-        Ok(y.f_to_kind(kind)?.f_permute([0, 2, 1, 3])?.f_reshape([rows, h * d])?)
-    }
-
-    /// Attention inside `p` patches of length `k`: `qkv [p·k, 3C] → [p·k, C]`.
-    fn patches(&self, qkv: &Tensor, p: i64, k: i64, d: i64) -> Result<Tensor> {
+    /// Attention inside `p` patches of length `k`, keeping the last `rows` query rows of each
+    /// (`rows = k`, or a padded last patch's own rows): `qkv [p·k, 3C] → [p·rows, C]`.
+    fn patches(&self, qkv: &Tensor, p: i64, k: i64, rows: i64, d: i64) -> Result<Tensor> {
         let h = self.heads;
         let qkv = qkv.f_view([p, k, 3, h, d])?.f_permute([2, 0, 3, 1, 4])?; // [3, P, H, K, d]
         // One unbind (its backward stacks the three gradients) rather than three selects, whose
         // backward nodes would each fill a zero tensor of the whole qkv matrix.
         let mut parts = qkv.f_unbind(0)?.into_iter();
-        let (Some(mut q), Some(mut kk), Some(mut v)) = (parts.next(), parts.next(), parts.next()) else {
+        let (Some(q), Some(mut kk), Some(mut v)) = (parts.next(), parts.next(), parts.next()) else {
             return Err(Error::runtime("qkv must have three parts"));
         };
+        let mut q = if rows < k { q.f_narrow(2, k - rows, rows)? } else { q }; // [P, H, rows, d]
         let kind = q.kind();
         if self.precision == AttnPrecision::Bf16 {
             q = q.f_to_kind(Kind::BFloat16)?;
@@ -205,8 +187,8 @@ impl SerializedAttention {
             v = v.f_to_kind(Kind::BFloat16)?;
         }
         let scale = (d as f64).powf(-0.5);
-        let y = Tensor::f_scaled_dot_product_attention(&q, &kk, &v, None::<Tensor>, 0.0, false, scale, false)?; // [P, H, K, d]
-        Ok(y.f_to_kind(kind)?.f_permute([0, 2, 1, 3])?.f_reshape([p * k, h * d])?)
+        let y = Tensor::f_scaled_dot_product_attention(&q, &kk, &v, None::<Tensor>, 0.0, false, scale, false)?; // [P, H, rows, d]
+        Ok(y.f_to_kind(kind)?.f_permute([0, 2, 1, 3])?.f_reshape([p * rows, h * d])?)
     }
 }
 

@@ -83,12 +83,11 @@ pub enum Exec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ExecPolicy {
-    /// CPU: pairs. LiDAR grids fill 2–6 of a 3×3×3 kernel's 27 offsets (the real nuScenes sweep at
-    /// 0.05 m, centre included: 2.4 at level 0 to 6.2 at level 4; 4.1 of 125 for the stem), so im2col spends most of
-    /// its FLOPs and memory traffic on zero rows: measured 2026-12-17 with `benches/ptv3.rs` on that
-    /// sweep and on the procedural scan, pairs gave the faster forward at every level and in total,
-    /// and in GhostPoint's predictor on Q (issue 12 note). CUDA: im2col while the column matrix stays
-    /// under 2^26 elements, pairs above (memory); not yet measured on a GPU.
+    /// CPU: pairs. LiDAR grids fill only a few of a kernel's offsets (`KernelMap::num_pairs` against
+    /// `N · k³`), so im2col spends most of its FLOPs and memory traffic on zero rows;
+    /// `benches/ptv3.rs --spconv-exec pairs|im2col` compares the two (on the real nuScenes sweep and
+    /// the procedural scan, pairs gave the faster forward: issue 12 note). CUDA: im2col while the
+    /// column matrix stays under 2^26 elements, pairs above (memory); not yet measured on a GPU.
     #[default]
     Auto,
     Pairs,
