@@ -27,4 +27,28 @@ fn all_pretrain_and_model_configs_load() {
         spunet += matches!(m, ghostpoint::nn::ModelFile::Spunet(_)) as usize;
     }
     assert_eq!(spunet, 2, "spunet-nuscenes.yaml and spunet-waymo.yaml");
+    // Every detection config, the CNN ones with the grid their header states.
+    let mut cnn = Vec::new();
+    for sub in ["detect", "evidence"] {
+        for e in std::fs::read_dir(dir.join(sub)).unwrap().flatten() {
+            let p = e.path();
+            if sub == "evidence" && !p.ends_with("detect.yaml") {
+                continue;
+            }
+            let c = ghostpoint::config::load::<ghostpoint::tasks::detect::DetectConfig>(Some(&p), &["device=cpu".into()])
+                .unwrap_or_else(|err| panic!("{}: {err}", p.display()));
+            if let ghostpoint::det::config::EncoderConfig::Spunet(s) = &c.model.encoder {
+                let g = c.model.grid();
+                cnn.push((p.file_name().unwrap().to_string_lossy().to_string(), s.voxel_size, g.width, s.bev_channels()));
+            }
+        }
+    }
+    cnn.sort_by(|a, b| a.0.cmp(&b.0));
+    assert_eq!(
+        cnn,
+        vec![
+            ("centerpoint-nuscenes.yaml".to_string(), [0.075, 0.075, 0.2], 180, 256),
+            ("tiny-spunet.yaml".to_string(), [0.1, 0.1, 0.2], 128, 256),
+        ]
+    );
 }

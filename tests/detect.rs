@@ -26,9 +26,15 @@ fn gp(args: &[String]) -> std::process::Output {
     common::gp_ok(args)
 }
 
+const TINY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml");
+const TINY_CNN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-spunet.yaml");
+
 fn detect(cmd: &str, root: &Path, run: &Path, extra: &[&str], resume: bool, encoder: Option<&Path>) {
-    let mut args: Vec<String> =
-        vec![cmd.into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml").into()];
+    detect_with(TINY, cmd, root, run, extra, resume, encoder)
+}
+
+fn detect_with(config: &str, cmd: &str, root: &Path, run: &Path, extra: &[&str], resume: bool, encoder: Option<&Path>) {
+    let mut args: Vec<String> = vec![cmd.into(), "--config".into(), config.into()];
     for s in sets(root).iter().map(|s| s.as_str()).chain(extra.iter().copied()) {
         args.push("--set".into());
         args.push(s.into());
@@ -174,7 +180,7 @@ fn encoder_tensors(run: &Path, encoder: Option<&Path>) -> (Vec<(String, tch::Ten
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
     let det = Detector::new(&vs.root(), &cfg.model).unwrap();
     if let Some(e) = encoder {
-        det.encoder.load_pointcept(e).unwrap();
+        det.load_encoder(&vs, e).unwrap();
     }
     let mut init: Vec<(String, tch::Tensor)> =
         vs.variables().into_iter().filter(|(n, _)| n.starts_with("encoder.")).collect();
@@ -197,7 +203,7 @@ fn probe_freezes_the_encoder_and_finetune_trains_it() {
         ghostpoint::config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml"))), &[]).unwrap();
     tch::manual_seed(7);
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let enc = ghostpoint::nn::ptv3::Ptv3::new(&(vs.root() / "encoder"), &cfg.model.encoder).unwrap();
+    let enc = ghostpoint::nn::ptv3::Ptv3::new(&(vs.root() / "encoder"), cfg.model.encoder.ptv3("test").unwrap()).unwrap();
     let enc_path = base.join("encoder.safetensors");
     enc.save_pointcept(&enc_path).unwrap();
 
@@ -243,6 +249,63 @@ fn probe_freezes_the_encoder_and_finetune_trains_it() {
     assert!(!wrong.status.success());
     let err = String::from_utf8_lossy(&wrong.stderr);
     assert!(err.contains("encoder.safetensors") && err.contains("shape"), "{err}");
+}
+
+/// CenterPoint's own backbone (`model.encoder: {type: spunet}`): `probe` keeps an OpenPCDet-named
+/// CNN encoder bit for bit, `finetune` trains it, `predict` reads the run back; a PTv3 encoder file is
+/// refused naming the file, and the PTv3-only extent probe names `model.encoder.type`.
+#[test]
+fn sparse_cnn_backbone_probes_finetunes_and_predicts() {
+    let root = common::small_world();
+    let base = common::scratch("detect-cnn");
+    let cfg: DetectConfig = ghostpoint::config::load(Some(Path::new(TINY_CNN)), &[]).unwrap();
+    let ghostpoint::det::config::EncoderConfig::Spunet(cnn) = &cfg.model.encoder else { panic!("{:?}", cfg.model.encoder) };
+    tch::manual_seed(7);
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    ghostpoint::nn::spunet::SpUnet::new(&vs.root(), cnn).unwrap();
+    let enc_path = base.join("encoder.safetensors");
+    ghostpoint::nn::spunet::save_openpcdet(&vs, &enc_path).unwrap();
+
+    let (p, f) = (base.join("probe"), base.join("finetune"));
+    detect_with(TINY_CNN, "probe", &root, &p, &["optim.max_steps=2", "val=null"], false, Some(&enc_path));
+    detect_with(TINY_CNN, "finetune", &root, &f, &["optim.max_steps=2", "val=null"], false, Some(&enc_path));
+    let (init, trained) = encoder_tensors(&p, Some(&enc_path));
+    assert!(init.len() > 100 && init.len() == trained.len(), "{} CNN tensors", init.len());
+    for ((n, a), (m, b)) in init.iter().zip(&trained) {
+        assert_eq!(n, m);
+        assert!(a.equal(b), "probe changed encoder tensor {n}");
+    }
+    let (init, trained) = encoder_tensors(&f, Some(&enc_path));
+    let changed = init.iter().zip(&trained).filter(|((_, a), (_, b))| !a.equal(b)).count();
+    assert!(changed > init.len() / 2, "finetune changed only {changed} of {} encoder tensors", init.len());
+
+    let out = base.join("results_nusc.json");
+    predict(&p, &root, &out, &[]);
+    let results = json(&out);
+    assert!(results["results"].as_object().map(|r| !r.is_empty()).unwrap_or(false), "{results}");
+
+    // A PTv3 encoder file does not fit the CNN.
+    let ptv3 = base.join("ptv3.safetensors");
+    let tiny: DetectConfig = ghostpoint::config::load(Some(Path::new(TINY)), &[]).unwrap();
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    ghostpoint::nn::ptv3::Ptv3::new(&(vs.root() / "encoder"), tiny.model.encoder.ptv3("test").unwrap())
+        .unwrap()
+        .save_pointcept(&ptv3)
+        .unwrap();
+    let refused = |cmd: &str, enc: &Path, dir: &str| {
+        let mut args: Vec<String> = cmd.split(' ').map(String::from).chain(["--config".into(), TINY_CNN.into()]).collect();
+        for s in sets(&root).into_iter().chain(["val=null".to_string(), "optim.max_steps=1".into()]) {
+            args.extend(["--set".to_string(), s]);
+        }
+        args.extend(["--encoder".to_string(), enc.display().to_string(), "--run-dir".into(), base.join(dir).display().to_string()]);
+        let o = common::gp().args(&args).output().unwrap();
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let err = refused("probe", &ptv3, "wrong");
+    assert!(err.contains("ptv3.safetensors") && err.contains("missing"), "{err}");
+    let err = refused("probe --task extent", &enc_path, "extent");
+    assert!(err.contains("model.encoder.type") && err.contains("probe --task extent"), "{err}");
 }
 
 #[test]

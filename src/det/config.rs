@@ -5,7 +5,63 @@ use crate::det::targets::{nuscenes_groups, waymo_groups, BevGrid, TaskGroup, COD
 use crate::error::{Error, Result};
 use crate::geom::nms::NmsConfig;
 use crate::nn::ptv3::Ptv3Config;
+use crate::nn::spunet::SpUnetConfig;
 use serde::{Deserialize, Serialize};
+
+/// `model.encoder`: PTv3 (an untagged map, as every config before the CNN) or CenterPoint's sparse
+/// CNN (`type: spunet`, [`SpUnetConfig`]).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum EncoderConfig {
+    Ptv3(Ptv3Config),
+    Spunet(SpUnetConfig),
+}
+
+impl<'de> Deserialize<'de> for EncoderConfig {
+    /// Dispatch on the `type` key (not serde's untagged matching, whose only error is "did not match
+    /// any variant"): the chosen variant's own message and key path come through.
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error as _;
+        let v = serde_yaml::Value::deserialize(d)?;
+        let spunet = v.get("type").and_then(|t| t.as_str()) == Some("spunet");
+        let typed = |e: serde_path_to_error::Error<serde_yaml::Error>| {
+            let path = e.path().to_string();
+            D::Error::custom(if path == "." { e.into_inner().to_string() } else { format!("{path}: {}", e.into_inner()) })
+        };
+        if spunet {
+            serde_path_to_error::deserialize(v).map(EncoderConfig::Spunet).map_err(typed)
+        } else {
+            serde_path_to_error::deserialize(v).map(EncoderConfig::Ptv3).map_err(typed)
+        }
+    }
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        EncoderConfig::Ptv3(Ptv3Config::default())
+    }
+}
+
+impl EncoderConfig {
+    /// The PTv3 config, or an error naming `model.encoder.type` for `what` (a PTv3-only job).
+    pub fn ptv3(&self, what: &str) -> Result<&Ptv3Config> {
+        match self {
+            EncoderConfig::Ptv3(c) => Ok(c),
+            EncoderConfig::Spunet(_) => {
+                Err(Error::config("model.encoder.type", format!("{what} needs a PTv3 encoder, not spunet")))
+            }
+        }
+    }
+
+    /// The grid-sampling cell of the PTv3 input (metres); None for the CNN, which voxelizes every
+    /// point itself (CenterPoint feeds all points in range to its voxelization).
+    pub fn grid_size(&self) -> Option<f64> {
+        match self {
+            EncoderConfig::Ptv3(c) => Some(c.grid_size),
+            EncoderConfig::Spunet(_) => None,
+        }
+    }
+}
 
 /// SECOND-style 2D backbone (`BaseBEVBackbone`, spec B4).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -153,12 +209,14 @@ impl HeadConfig {
     }
 }
 
-/// PTv3 backbone → BEV projection → SECOND 2D backbone → CenterHead.
+/// PTv3 backbone → BEV projection → SECOND 2D backbone → CenterHead, or (`encoder: {type: spunet}`)
+/// CenterPoint's own: sparse CNN → height compression → SECOND 2D backbone → CenterHead.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct DetectorConfig {
-    /// The 3D encoder: PTv3 encoder-only with up-cast (the pretrained backbone's config).
-    pub encoder: Ptv3Config,
+    /// The 3D encoder: PTv3 encoder-only with up-cast (the pretrained backbone's config), or the
+    /// sparse CNN, whose stride-8 output grid is the BEV grid (`range` and `bev_cell` must match it).
+    pub encoder: EncoderConfig,
     /// Point-cloud range [x_min, y_min, z_min, x_max, y_max, z_max] (nuScenes 0.1 setting).
     pub range: [f64; 6],
     /// BEV cell (metres): a multiple of the up-cast cell 0.05·2^L. The spec's A10 design uses 0.4 m.
@@ -173,7 +231,7 @@ pub struct DetectorConfig {
 impl Default for DetectorConfig {
     fn default() -> Self {
         DetectorConfig {
-            encoder: Ptv3Config::default(),
+            encoder: EncoderConfig::default(),
             range: [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0],
             bev_cell: 0.4,
             bev_channels: 128,
@@ -185,13 +243,13 @@ impl Default for DetectorConfig {
 }
 
 impl DetectorConfig {
-    /// Up-cast cell (metres) and level.
+    /// Up-cast cell (metres) and level (PTv3 only).
     pub fn upcast_cell(&self) -> Result<(f64, usize)> {
-        let level = self
-            .encoder
+        let enc = self.encoder.ptv3("the BEV projection")?;
+        let level = enc
             .upcast_target_level()
             .ok_or_else(|| Error::config("model.encoder.mode", "the detector needs the encoder-only mode with up-cast"))?;
-        Ok((self.encoder.grid_size * (1u64 << level) as f64, level))
+        Ok((enc.grid_size * (1u64 << level) as f64, level))
     }
 
     /// Up-cast cells per BEV cell.
@@ -212,11 +270,48 @@ impl DetectorConfig {
         DetectorConfig { bev_cell: cell, bev_channels: channels, ..self.clone() }
     }
 
+    /// The CNN's output grid is the head's: its stride-8 cells over its own range (CenterPoint's
+    /// `feature_map_stride` 8 over `POINT_CLOUD_RANGE`).
+    fn check_cnn_grid(&self, cnn: &SpUnetConfig) -> Result<()> {
+        cnn.validate().map_err(|e| Error::config("model.encoder", e.to_string()))?;
+        let stride_cell = [0, 1].map(|a| cnn.voxel_size[a] as f64 * CNN_BEV_STRIDE);
+        if (stride_cell[0] - stride_cell[1]).abs() > 1e-6 || (self.bev_cell - stride_cell[0]).abs() > 1e-6 {
+            return Err(Error::config(
+                "model.bev_cell",
+                format!(
+                    "{} m, but the sparse CNN's BEV cells are {CNN_BEV_STRIDE} × voxel_size = {:.4} × {:.4} m (set bev_cell to it; x and y voxels must be equal)",
+                    self.bev_cell, stride_cell[0], stride_cell[1]
+                ),
+            ));
+        }
+        for a in 0..6 {
+            if (self.range[a] - cnn.point_cloud_range[a] as f64).abs() > 1e-4 {
+                return Err(Error::config(
+                    format!("model.range[{a}]"),
+                    format!(
+                        "{} differs from model.encoder.point_cloud_range[{a}] = {}: the CNN's grid is the BEV grid",
+                        self.range[a], cnn.point_cloud_range[a]
+                    ),
+                ));
+            }
+        }
+        let g = cnn.grid().grid_size();
+        if g[0] % CNN_BEV_STRIDE as i64 != 0 || g[1] % CNN_BEV_STRIDE as i64 != 0 {
+            return Err(Error::config(
+                "model.encoder.voxel_size",
+                format!("a {}×{} voxel grid is not divisible by the CNN's stride {CNN_BEV_STRIDE}", g[0], g[1]),
+            ));
+        }
+        Ok(())
+    }
+
     /// A small CPU configuration (tests, demos, the synthetic-world figures): tiny PTv3, 0.8 m BEV
     /// cells, a [2, 2] × [64, 128] 2D backbone.
     pub fn tiny() -> DetectorConfig {
         DetectorConfig {
-            encoder: Ptv3Config::tiny().with_mode(crate::nn::ptv3::config::Ptv3Mode::EncoderOnly { up_cast_level: 2 }),
+            encoder: EncoderConfig::Ptv3(
+                Ptv3Config::tiny().with_mode(crate::nn::ptv3::config::Ptv3Mode::EncoderOnly { up_cast_level: 2 }),
+            ),
             bev_cell: 0.8,
             bev_channels: 64,
             backbone: Backbone2dConfig {
@@ -232,6 +327,9 @@ impl DetectorConfig {
     }
 }
 
+/// The sparse CNN's x/y stride at its output (conv2–conv4 each halve the grid).
+pub const CNN_BEV_STRIDE: f64 = 8.0;
+
 fn multiple_of(v: f64, unit: f64) -> bool {
     let r = v / unit;
     (r - r.round()).abs() < 1e-6 && r.round() >= 1.0
@@ -241,15 +339,24 @@ impl Validate for DetectorConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {
         // The checks return this crate's error; the trait takes the core one.
         let check = || -> Result<()> {
-            self.encoder.validate_at("model.encoder")?;
-            let (cell, _) = self.upcast_cell()?;
             check_positive("model.bev_cell", self.bev_cell)?;
-            if !multiple_of(self.bev_cell, cell) {
-                return Err(Error::config(
-                    "model.bev_cell",
-                    format!("{} m is not a whole multiple of the encoder's up-cast cell {cell} m", self.bev_cell),
-                ));
-            }
+            let cell = match &self.encoder {
+                EncoderConfig::Ptv3(enc) => {
+                    enc.validate_at("model.encoder")?;
+                    let (cell, _) = self.upcast_cell()?;
+                    if !multiple_of(self.bev_cell, cell) {
+                        return Err(Error::config(
+                            "model.bev_cell",
+                            format!("{} m is not a whole multiple of the encoder's up-cast cell {cell} m", self.bev_cell),
+                        ));
+                    }
+                    cell
+                }
+                EncoderConfig::Spunet(cnn) => {
+                    self.check_cnn_grid(cnn)?;
+                    self.bev_cell
+                }
+            };
             for a in 0..3 {
                 if !(self.range[a] < self.range[a + 3]) {
                     return Err(Error::config(format!("model.range[{a}]"), "minimum must be below the maximum"));
@@ -328,5 +435,59 @@ impl Validate for DetectorConfig {
             Ok(())
         };
         check().map_err(Into::into)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::spunet::SpUnetConfig;
+
+    fn parse(yaml: &str) -> Result<DetectorConfig> {
+        let v: serde_yaml::Value = serde_yaml::from_str(yaml).unwrap();
+        let c: DetectorConfig = crate::config::from_value(v, "test")?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// A CNN detector over the tiny grid: 0.1 m voxels over ±51.2 m, stride 8 → 0.8 m BEV cells.
+    const CNN: &str = "encoder: {type: spunet, voxel_size: [0.1, 0.1, 0.2], point_cloud_range: [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]}\nbev_cell: 0.8\n";
+
+    #[test]
+    fn untagged_encoder_is_ptv3_and_type_spunet_the_cnn() {
+        let ptv3 = parse("encoder: {enc_depths: [1, 1, 1, 1, 1]}\n").unwrap();
+        assert!(matches!(&ptv3.encoder, EncoderConfig::Ptv3(c) if c.enc_depths == vec![1; 5]));
+        let cnn = parse(CNN).unwrap();
+        let EncoderConfig::Spunet(c) = &cnn.encoder else { panic!("{:?}", cnn.encoder) };
+        assert_eq!((c.voxel_size, c.channels, c.max_points_per_voxel), ([0.1, 0.1, 0.2], [16, 32, 64, 128], 10));
+        assert_eq!(cnn.grid().width, 128, "102.4 m / 0.8 m");
+        // What a run writes as config.yaml reads back the same (the tag survives serialization).
+        let back = parse(&serde_yaml::to_string(&cnn).unwrap()).unwrap();
+        assert_eq!(back, cnn);
+        let text = serde_yaml::to_string(&DetectorConfig::tiny()).unwrap();
+        assert!(!text.contains("type: spunet"));
+        assert_eq!(parse(&text).unwrap(), DetectorConfig::tiny());
+    }
+
+    #[test]
+    fn a_cnn_whose_grid_is_not_the_bev_grid_is_refused_naming_the_key() {
+        // A typo inside the CNN's map names it (not serde's "did not match any variant").
+        let e = parse("encoder: {type: spunet, voxel_szie: [0.1, 0.1, 0.2]}\n").unwrap_err().to_string();
+        assert!(e.contains("voxel_szie") && e.contains("encoder"), "{e}");
+        let e = parse(&CNN.replace("bev_cell: 0.8", "bev_cell: 0.4")).unwrap_err().to_string();
+        assert!(e.contains("model.bev_cell") && e.contains("0.8000"), "{e}");
+        let e = parse(&format!("{CNN}range: [-50.4, -51.2, -5.0, 50.4, 51.2, 3.0]\n")).unwrap_err().to_string();
+        assert!(e.contains("model.range[0]") && e.contains("-51.2"), "{e}");
+        let e = parse(&CNN.replace("[0.1, 0.1, 0.2]", "[0.1, 0.2, 0.2]")).unwrap_err().to_string();
+        assert!(e.contains("model.bev_cell") && e.contains("x and y"), "{e}");
+        // 0.3 m voxels do not divide the 102.4 m range (341.3 cells): refused.
+        let e = parse(&CNN.replace("[0.1, 0.1, 0.2]", "[0.3, 0.3, 0.2]").replace("bev_cell: 0.8", "bev_cell: 2.4")).unwrap_err();
+        assert!(e.to_string().contains("model."), "{e}");
+        // PTv3-only stages name the encoder type.
+        let cnn = parse(CNN).unwrap();
+        let e = cnn.encoder.ptv3("probe --task extent").unwrap_err().to_string();
+        assert!(e.contains("model.encoder.type") && e.contains("probe --task extent"), "{e}");
+        assert!(cnn.upcast_cell().is_err());
+        assert_eq!(SpUnetConfig::default().bev_channels(), 256, "128 channels × 2 z cells (CenterPoint's 256)");
     }
 }

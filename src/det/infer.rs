@@ -7,9 +7,9 @@ use crate::data::loader::{Loader, LoaderConfig, Prepare, SkippedScan};
 use crate::data::scan::{BoxLabel, Point, Scan};
 use crate::data::source::ScanSource;
 use crate::data::transforms::{augment, Augment};
-use crate::det::config::DetectorConfig;
+use crate::det::config::{DetectorConfig, EncoderConfig};
 use crate::det::decode::{decode, Detection};
-use crate::det::model::Detector;
+use crate::det::model::{DetBatch, Detector, VoxelBatch};
 use crate::det::targets::{assign, GroupTargets};
 use crate::det::train_set::{GtDatabase, GtSamplingConfig};
 use crate::error::{Error, Result};
@@ -22,12 +22,13 @@ use crate::util::rng::Rng;
 use std::sync::Arc;
 use tch::Device;
 
-/// One prepared scan: grid-sampled points with absolute grid cells and its targets.
+/// One prepared scan: grid-sampled points with absolute grid cells (PTv3) or every point in range
+/// (the sparse CNN voxelizes them itself), and its targets.
 #[derive(Debug)]
 pub struct DetSample {
     pub scan: ScanMeta,
     pub points: Vec<Point>,
-    /// `floor(p / 0.05)` in the scan frame.
+    /// `floor(p / grid_size)` in the scan frame (PTv3); empty for the CNN.
     pub grid: Vec<[i32; 3]>,
     pub targets: Vec<GroupTargets>,
     pub pasted: usize,
@@ -75,7 +76,14 @@ pub fn prepare_sample(
         None => 0,
     };
     augment(&mut scan, augs, rng);
-    let Some((points, grid)) = sample_points(&scan, cfg.encoder.grid_size, rng)? else { return Ok(None) };
+    let (points, grid) = match cfg.encoder.grid_size() {
+        Some(cell) => match sample_points(&scan, cell, rng)? {
+            Some(sampled) => sampled,
+            None => return Ok(None),
+        },
+        None if scan.points.len() < 16 => return Ok(None),
+        None => (std::mem::take(&mut scan.points), Vec::new()),
+    };
     let labelled: Vec<(crate::geom::boxes::Box3d, BoxLabel)> =
         scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(|l| (a.bbox, l))).collect();
     let h = &cfg.head;
@@ -96,9 +104,16 @@ pub fn prepare_sample(
     }))
 }
 
-/// Concatenate samples into a PTv3 batch.
-pub fn point_batch(samples: &[&DetSample], device: Device) -> Result<PointBatch> {
-    batch_of(samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice())), device)
+/// Concatenate samples into the encoder's batch: a PTv3 point batch or the CNN's voxels.
+pub fn det_batch(cfg: &DetectorConfig, samples: &[&DetSample], device: Device) -> Result<DetBatch> {
+    Ok(match &cfg.encoder {
+        EncoderConfig::Ptv3(_) => {
+            DetBatch::Points(batch_of(samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice())), device)?)
+        }
+        EncoderConfig::Spunet(cnn) => {
+            DetBatch::Voxels(VoxelBatch::from_scans(cnn, samples.iter().map(|s| s.points.as_slice()), device)?)
+        }
+    })
 }
 
 /// Concatenate (points, absolute cells) of several scans into a PTv3 batch.
@@ -176,7 +191,7 @@ pub fn predict_source(
             );
         }
         if !samples.is_empty() {
-            let pb = point_batch(&samples, device)?;
+            let pb = det_batch(&det.cfg, &samples, device)?;
             let dets = tch::no_grad(|| -> Result<Vec<Vec<Detection>>> {
                 let o = det.forward(&pb, &mut rng, false, true)?;
                 decode(&o, &det.cfg)

@@ -5,13 +5,20 @@
 //!   (strided stages, transposed-conv upsampling, concat) → shared conv → per task group a SeparateHead
 //!   (heatmap, centre offset, z, log size, sin/cos yaw, velocity).
 //!
-//! The encoder lives under `encoder.*` with Pointcept's names, so a pretrained `encoder.safetensors`
-//! loads into it directly; everything after it is under `bev.*`, `backbone.*`, `head.*`.
-use crate::det::config::{Backbone2dConfig, DetectorConfig, HeadConfig};
+//! or, with `model.encoder: {type: spunet}`, CenterPoint's own: points → mean-VFE voxels → sparse CNN
+//! (`VoxelResBackBone8x`) → height compression (stride-8 BEV) → the same 2D backbone and head.
+//!
+//! The encoder lives under `encoder.*` with Pointcept's (PTv3) or OpenPCDet's (CNN) names, so a
+//! pretrained `encoder.safetensors` loads into it directly; everything after it is under `bev.*`
+//! (PTv3 only), `backbone.*`, `head.*`.
+use crate::data::scan::{Point, POINT_FEATS};
+use crate::det::config::{Backbone2dConfig, DetectorConfig, EncoderConfig, HeadConfig};
 use crate::error::{Error, Result};
 use crate::nn::layers::{BatchNorm1d, Linear, WeightInit};
+use crate::nn::ptv3::export::LoadReport;
 use crate::nn::ptv3::{PointBatch, Ptv3};
 use crate::nn::segment::{Clusters, Reduce};
+use crate::nn::spunet::{SpUnet, SpUnetConfig};
 use crate::util::rng::Rng;
 use tch::nn::{self, ModuleT};
 use tch::{Kind, Tensor};
@@ -259,12 +266,79 @@ impl CenterHead {
     }
 }
 
+/// The detector's 3D encoder.
+#[derive(Debug)]
+pub enum Encoder {
+    Ptv3(Ptv3),
+    Spunet(SpUnet),
+}
+
+/// The sparse CNN's input: mean-VFE voxels of a batch of scans.
+#[derive(Debug)]
+pub struct VoxelBatch {
+    /// `[M, C]` float32 mean of each voxel's points `[x, y, z, intensity/255, Δt]`.
+    pub feat: Tensor,
+    /// `[M]` int64 sample index.
+    pub batch: Tensor,
+    /// `[M, 3]` int64 `(z, y, x)` voxel cells of the CNN's grid.
+    pub zyx: Tensor,
+    pub batch_size: i64,
+}
+
+impl VoxelBatch {
+    /// Voxelize each scan's points with the CNN's grid and caps (OpenPCDet's order: per scan).
+    pub fn from_scans<'a>(cfg: &SpUnetConfig, scans: impl Iterator<Item = &'a [Point]>, device: tch::Device) -> Result<Self> {
+        let (mut feat, mut batch, mut zyx) = (Vec::<f32>::new(), Vec::<i64>::new(), Vec::<i64>::new());
+        let mut b = 0i64;
+        for points in scans {
+            let flat: Vec<f32> = points.iter().flatten().copied().collect();
+            let v = cfg.grid().voxelize(&flat, POINT_FEATS, cfg.max_points_per_voxel, cfg.max_voxels)?;
+            for (f, c) in v.features.iter().zip(&v.coords) {
+                feat.extend_from_slice(f);
+                zyx.extend(c.iter().map(|&x| x as i64));
+                batch.push(b);
+            }
+            b += 1;
+        }
+        let m = batch.len() as i64;
+        if m == 0 {
+            return Err(Error::data("voxel batch", "no point of the batch lies in model.encoder.point_cloud_range"));
+        }
+        Ok(VoxelBatch {
+            feat: Tensor::from_slice(&feat).view([m, POINT_FEATS as i64]).to_device(device),
+            batch: Tensor::from_slice(&batch).to_device(device),
+            zyx: Tensor::from_slice(&zyx).view([m, 3]).to_device(device),
+            batch_size: b,
+        })
+    }
+}
+
+/// A batch in its encoder's input form.
+#[derive(Debug)]
+pub enum DetBatch {
+    /// Grid-sampled points (PTv3).
+    Points(PointBatch),
+    /// Voxels (the sparse CNN).
+    Voxels(VoxelBatch),
+}
+
+impl DetBatch {
+    pub fn batch_size(&self) -> i64 {
+        match self {
+            DetBatch::Points(p) => p.offsets.len() as i64,
+            DetBatch::Voxels(v) => v.batch_size,
+        }
+    }
+}
+
 /// The whole detector.
 #[derive(Debug)]
 pub struct Detector {
     pub cfg: DetectorConfig,
-    pub encoder: Ptv3,
-    pub bev: BevProjection,
+    pub encoder: Encoder,
+    /// The up-cast features' scatter onto the BEV canvas (PTv3); the CNN's height compression is
+    /// its BEV map already.
+    pub bev: Option<BevProjection>,
     pub backbone: Backbone2d,
     pub head: CenterHead,
 }
@@ -282,38 +356,90 @@ impl Detector {
     pub fn new(p: &nn::Path, cfg: &DetectorConfig) -> Result<Detector> {
         use crate::config::Validate;
         cfg.validate()?;
-        let encoder = Ptv3::new(&(p / "encoder"), &cfg.encoder)?;
-        let c_up = cfg.encoder.upcast_channels().ok_or_else(|| Error::config("model.encoder.mode", "needs the up-cast mode"))?;
-        let bev = BevProjection::new(&(p / "bev"), c_up, cfg)?;
-        let backbone = Backbone2d::new(&(p / "backbone"), cfg.bev_channels, &cfg.backbone);
+        let (encoder, bev, c_bev) = match &cfg.encoder {
+            EncoderConfig::Ptv3(enc) => {
+                let c_up = enc.upcast_channels().ok_or_else(|| Error::config("model.encoder.mode", "needs the up-cast mode"))?;
+                let bev = BevProjection::new(&(p / "bev"), c_up, cfg)?;
+                (Encoder::Ptv3(Ptv3::new(&(p / "encoder"), enc)?), Some(bev), cfg.bev_channels)
+            }
+            EncoderConfig::Spunet(cnn) => (Encoder::Spunet(SpUnet::new(&(p / "encoder"), cnn)?), None, cnn.bev_channels()),
+        };
+        let backbone = Backbone2d::new(&(p / "backbone"), c_bev, &cfg.backbone);
         let head = CenterHead::new(&(p / "head"), cfg.backbone.out_channels(), &cfg.head);
         Ok(Detector { cfg: cfg.clone(), encoder, bev, backbone, head })
     }
 
     /// `frozen_encoder`: run the encoder in eval mode without gradients (the probe protocol).
-    pub fn forward(&self, batch: &PointBatch, rng: &mut Rng, train: bool, frozen_encoder: bool) -> Result<DetectorOutput> {
-        let b = batch.offsets.len() as i64;
+    pub fn forward(&self, batch: &DetBatch, rng: &mut Rng, train: bool, frozen_encoder: bool) -> Result<DetectorOutput> {
+        let b = batch.batch_size();
         let t0 = crate::util::progress::timed("encoder");
-        let up = if frozen_encoder {
-            tch::no_grad(|| self.encoder.forward(batch, rng, false))?
+        let encoded = if frozen_encoder {
+            tch::no_grad(|| self.encode(batch, rng, false))?.detach()
         } else {
-            self.encoder.forward(batch, rng, train)?
+            self.encode(batch, rng, train)?
         };
-        let up = up.upcast.ok_or_else(|| Error::runtime("the encoder returned no up-cast features"))?;
-        let feat = if frozen_encoder { up.feat.detach() } else { up.feat };
         let t_encoder = t0.ms() / 1e3;
         let t1 = crate::util::progress::timed("bev_head");
-        let canvas = self.bev.forward(&feat.to_kind(Kind::Float), &up.grid, &up.batch, b, train)?;
+        let canvas = match (encoded, &self.bev) {
+            (Encoded::Upcast { feat, grid, batch }, Some(bev)) => {
+                bev.forward(&feat.to_kind(Kind::Float), &grid, &batch, b, train)?
+            }
+            (Encoded::Bev(x), None) => x,
+            _ => return Err(Error::runtime("encoder output and BEV stage disagree (built from different configs)")),
+        };
         let x = self.backbone.forward(&canvas, train);
         let groups = self.head.forward(&x, train);
         Ok(DetectorOutput { groups, t_encoder, t_bev_head: t1.ms() / 1e3 })
     }
+
+    /// The encoder's output: PTv3's up-cast voxels, or the CNN's height-compressed BEV map.
+    fn encode(&self, batch: &DetBatch, rng: &mut Rng, train: bool) -> Result<Encoded> {
+        match (&self.encoder, batch) {
+            (Encoder::Ptv3(enc), DetBatch::Points(pb)) => {
+                let up = enc
+                    .forward(pb, rng, train)?
+                    .upcast
+                    .ok_or_else(|| Error::runtime("the encoder returned no up-cast features"))?;
+                Ok(Encoded::Upcast { feat: up.feat, grid: up.grid, batch: up.batch })
+            }
+            (Encoder::Spunet(cnn), DetBatch::Voxels(v)) => {
+                let out = cnn.forward(&v.feat, &v.batch, &v.zyx, train)?;
+                Ok(Encoded::Bev(out.encoded.height_compression(v.batch_size)?)) // [B, C·D, H, W]
+            }
+            _ => Err(Error::runtime("the batch does not fit the encoder (points for PTv3, voxels for the sparse CNN)")),
+        }
+    }
+
+    /// Load pretrained encoder weights: Pointcept names for PTv3, OpenPCDet names for the CNN
+    /// (`vs` is the detector's store; the CNN's variables are found under `encoder.`).
+    pub fn load_encoder(&self, vs: &nn::VarStore, path: &std::path::Path) -> Result<LoadReport> {
+        match &self.encoder {
+            Encoder::Ptv3(enc) => load_encoder(enc, path),
+            Encoder::Spunet(_) => complete(crate::nn::spunet::load_openpcdet_at(vs, "encoder.", path)?, path),
+        }
+    }
 }
 
-/// Load a pretrained `encoder.safetensors` (Pointcept names) into `encoder`; every tensor the encoder
-/// has must be in the file (a different `model.encoder` config is the usual cause).
-pub fn load_encoder(encoder: &Ptv3, path: &std::path::Path) -> Result<crate::nn::ptv3::export::LoadReport> {
-    let rep = encoder.load_pointcept(path)?;
+/// What an encoder hands to the BEV stage.
+#[derive(Debug)]
+enum Encoded {
+    /// `feat [N, C]` at up-cast cells `grid [N, 3]` of samples `batch [N]`.
+    Upcast { feat: Tensor, grid: Tensor, batch: Tensor },
+    /// `[B, C, H, W]`.
+    Bev(Tensor),
+}
+
+impl Encoded {
+    fn detach(self) -> Encoded {
+        match self {
+            Encoded::Upcast { feat, grid, batch } => Encoded::Upcast { feat: feat.detach(), grid, batch },
+            Encoded::Bev(x) => Encoded::Bev(x.detach()),
+        }
+    }
+}
+
+/// Every tensor the encoder has must be in the file (a different `model.encoder` config is the usual cause).
+fn complete(rep: LoadReport, path: &std::path::Path) -> Result<LoadReport> {
     if let Some(first) = rep.missing.first() {
         return Err(Error::data(
             path,
@@ -324,6 +450,12 @@ pub fn load_encoder(encoder: &Ptv3, path: &std::path::Path) -> Result<crate::nn:
         ));
     }
     Ok(rep)
+}
+
+/// Load a pretrained `encoder.safetensors` (Pointcept names) into `encoder`; every tensor the encoder
+/// has must be in the file.
+pub fn load_encoder(encoder: &Ptv3, path: &std::path::Path) -> Result<LoadReport> {
+    complete(encoder.load_pointcept(path)?, path)
 }
 
 #[cfg(test)]
@@ -348,5 +480,84 @@ mod tests {
         assert_eq!(c.abs().sum(tch::Kind::Float).double_value(&[]), 3.75, "the out-of-range voxel is dropped");
         let full = bev.forward(&Tensor::ones([4, 3], (tch::Kind::Float, Device::Cpu)), &grid, &batch, 2, true).unwrap();
         assert_eq!(full.size(), vec![2, 64, 128, 128]);
+    }
+
+    /// The tiny CNN detector: 0.1 × 0.1 × 0.2 m voxels over [−51.2, 51.2]² × [−5, 3], 0.8 m BEV cells.
+    fn cnn_config() -> DetectorConfig {
+        let cnn = SpUnetConfig {
+            voxel_size: [0.1, 0.1, 0.2],
+            point_cloud_range: [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0],
+            ..SpUnetConfig::default()
+        };
+        DetectorConfig { encoder: EncoderConfig::Spunet(cnn), ..DetectorConfig::tiny() }
+    }
+
+    /// Cells worked by hand: x = 0.05 → floor(51.25 / 0.1) = 512, z = 0.1 → floor(5.1 / 0.2) = 25; the
+    /// corner point → (0, 1023, 0); x = 60 m is out of range.
+    #[test]
+    fn voxel_batch_holds_each_scans_mean_voxels_at_their_cells() {
+        let EncoderConfig::Spunet(cnn) = cnn_config().encoder else { unreachable!() };
+        let a: Vec<Point> = vec![[0.05, 0.05, 0.1, 0.5, 0.0], [0.07, 0.02, 0.15, 0.1, 0.0], [60.0, 0.0, 0.0, 1.0, 0.0]];
+        let b: Vec<Point> = vec![[-51.15, 51.15, -4.9, 1.0, 0.05]];
+        let v = VoxelBatch::from_scans(&cnn, [a.as_slice(), b.as_slice()].into_iter(), Device::Cpu).unwrap();
+        assert_eq!(v.batch_size, 2);
+        assert_eq!(Vec::<i64>::try_from(&v.batch).unwrap(), vec![0, 1]);
+        assert_eq!(Vec::<i64>::try_from(&v.zyx.view([-1])).unwrap(), vec![25, 512, 512, 0, 1023, 0]);
+        let f = Vec::<f32>::try_from(&v.feat.view([-1])).unwrap();
+        let want = [0.06, 0.035, 0.125, 0.3, 0.0, -51.15, 51.15, -4.9, 1.0, 0.05];
+        assert!(f.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-6), "{f:?}");
+        let empty: Vec<Point> = vec![[90.0, 0.0, 0.0, 0.0, 0.0]];
+        assert!(VoxelBatch::from_scans(&cnn, [empty.as_slice()].into_iter(), Device::Cpu).is_err());
+    }
+
+    /// One voxel at x = 10.0, y = −5.0 (cells 612, 462): the three stride-2 convs (k3, p1) take cell c to
+    /// the outputs o with 2o − 1 ≤ c ≤ 2o + 1, so x 612 → 306 → 153 → {76, 77} and y 462 → 231 →
+    /// {115, 116} → {57, 58}: the BEV map is non-zero only there, and the target grid puts the point in
+    /// cell (57, 76) (floor(61.2 / 0.8), floor(46.2 / 0.8)).
+    #[test]
+    fn cnn_detector_places_voxels_in_their_bev_cell_and_the_probe_keeps_gradients_out() {
+        tch::manual_seed(3);
+        let cfg = cnn_config();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let det = Detector::new(&vs.root(), &cfg).unwrap();
+        assert!(det.bev.is_none());
+        let EncoderConfig::Spunet(cnn) = &cfg.encoder else { unreachable!() };
+        let pts: Vec<Point> = vec![[10.05, -4.95, 0.1, 0.5, 0.0]];
+        let batch = DetBatch::Voxels(VoxelBatch::from_scans(cnn, [pts.as_slice()].into_iter(), Device::Cpu).unwrap());
+        let Encoded::Bev(map) = det.encode(&batch, &mut Rng::new(0), false).unwrap() else { panic!() };
+        assert_eq!(map.size(), vec![1, 256, 128, 128]);
+        let active = map.abs().sum_dim_intlist([0, 1].as_slice(), false, Kind::Float).gt(0.0).nonzero();
+        let cells: Vec<i64> = Vec::try_from(&active.reshape([-1])).unwrap();
+        assert!(
+            !cells.is_empty() && cells.chunks(2).all(|c| (57..=58).contains(&c[0]) && (76..=77).contains(&c[1])),
+            "{cells:?}"
+        );
+        // The head's target for a car centred there peaks in the same cell.
+        let car = crate::geom::boxes::Box3d::new([10.05, -4.95, 0.1], [4.0, 2.0, 1.5], 0.0);
+        let label = crate::data::scan::BoxLabel::NuScenes(crate::data::classes::DetClass::Car);
+        let h = &cfg.head;
+        let t =
+            crate::det::targets::assign(&[(car, label)], &h.groups, &cfg.grid(), h.gaussian_overlap, h.min_radius, h.max_objs);
+        assert_eq!(t[0].index, vec![57 * 128 + 76]);
+
+        let params = |prefix: &str| -> Vec<Tensor> {
+            vs.variables().into_iter().filter(|(n, _)| n.starts_with(prefix)).map(|(_, t)| t).collect()
+        };
+        for frozen in [true, false] {
+            for mut t in params("") {
+                t.zero_grad();
+            }
+            let out = det.forward(&batch, &mut Rng::new(0), true, frozen).unwrap();
+            assert_eq!(out.groups[0].heatmap.size(), vec![1, 1, 128, 128], "car group");
+            out.groups.iter().map(|g| g.heatmap.sum(Kind::Float) + g.regression.sum(Kind::Float)).sum::<Tensor>().backward();
+            let with_grad = |p: &str| {
+                params(p)
+                    .into_iter()
+                    .filter(|t| t.grad().defined() && t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0)
+                    .count()
+            };
+            assert!(with_grad("backbone.") > 0 && with_grad("head.") > 0);
+            assert_eq!(with_grad("encoder.") == 0, frozen, "frozen = {frozen}");
+        }
     }
 }

@@ -14,7 +14,7 @@ use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare};
 use crate::data::nuscenes::source::NuScenesSource;
 use crate::data::scan::BoxLabel;
 use crate::data::source::ScanSource;
-use crate::det::infer::{point_batch, predict_source, prepare_sample, waymo_box, waymo_objects, DetSample};
+use crate::det::infer::{det_batch, predict_source, prepare_sample, waymo_box, waymo_objects, DetSample};
 use crate::det::loss::{collate_targets, detection_loss};
 use crate::det::model::Detector;
 use crate::det::targets::{GroupTargets, Label};
@@ -301,7 +301,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let mut vs = VarStore::new(device);
     let det = Detector::new(&vs.root(), &cfg.model)?;
     if let Some(enc) = &args.encoder {
-        let rep = crate::det::model::load_encoder(&det.encoder, enc)?;
+        let rep = det.load_encoder(&vs, enc)?;
         tracing::info!("encoder weights from {} ({} unused entries)", enc.display(), rep.unexpected.len());
     }
     let mut opt = AdamW::new(cfg.optim.adamw);
@@ -373,7 +373,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             let (lv, hm, bx) = if samples.is_empty() {
                 (0.0, 0.0, 0.0)
             } else {
-                let pb = point_batch(&samples, device)?;
+                let pb = det_batch(&det.cfg, &samples, device)?;
                 let out = det.forward(&pb, &mut rng, true, frozen)?;
                 let targets: Vec<&[GroupTargets]> = samples.iter().map(|s| s.targets.as_slice()).collect();
                 let tb = collate_targets(&targets, &cfg.model.head, grid.height, grid.width, device)?;

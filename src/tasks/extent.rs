@@ -38,6 +38,9 @@ pub struct ExtentSample {
     pub targets: ExtentTargets,
 }
 
+/// What a CNN config is told it cannot run (the probe scatters PTv3's up-cast voxels itself).
+const EXTENT: &str = "probe --task extent";
+
 /// The classes the probe scores: the detection head's, in group order.
 pub fn probe_classes(cfg: &DetectConfig) -> Vec<Label> {
     cfg.model.head.groups.iter().flat_map(|g| g.classes.iter().copied()).collect()
@@ -52,7 +55,8 @@ fn prepare(
     rng: &mut Rng,
 ) -> Result<Option<ExtentSample>> {
     augment(&mut scan, augs, rng);
-    let Some((points, grid)) = sample_points(&scan, cfg.model.encoder.grid_size, rng)? else { return Ok(None) };
+    let cell = cfg.model.encoder.ptv3(EXTENT)?.grid_size;
+    let Some((points, grid)) = sample_points(&scan, cell, rng)? else { return Ok(None) };
     let bev = cfg.extent.grid(&cfg.model);
     let boxes: Vec<_> = scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(|l| (a.bbox, l))).collect();
     let targets = ExtentTargets { inside: rasterize(&boxes, classes, &bev), occupied: occupancy(&points, &bev) };
@@ -69,9 +73,9 @@ pub struct ExtentProbe {
 
 impl ExtentProbe {
     pub fn new(vs: &VarStore, cfg: &DetectConfig) -> Result<ExtentProbe> {
-        let encoder = Ptv3::new(&(vs.root() / "encoder"), &cfg.model.encoder)?;
-        let c_up =
-            cfg.model.encoder.upcast_channels().ok_or_else(|| Error::config("model.encoder.mode", "needs the up-cast mode"))?;
+        let enc = cfg.model.encoder.ptv3(EXTENT)?;
+        let encoder = Ptv3::new(&(vs.root() / "encoder"), enc)?;
+        let c_up = enc.upcast_channels().ok_or_else(|| Error::config("model.encoder.mode", "needs the up-cast mode"))?;
         let classes = probe_classes(cfg).len();
         let head = ExtentHead::new(&(vs.root() / "extent"), c_up, &cfg.model, &cfg.extent, classes)?;
         let g = cfg.extent.grid(&cfg.model);
@@ -150,6 +154,7 @@ pub fn run(
     force: bool,
 ) -> Result<PathBuf> {
     cfg.validate()?;
+    cfg.model.encoder.ptv3(EXTENT)?;
     cfg.extent.validate(&cfg.model)?;
     let val_src =
         cfg.val.as_ref().ok_or_else(|| Error::config("val", "the extent probe is scored on the val split: set `val`"))?;

@@ -337,13 +337,24 @@ impl SpUnet {
 /// Load an OpenPCDet-named safetensors file into `vs` (names equal; `num_batches_tracked` counters
 /// ignored). A shape mismatch is an error naming the entry.
 pub fn load_openpcdet(vs: &nn::VarStore, path: &Path) -> Result<LoadReport> {
+    load_openpcdet_at(vs, "", path)
+}
+
+/// The variables of `vs` under `prefix` (e.g. `encoder.` in the detector), names without it.
+fn vars_at(vs: &nn::VarStore, prefix: &str) -> Vec<(String, Tensor)> {
+    let mut vars: Vec<(String, Tensor)> =
+        vs.variables().into_iter().filter_map(|(n, t)| n.strip_prefix(prefix).map(|m| (m.to_string(), t))).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
+/// [`load_openpcdet`] into the variables of `vs` under `prefix` (the file's names carry no prefix).
+pub fn load_openpcdet_at(vs: &nn::VarStore, prefix: &str, path: &Path) -> Result<LoadReport> {
     let file = Tensor::read_safetensors(path).map_err(|e| Error::data(path, e.to_string()))?;
     let mut by_name: std::collections::HashMap<String, Tensor> = file.into_iter().collect();
     let mut missing = Vec::new();
     tch::no_grad(|| -> Result<()> {
-        let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-        vars.sort_by(|a, b| a.0.cmp(&b.0));
-        for (name, mut var) in vars {
+        for (name, mut var) in vars_at(vs, prefix) {
             let Some(src) = by_name.remove(&name) else {
                 missing.push(name);
                 continue;
@@ -363,7 +374,12 @@ pub fn load_openpcdet(vs: &nn::VarStore, path: &Path) -> Result<LoadReport> {
 /// Write `vs` as an OpenPCDet-named safetensors file, with a zero `num_batches_tracked` beside every
 /// BatchNorm (OpenPCDet's momentum is fixed, so PyTorch never reads it), atomically.
 pub fn save_openpcdet(vs: &nn::VarStore, path: &Path) -> Result<()> {
-    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(n, t)| (n, t.detach().to_device(tch::Device::Cpu))).collect();
+    save_openpcdet_at(vs, "", path)
+}
+
+/// [`save_openpcdet`] of the variables under `prefix`, written without it.
+pub fn save_openpcdet_at(vs: &nn::VarStore, prefix: &str, path: &Path) -> Result<()> {
+    let mut vars: Vec<(String, Tensor)> = vars_at(vs, prefix).into_iter().map(|(n, t)| (n, t.detach().to_device(tch::Device::Cpu))).collect();
     let counters: Vec<String> =
         vars.iter().filter_map(|(n, _)| n.strip_suffix(".running_mean")).map(|p| format!("{p}.num_batches_tracked")).collect();
     for c in counters {
