@@ -21,6 +21,8 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Self-supervised pretraining (DOS, PointINS, GhostPoint) from a YAML config.
     Pretrain(PretrainArgs),
+    /// Distil a frozen pretrained PTv3 teacher into CenterPoint's sparse CNN (configs/distill/*.yaml).
+    Distill(DistillArgs),
     /// Train a CenterPoint detector on a frozen encoder (decoder probing; no --encoder = random-encoder control).
     Probe(DetectArgs),
     /// Train a CenterPoint detector end to end (from --encoder weights, or from scratch without them).
@@ -286,6 +288,18 @@ impl ConfigArgs {
 
 #[derive(Args, Debug)]
 pub struct PretrainArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Args, Debug)]
+pub struct DistillArgs {
+    /// The frozen teacher: a pretraining run directory, or its `encoder.safetensors` (the run's
+    /// checkpoint supplies the Softmap and offset heads).
+    #[arg(long)]
+    pub teacher: PathBuf,
     #[command(flatten)]
     pub config: ConfigArgs,
     #[command(flatten)]

@@ -143,6 +143,12 @@ fn run(cli: Cli) -> Result<()> {
             let dir = tasks::pretrain::run(cfg, a.run.run_dir.as_deref(), a.run.resume.as_deref(), a.run.force)?;
             println!("pretraining finished: {} (encoder.safetensors, metrics.jsonl, ckpt/)", dir.display());
         }
+        Command::Distill(a) => {
+            let overrides = a.config.overrides_with(&a.run);
+            let cfg: tasks::distill::DistillConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;
+            let dir = tasks::distill::run(cfg, &a.teacher, a.run.run_dir.as_deref(), a.run.resume.as_deref(), a.run.force)?;
+            println!("distillation finished: {} (encoder.safetensors: the CNN, OpenPCDet names; metrics.jsonl, ckpt/)", dir.display());
+        }
         Command::Probe(a) => detect(&a, tasks::detect::Protocol::Probe)?,
         Command::Finetune(a) => detect(&a, tasks::detect::Protocol::Finetune)?,
         Command::Predict(a) => {

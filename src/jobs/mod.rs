@@ -2,4 +2,5 @@
 //! and their validation, and what reads a finished job back. The tasks (`crate::tasks`) run them;
 //! `bench pretrain` and `predict` use them without importing another task.
 pub mod detect;
+pub mod distill;
 pub mod pretrain;

@@ -2,6 +2,7 @@
 //! PIT-normalised centre offsets and spatial clustering (PointINS), instance voxel dilation and
 //! neighbourhood sampling, k-NN token initialisation (GhostPoint), losses and schedules.
 pub mod config;
+pub mod distill;
 pub mod distributions;
 pub mod ground;
 pub mod heads;

@@ -2,6 +2,7 @@
 pub mod bench_loader;
 pub mod bench_pretrain;
 pub mod detect;
+pub mod distill;
 pub mod eval;
 pub mod evidence;
 pub mod export;

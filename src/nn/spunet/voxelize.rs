@@ -38,6 +38,19 @@ impl VoxelGrid {
         [g[2] + 1, g[1], g[0]]
     }
 
+    /// The `(z, y, x)` voxel of point `p`, None outside the range (or not finite).
+    pub fn cell_of(&self, p: [f32; 3]) -> Option<[i32; 3]> {
+        self.cell_at(self.grid_size(), p)
+    }
+
+    fn cell_at(&self, g: [i64; 3], p: [f32; 3]) -> Option<[i32; 3]> {
+        let c = [0, 1, 2].map(|a| ((p[a] - self.range[a]) / self.voxel_size[a]).floor());
+        if (0..3).any(|a| !(c[a] >= 0.0 && (c[a] as i64) < g[a])) {
+            return None;
+        }
+        Some([c[2] as i32, c[1] as i32, c[0] as i32])
+    }
+
     /// Voxelize `points` (`[x, y, z, features…]`, `channels` values a point, row-major).
     pub fn voxelize(&self, points: &[f32], channels: usize, max_points: usize, max_voxels: usize) -> Result<Voxels> {
         if channels < 3 || !points.len().is_multiple_of(channels) {
@@ -50,11 +63,7 @@ impl VoxelGrid {
         let mut slot: FxHashMap<[i32; 3], usize> = FxHashMap::default();
         let (mut sums, mut coords, mut num) = (Vec::<Vec<f32>>::new(), Vec::new(), Vec::<u32>::new());
         for p in points.chunks_exact(channels) {
-            let c = [0, 1, 2].map(|a| ((p[a] - self.range[a]) / self.voxel_size[a]).floor());
-            if (0..3).any(|a| !(c[a] >= 0.0 && (c[a] as i64) < g[a])) {
-                continue; // outside the range (or not finite)
-            }
-            let zyx = [c[2] as i32, c[1] as i32, c[0] as i32];
+            let Some(zyx) = self.cell_at(g, [p[0], p[1], p[2]]) else { continue }; // outside the range (or not finite)
             let v = match slot.get(&zyx) {
                 Some(&v) => v,
                 None if coords.len() >= max_voxels => continue,

@@ -49,8 +49,21 @@ fn centres(grid: &[[i64; 3]], batch: &[i64], views: &[ViewInput], g: LossGrid) -
 
 /// Teacher encoder on the full views (no gradient; batch statistics like the student).
 pub fn encode_teacher(teacher: &SslNet, tb: &PointBatch, views: &[ViewInput], g: LossGrid, rng: &Rng) -> Result<TeacherOut> {
+    encode_teacher_mode(teacher, tb, views, g, rng, true)
+}
+
+/// [`encode_teacher`] with the encoder's mode: `train` false for a frozen teacher (its running
+/// statistics, no drop path), as distillation runs it.
+pub fn encode_teacher_mode(
+    teacher: &SslNet,
+    tb: &PointBatch,
+    views: &[ViewInput],
+    g: LossGrid,
+    rng: &Rng,
+    train: bool,
+) -> Result<TeacherOut> {
     tch::no_grad(|| {
-        let out = teacher.encoder.forward(tb, &mut rng.clone(), true)?;
+        let out = teacher.encoder.forward(tb, &mut rng.clone(), train)?;
         let u = out.upcast.ok_or_else(|| Error::runtime("teacher encoder has no up-cast output"))?;
         let z = teacher.sem.forward(&u.feat);
         let o = teacher.off.forward(&u.feat);

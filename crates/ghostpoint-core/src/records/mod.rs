@@ -4,6 +4,7 @@
 //! * [`pretrain::PretrainRow`]: a pretraining run's `metrics.jsonl` line.
 //! * [`detect::DetectRow`]: a probe / finetune run's `metrics.jsonl` line.
 //! * [`detect::ValRow`]: a probe / finetune run's `val.jsonl` line (nuScenes or Waymo metrics).
+//! * [`distill::DistillRow`]: a distillation run's `metrics.jsonl` line.
 //! * [`detect::LabelSubset`]: a probe / finetune run's `label_subset.json`.
 //! * [`run::RunInfo`]: every run's `run.json`.
 //!
@@ -13,6 +14,7 @@ use crate::error::{Error, Result};
 use std::path::Path;
 
 pub mod detect;
+pub mod distill;
 pub mod pretrain;
 pub mod run;
 

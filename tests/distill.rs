@@ -1,0 +1,144 @@
+//! `ghostpoint distill` end to end on the shared small world: a two-step tiny GhostPoint pretraining is
+//! the teacher; distillation into the tiny CNN writes typed rows, checkpoints and an OpenPCDet-named
+//! encoder that `probe` with `configs/detect/tiny-spunet.yaml` loads; a resumed run continues the
+//! bit-identical loss trajectory; wrong teachers and configs are refused naming the file or key.
+mod common;
+use ghostpoint::records::distill::DistillRow;
+use std::path::{Path, PathBuf};
+
+const DISTILL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/distill/tiny.yaml");
+
+fn distill_args(teacher: &Path, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> =
+        vec!["distill".into(), "--teacher".into(), teacher.display().to_string(), "--config".into(), DISTILL.into()];
+    for s in ["threads=1", "device=cpu", "loader.workers=1"].iter().chain(extra) {
+        a.extend(["--set".to_string(), s.to_string()]);
+    }
+    a
+}
+
+fn rows(run: &Path) -> Vec<DistillRow> {
+    ghostpoint::records::read_jsonl(&run.join("metrics.jsonl"), "a distillation row").unwrap()
+}
+
+fn teacher_run(root: &Path, base: &Path) -> PathBuf {
+    let run = base.join("teacher");
+    let mut args = common::tiny_pretrain_args(
+        root,
+        &[
+            "optim.max_steps=2".into(),
+            "threads=1".into(),
+            "device=cpu".into(),
+            "loader.batch_size=1".into(),
+            "ssl.neighbourhood.max_q=1024".into(),
+        ],
+    );
+    args.extend(["--run-dir".into(), run.display().to_string()]);
+    common::gp_ok(&args);
+    run
+}
+
+#[test]
+fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
+    let root = common::small_world();
+    let base = common::scratch("distill");
+    let teacher = teacher_run(&root, &base);
+    // Four steps straight; then a run started from its step-2 checkpoint reproduces steps 3 and 4.
+    let (full, part) = (base.join("full"), base.join("part"));
+    let mut a = distill_args(&teacher, &["optim.max_steps=4", "checkpoint_every=2"]);
+    a.extend(["--run-dir".into(), full.display().to_string()]);
+    common::gp_ok(&a);
+    let r_full = rows(&full);
+    assert_eq!(r_full.len(), 4);
+    for r in &r_full {
+        assert!(r.stats.total.is_finite() && r.stats.sem_vis > 0.0, "{r:?}");
+        assert!(r.stats.n_vis > 0 && r.stats.n_vis < r.stats.n_o, "V^vis ⊂ V^o: {r:?}");
+        assert!((r.stats.total - (r.stats.sem_vis + 0.1 * r.stats.geo_vis)).abs() < 1e-4, "L = sem + λ geo: {r:?}");
+    }
+    assert!(r_full.iter().any(|r| r.stats.n_instances > 0 && r.stats.geo_vis > 0.0), "GhostPoint teacher: offsets distilled");
+    common::copy_checkpoint(&full.join("ckpt/step_2"), &part.join("ckpt/step_2"));
+    std::fs::write(part.join("ckpt/LATEST"), "step_2\n").unwrap();
+    let mut a = distill_args(&teacher, &["optim.max_steps=4", "checkpoint_every=2"]);
+    a.extend(["--resume".into(), part.display().to_string()]);
+    common::gp_ok(&a);
+    let r_part = rows(&part);
+    assert_eq!(r_part.len(), 2);
+    for (x, y) in r_full[2..].iter().zip(&r_part) {
+        assert_eq!(
+            (x.step, x.stats.total, x.grad_norm),
+            (y.step, y.stats.total, y.grad_norm),
+            "resume continues the same trajectory"
+        );
+    }
+    let info: serde_json::Value = serde_json::from_slice(&std::fs::read(full.join("run.json")).unwrap()).unwrap();
+    assert_eq!((info["command"].as_str(), info["method"].as_str()), (Some("distill"), Some("ghostpoint")));
+
+    // The exported CNN loads into the tiny CNN detector under probe (1 step).
+    let enc = full.join("encoder.safetensors");
+    let names: Vec<String> = tch::Tensor::read_safetensors(&enc).unwrap().into_iter().map(|(n, _)| n).collect();
+    assert!(
+        names.iter().any(|n| n == "conv_input.0.weight")
+            && names.iter().all(|n| !n.starts_with("cnn.") && !n.starts_with("sem."))
+    );
+    let mut p: Vec<String> =
+        vec!["probe".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-spunet.yaml").into()];
+    for s in [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        "val=null".into(),
+        "optim.max_steps=1".into(),
+        "loader.batch_size=1".into(),
+        "loader.workers=1".into(),
+        "device=cpu".into(),
+    ] {
+        p.extend(["--set".into(), s]);
+    }
+    p.extend(["--encoder".into(), enc.display().to_string(), "--run-dir".into(), base.join("probe").display().to_string()]);
+    common::gp_ok(&p);
+
+    // The encoder file as teacher (its run supplies the heads) gives the same first step.
+    let via_file = base.join("via-file");
+    let mut a = distill_args(&teacher.join("encoder.safetensors"), &["optim.max_steps=1"]);
+    a.extend(["--run-dir".into(), via_file.display().to_string()]);
+    common::gp_ok(&a);
+    assert_eq!(rows(&via_file)[0].stats.total, r_full[0].stats.total);
+}
+
+#[test]
+fn wrong_teachers_and_configs_are_refused_naming_the_file_or_key() {
+    let root = common::small_world();
+    let base = common::scratch("distill-bad");
+    let teacher = teacher_run(&root, &base);
+    let fails = |teacher: &Path, extra: &[&str], dir: &str| -> String {
+        let mut a = distill_args(teacher, extra);
+        a.extend(["--run-dir".into(), base.join(dir).display().to_string()]);
+        let o = common::gp_output(&a);
+        assert!(!o.status.success(), "{a:?} succeeded");
+        assert!(!base.join(dir).join("encoder.safetensors").exists(), "nothing half-written");
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let e = fails(&base.join("nowhere"), &[], "a");
+    assert!(e.contains("nowhere") && e.contains("no such teacher"), "{e}");
+    // An encoder file away from its run: no heads.
+    std::fs::create_dir_all(base.join("lone")).unwrap();
+    std::fs::copy(teacher.join("encoder.safetensors"), base.join("lone/encoder.safetensors")).unwrap();
+    let e = fails(&base.join("lone/encoder.safetensors"), &[], "b");
+    assert!(e.contains("lone") && e.contains("not a pretraining run"), "{e}");
+    // A file that is not an encoder, inside the run.
+    std::fs::write(teacher.join("notes.safetensors"), b"not a tensor file").unwrap();
+    let e = fails(&teacher.join("notes.safetensors"), &[], "c");
+    assert!(e.contains("notes.safetensors"), "{e}");
+    // A teacher config that does not match its weights.
+    let edited = base.join("edited");
+    common::copy_tree(&teacher, &edited);
+    let cfg = std::fs::read_to_string(edited.join("config.yaml")).unwrap();
+    std::fs::write(edited.join("config.yaml"), cfg.replace("head_embed: 64", "head_embed: 32")).unwrap();
+    let e = fails(&edited, &[], "d");
+    assert!(e.contains("teacher.safetensors"), "{e}");
+    // Keys of the distillation config.
+    let e = fails(&teacher, &["predictor=true"], "e");
+    assert!(e.contains("predictor") && e.contains("not built"), "{e}");
+    let e = fails(&teacher, &["student.in_channels=4"], "f");
+    assert!(e.contains("student.in_channels"), "{e}");
+}
