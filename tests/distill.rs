@@ -142,3 +142,56 @@ fn wrong_teachers_and_configs_are_refused_naming_the_file_or_key() {
     let e = fails(&teacher, &["student.in_channels=4"], "f");
     assert!(e.contains("student.in_channels"), "{e}");
 }
+
+/// GhostPoint trained directly on the CNN (`cnn:` in the pretraining config): Q has all three
+/// parts, the CNN is exported under OpenPCDet's names, the tiny CNN detector probes it, and it can
+/// itself be a distillation teacher.
+#[test]
+fn ghostpoint_pretrains_the_cnn_directly() {
+    let root = common::small_world();
+    let base = common::scratch("pretrain-cnn");
+    let run = base.join("run");
+    let mut args = common::tiny_pretrain_args(
+        &root,
+        &[
+            "optim.max_steps=2".into(),
+            "threads=1".into(),
+            "device=cpu".into(),
+            "loader.batch_size=1".into(),
+            "ssl.neighbourhood.max_q=1024".into(),
+        ],
+    );
+    args[2] = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/pretrain/tiny-ghostpoint-cnn.yaml").into();
+    args.extend(["--run-dir".into(), run.display().to_string()]);
+    common::gp_ok(&args);
+    let pre: Vec<ghostpoint::records::pretrain::PretrainRow> =
+        ghostpoint::records::read_jsonl(&run.join("metrics.jsonl"), "a pretraining row").unwrap();
+    assert_eq!(pre.len(), 2);
+    let last = &pre[1];
+    assert!(last.losses.total.is_finite() && last.losses.sem_vis > 0.0, "{last:?}");
+    assert!(last.counts.q_vis > 0 && last.counts.q_mask > 0 && last.counts.q_unobs > 0, "{:?}", last.counts);
+    let enc = run.join("encoder.safetensors");
+    let names: Vec<String> = tch::Tensor::read_safetensors(&enc).unwrap().into_iter().map(|(n, _)| n).collect();
+    assert!(names.iter().any(|n| n == "conv4.0.0.weight") && names.iter().all(|n| !n.starts_with("encoder.")), "{names:?}");
+    let mut p: Vec<String> =
+        vec!["probe".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-spunet.yaml").into()];
+    for s in [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        "val=null".into(),
+        "optim.max_steps=1".into(),
+        "loader.batch_size=1".into(),
+        "loader.workers=1".into(),
+        "device=cpu".into(),
+    ] {
+        p.extend(["--set".into(), s]);
+    }
+    p.extend(["--encoder".into(), enc.display().to_string(), "--run-dir".into(), base.join("probe").display().to_string()]);
+    common::gp_ok(&p);
+    let d = base.join("distill");
+    let mut a = distill_args(&enc, &["optim.max_steps=1"]);
+    a.extend(["--run-dir".into(), d.display().to_string()]);
+    common::gp_ok(&a);
+    assert!(rows(&d)[0].stats.total.is_finite());
+}

@@ -8,6 +8,7 @@ use crate::data::source::DataSource;
 use crate::data::transforms::Augment;
 use crate::error::{Error, Result};
 use crate::nn::ptv3::Ptv3Config;
+use crate::nn::spunet::SpUnetConfig;
 use crate::ssl::config::SslConfig;
 use crate::ssl::objective::LossGrid;
 use crate::train::kit::OptimConfig;
@@ -21,6 +22,10 @@ pub struct PretrainConfig {
     pub device: String,
     /// The encoder (encoder-only with up-cast; default nuScenes-base, C = 896 at 0.2 m).
     pub model: Ptv3Config,
+    /// Pretrain CenterPoint's sparse CNN instead (`cnn: {type: spunet, …}`; the paper's "Pretrain"
+    /// rows of its CNN table): its hypercolumns at the loss cells are the features (`ssl::cnn`);
+    /// `model` then only sets the input grid, the loss cell and the predictor's orders.
+    pub cnn: Option<SpUnetConfig>,
     pub ssl: SslConfig,
     pub data: DataSource,
     pub loader: LoaderConfig,
@@ -44,6 +49,7 @@ impl Default for PretrainConfig {
             seed: 0,
             device: "auto".into(),
             model: Ptv3Config::default(),
+            cnn: None,
             ssl: SslConfig::default(),
             data: DataSource::Nuscenes(NuScenesView::default()),
             loader: LoaderConfig { batch_size: 16, ..Default::default() },
@@ -73,6 +79,12 @@ impl Validate for PretrainConfig {
                     "optim.encoder_lr_scale",
                     "pretraining trains every part at one lr; the scale is for detection finetune",
                 ));
+            }
+            if let Some(c) = &self.cnn {
+                c.validate().map_err(|e| Error::config("cnn", e.to_string()))?;
+                if c.in_channels != crate::data::scan::POINT_FEATS as i64 {
+                    return Err(Error::config("cnn.in_channels", format!("{}; our points carry 5 features", c.in_channels)));
+                }
             }
             let grid = LossGrid::from_model(&self.model)?;
             self.ssl.check_mask_size("ssl", grid.cell())?;

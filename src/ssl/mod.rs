@@ -1,6 +1,7 @@
 //! The self-supervised objectives and their machinery: block masking, Zipf-Sinkhorn Softmaps (DOS),
 //! PIT-normalised centre offsets and spatial clustering (PointINS), instance voxel dilation and
 //! neighbourhood sampling, k-NN token initialisation (GhostPoint), losses and schedules.
+pub mod cnn;
 pub mod config;
 pub mod distill;
 pub mod distributions;

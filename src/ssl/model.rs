@@ -12,6 +12,7 @@ use crate::nn::ptv3::level::{Hierarchy, ShufflePlan};
 use crate::nn::ptv3::{PointBatch, Ptv3, Ptv3Config};
 use crate::nn::serialize::Curve;
 use crate::nn::spconv::ExecPolicy;
+use crate::nn::spunet::{SpUnet, SpUnetConfig};
 use crate::ssl::config::{Method, SslConfig, TokenInit, Variant};
 use crate::ssl::heads::{BoxHead, OffsetHead, SoftmapHead};
 use crate::util::rng::Rng;
@@ -104,9 +105,59 @@ impl Predictor {
     }
 }
 
+/// The pretrained encoder: PTv3, or CenterPoint's sparse CNN read at the loss cells (`ssl::cnn`).
+pub enum SslEncoder {
+    Ptv3(Ptv3),
+    Cnn(SpUnet),
+}
+
+impl SslEncoder {
+    pub fn device(&self) -> tch::Device {
+        match self {
+            SslEncoder::Ptv3(e) => e.device,
+            SslEncoder::Cnn(c) => c.conv_input.conv.weight.device(),
+        }
+    }
+
+    /// Write the encoder's weights: Pointcept names (PTv3) or OpenPCDet names (the CNN, found in
+    /// the net's store `vs` under `encoder.`): what `probe` / `finetune --encoder` read.
+    pub fn save(&self, vs: &nn::VarStore, path: &std::path::Path) -> Result<()> {
+        match self {
+            SslEncoder::Ptv3(e) => e.save_pointcept(path),
+            SslEncoder::Cnn(_) => crate::nn::spunet::save_openpcdet_at(vs, "encoder.", path),
+        }
+    }
+
+    /// Read such a file; every tensor the encoder has must be in it.
+    pub fn load(&self, vs: &nn::VarStore, path: &std::path::Path) -> Result<()> {
+        let rep = match self {
+            SslEncoder::Ptv3(e) => e.load_pointcept(path)?,
+            SslEncoder::Cnn(_) => crate::nn::spunet::load_openpcdet_at(vs, "encoder.", path)?,
+        };
+        match rep.missing.first() {
+            Some(first) => Err(crate::Error::data(
+                path,
+                format!(
+                    "{} encoder weights missing (first: {first}); is it the encoder of this run's config?",
+                    rep.missing.len()
+                ),
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// The PTv3 encoder, or an error naming `what` for the CNN.
+    pub fn ptv3(&self, what: &str) -> Result<&Ptv3> {
+        match self {
+            SslEncoder::Ptv3(e) => Ok(e),
+            SslEncoder::Cnn(_) => Err(crate::Error::config("cnn", format!("{what} needs a PTv3 encoder"))),
+        }
+    }
+}
+
 /// Encoder + heads (+ predictor for GhostPoint).
 pub struct SslNet {
-    pub encoder: Ptv3,
+    pub encoder: SslEncoder,
     pub sem: SoftmapHead,
     pub off: OffsetHead,
     pub predictor: Option<Predictor>,
@@ -121,12 +172,28 @@ pub struct SslNet {
 impl SslNet {
     /// Build under `p`: `encoder.*` (Pointcept names), `sem.*`, `off.*`, `predictor.*`, `box.*`.
     pub fn new(p: &nn::Path, model: &Ptv3Config, ssl: &SslConfig, drop_path: f64) -> Result<SslNet> {
+        Self::build(p, model, None, ssl, drop_path)
+    }
+
+    /// [`SslNet::new`], or with `cnn` the sparse CNN as the encoder (`encoder.*` with OpenPCDet
+    /// names; its hypercolumns at the loss cells are the features, so `model` only sets the input
+    /// grid, the loss level and the predictor's serialization orders).
+    pub fn build(
+        p: &nn::Path,
+        model: &Ptv3Config,
+        cnn: Option<&SpUnetConfig>,
+        ssl: &SslConfig,
+        drop_path: f64,
+    ) -> Result<SslNet> {
         let mut mcfg = model.clone();
         mcfg.drop_path = drop_path;
-        let channels = mcfg.upcast_channels().ok_or_else(|| {
+        let up = mcfg.upcast_channels().ok_or_else(|| {
             crate::Error::config("model.mode", "pretraining needs the encoder-only mode with up-cast (type: encoder-only)")
         })?;
-        let encoder = Ptv3::new(&(p / "encoder"), &mcfg)?;
+        let (encoder, channels) = match cnn {
+            None => (SslEncoder::Ptv3(Ptv3::new(&(p / "encoder"), &mcfg)?), up),
+            Some(c) => (SslEncoder::Cnn(SpUnet::new(&(p / "encoder"), c)?), crate::ssl::cnn::hypercolumn_channels(c)),
+        };
         let sem = SoftmapHead::new(&(p / "sem"), channels, ssl.head_hidden as i64, ssl.head_embed as i64, ssl.prototypes as i64);
         let off = OffsetHead::new(&(p / "off"), channels, ssl.offset_hidden as i64);
         let predictor = match (ssl.method, ssl.variant) {

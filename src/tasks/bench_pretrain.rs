@@ -101,9 +101,9 @@ impl Runner {
         cfg.ssl.method = method;
         tch::manual_seed(cfg.seed as i64);
         let vs_s = VarStore::new(device);
-        let student = SslNet::new(&vs_s.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_student)?;
+        let student = SslNet::build(&vs_s.root(), &cfg.model, cfg.cnn.as_ref(), &cfg.ssl, cfg.ssl.drop_path_student)?;
         let mut vs_t = VarStore::new(device);
-        let teacher = SslNet::new(&vs_t.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_teacher)?;
+        let teacher = SslNet::build(&vs_t.root(), &cfg.model, cfg.cnn.as_ref(), &cfg.ssl, cfg.ssl.drop_path_teacher)?;
         copy_into(&vs_t, &vs_s);
         vs_t.freeze();
         let opt = AdamW::new(cfg.optim.adamw);

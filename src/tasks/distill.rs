@@ -55,10 +55,10 @@ pub fn load_teacher(path: &Path, device: Device) -> Result<Teacher> {
     let found = ckpt::find(&run.join("ckpt"), ckpt::LATEST, None)?
         .ok_or_else(|| Error::data(run.join("ckpt"), "the teacher's run holds no checkpoint"))?;
     let mut vs = VarStore::new(device);
-    let net = SslNet::new(&vs.root(), &cfg.model, &cfg.ssl, 0.0)?;
+    let net = SslNet::build(&vs.root(), &cfg.model, cfg.cnn.as_ref(), &cfg.ssl, 0.0)?;
     ckpt::load_exact(&mut vs, &found.dir.join("teacher.safetensors"))?;
     if let Some(file) = encoder {
-        crate::det::model::load_encoder(&net.encoder, file)?;
+        net.encoder.load(&vs, file)?;
     }
     vs.freeze();
     Ok(Teacher { cfg, net, vs, run })

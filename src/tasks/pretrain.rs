@@ -75,9 +75,9 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     // Student and teacher: identical trees in two stores; the teacher starts as a copy.
     tch::manual_seed(cfg.seed as i64);
     let vs_s = VarStore::new(device);
-    let student = SslNet::new(&vs_s.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_student)?;
+    let student = SslNet::build(&vs_s.root(), &cfg.model, cfg.cnn.as_ref(), &cfg.ssl, cfg.ssl.drop_path_student)?;
     let mut vs_t = VarStore::new(device);
-    let teacher = SslNet::new(&vs_t.root(), &cfg.model, &cfg.ssl, cfg.ssl.drop_path_teacher)?;
+    let teacher = SslNet::build(&vs_t.root(), &cfg.model, cfg.cnn.as_ref(), &cfg.ssl, cfg.ssl.drop_path_teacher)?;
     crate::train::ema::check_same_tree(&vs_t, &vs_s)?;
     copy_into(&vs_t, &vs_s);
     vs_t.freeze();
@@ -222,7 +222,7 @@ fn train_loop(
         save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
     }
     // The EMA teacher's encoder is the pretrained backbone (Pointcept names and layouts).
-    teacher.encoder.save_pointcept(&run.join("encoder.safetensors"))?;
+    teacher.encoder.save(&vs_t, &run.join("encoder.safetensors"))?;
     let _ = &student;
     Ok(run.path.clone())
 }

@@ -6,12 +6,13 @@ use super::{rows3, rows3_i64, t_i64, vec_i64, LossGrid, ViewInput};
 use crate::error::{Error, Result};
 use crate::geom::fit::fit_box;
 use crate::nn::ptv3::{PointBatch, Upcast};
+use crate::ssl::cnn::{cnn_upcast, Seen};
 use crate::ssl::config::SslConfig;
 use crate::ssl::ground::ground_points;
 use crate::ssl::heads::BoxHead;
 use crate::ssl::instances::discover;
 use crate::ssl::losses::{box_loss, box_target, offset_loss};
-use crate::ssl::model::SslNet;
+use crate::ssl::model::{SslEncoder, SslNet};
 use crate::ssl::softmap::{log_softmap, softmap_kl, zipf_sinkhorn};
 use crate::util::rng::Rng;
 use tch::{Kind, Tensor};
@@ -47,6 +48,25 @@ fn centres(grid: &[[i64; 3]], batch: &[i64], views: &[ViewInput], g: LossGrid) -
     grid.iter().zip(batch).map(|(c, &b)| g.centre(*c, views[b as usize].origin)).collect()
 }
 
+/// The encoder's features at the loss cells: PTv3's up-cast output on `batch`, or the CNN's pooled
+/// hypercolumns on the `seen` points of `views`.
+fn upcast(
+    enc: &SslEncoder,
+    batch: &PointBatch,
+    views: &[ViewInput],
+    g: LossGrid,
+    seen: Seen,
+    rng: &mut Rng,
+    train: bool,
+) -> Result<Upcast> {
+    match enc {
+        SslEncoder::Ptv3(e) => {
+            e.forward(batch, rng, train)?.upcast.ok_or_else(|| Error::runtime("the encoder has no up-cast output"))
+        }
+        SslEncoder::Cnn(c) => cnn_upcast(c, views, g, seen, train, batch.feat.device()),
+    }
+}
+
 /// Teacher encoder on the full views (no gradient; batch statistics like the student).
 pub fn encode_teacher(teacher: &SslNet, tb: &PointBatch, views: &[ViewInput], g: LossGrid, rng: &Rng) -> Result<TeacherOut> {
     encode_teacher_mode(teacher, tb, views, g, rng, true)
@@ -63,8 +83,7 @@ pub fn encode_teacher_mode(
     train: bool,
 ) -> Result<TeacherOut> {
     tch::no_grad(|| {
-        let out = teacher.encoder.forward(tb, &mut rng.clone(), train)?;
-        let u = out.upcast.ok_or_else(|| Error::runtime("teacher encoder has no up-cast output"))?;
+        let u = upcast(&teacher.encoder, tb, views, g, Seen::All, &mut rng.clone(), train)?;
         let z = teacher.sem.forward(&u.feat);
         let o = teacher.off.forward(&u.feat);
         let (batch, grid) = (vec_i64(&u.batch), rows3_i64(&u.grid));
@@ -84,8 +103,7 @@ pub fn encode_teacher_mode(
 
 /// Student encoder on the visible points.
 pub fn encode_student(student: &SslNet, sb: &PointBatch, views: &[ViewInput], g: LossGrid, rng: &mut Rng) -> Result<StudentOut> {
-    let out = student.encoder.forward(sb, rng, true)?;
-    let u = out.upcast.ok_or_else(|| Error::runtime("student encoder has no up-cast output"))?;
+    let u = upcast(&student.encoder, sb, views, g, Seen::Visible, rng, true)?;
     let z = student.sem.forward(&u.feat);
     let (batch, grid) = (vec_i64(&u.batch), rows3_i64(&u.grid));
     Ok(StudentOut { keys: vec_i64(&u.key), xyz: rows3(&u.coord), centres: centres(&grid, &batch, views, g), batch, f: u.feat, z })

@@ -209,7 +209,7 @@ pub fn ssl_loss_parts(
     rng: &mut Rng,
     dump: bool,
 ) -> Result<(LossParts, StepStats)> {
-    let dev = student.encoder.device;
+    let dev = student.encoder.device();
     let grid = student.grid;
     let mut st = StepStats::default();
     let mut parts = LossParts::zeros(dev, cfg.lambda());
