@@ -48,6 +48,7 @@ fn all_pretrain_and_model_configs_load() {
         cnn,
         vec![
             ("centerpoint-nuscenes.yaml".to_string(), [0.075, 0.075, 0.2], 180, 256),
+            ("tiny-spunet-waymo.yaml".to_string(), [0.1, 0.1, 0.15], 188, 256),
             ("tiny-spunet.yaml".to_string(), [0.1, 0.1, 0.2], 128, 256),
         ]
     );

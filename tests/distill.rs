@@ -71,7 +71,7 @@ fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
         );
     }
     let info: serde_json::Value = serde_json::from_slice(&std::fs::read(full.join("run.json")).unwrap()).unwrap();
-    assert_eq!((info["command"].as_str(), info["method"].as_str()), (Some("distill"), Some("ghostpoint")));
+    assert_eq!((info["command"].as_str(), info["method"].as_str()), (Some("distill"), Some("distill-ghostpoint")));
 
     // The exported CNN loads into the tiny CNN detector under probe (1 step).
     let enc = full.join("encoder.safetensors");
@@ -189,6 +189,11 @@ fn ghostpoint_pretrains_the_cnn_directly() {
     }
     p.extend(["--encoder".into(), enc.display().to_string(), "--run-dir".into(), base.join("probe").display().to_string()]);
     common::gp_ok(&p);
+    // Reports name the rows by these: the pretraining run and the probe on its encoder.
+    for (dir, want) in [(run.clone(), "ghostpoint-cnn"), (base.join("probe"), "ghostpoint-cnn")] {
+        let info: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap();
+        assert_eq!(info["method"].as_str(), Some(want), "{}", dir.display());
+    }
     let d = base.join("distill");
     let mut a = distill_args(&enc, &["optim.max_steps=1"]);
     a.extend(["--run-dir".into(), d.display().to_string()]);

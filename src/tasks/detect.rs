@@ -189,9 +189,11 @@ pub struct DetectArgs {
 }
 
 /// The pretraining method recorded beside an encoder (its run's `run.json`), for reports.
-pub(crate) fn encoder_method(encoder: Option<&Path>, protocol: Protocol) -> (String, Option<String>) {
+/// Without one: `scratch` / `random`, with `-cnn` for the sparse CNN (`cnn`).
+pub(crate) fn encoder_method(encoder: Option<&Path>, protocol: Protocol, cnn: bool) -> (String, Option<String>) {
+    let suffix = if cnn { "-cnn" } else { "" };
     match encoder {
-        None => (if protocol == Protocol::Probe { "random" } else { "scratch" }.into(), None),
+        None => (format!("{}{suffix}", if protocol == Protocol::Probe { "random" } else { "scratch" }), None),
         Some(p) => {
             let run = p.parent().map(|d| d.to_path_buf()).unwrap_or_default();
             let method = files::read_json::<RunInfo>(run.join("run.json"))
@@ -227,7 +229,8 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         run.write_config(&cfg)?;
     }
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
-    let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol);
+    let cnn = matches!(cfg.model.encoder, crate::det::config::EncoderConfig::Spunet(_));
+    let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol, cnn);
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new(args.protocol.name());
         info.method = Some(method.clone());

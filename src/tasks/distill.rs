@@ -87,7 +87,9 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
     let source = data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new("distill");
-        info.method = Some(format!("{:?}", teacher.cfg.ssl.method).to_lowercase());
+        // `distill-ghostpoint`: the detection runs on this encoder inherit the name (reports' "Distill" rows).
+        let cnn = if teacher.cfg.cnn.is_some() { "-cnn" } else { "" };
+        info.method = Some(format!("distill-{:?}{cnn}", teacher.cfg.ssl.method).to_lowercase());
         info.dataset = Some(source.describe());
         info.parent_run = Some(teacher.run.display().to_string());
         run.write_info(&info)?;

@@ -170,7 +170,7 @@ pub fn run(
     if mode != Mode::Resume || !run.join("run.json").exists() {
         run.write_config(&cfg)?;
         let mut info = RunInfo::new("probe --task extent");
-        let (method, parent) = super::detect::encoder_method(encoder, super::detect::Protocol::Probe);
+        let (method, parent) = super::detect::encoder_method(encoder, super::detect::Protocol::Probe, false);
         info.method = Some(method);
         info.protocol = Some("extent".into());
         info.label_fraction = Some(cfg.label_fraction);

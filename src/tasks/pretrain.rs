@@ -58,7 +58,9 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     let source = cfg.data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new("pretrain");
-        info.method = Some(format!("{:?}", cfg.ssl.method).to_lowercase());
+        // GhostPoint trained directly on the CNN reads `ghostpoint-cnn` in reports.
+        let cnn = if cfg.cnn.is_some() { "-cnn" } else { "" };
+        info.method = Some(format!("{:?}{cnn}", cfg.ssl.method).to_lowercase());
         info.dataset = Some(source.describe());
         run.write_info(&info)?;
     }

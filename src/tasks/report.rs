@@ -101,7 +101,12 @@ fn method_rank(m: &str) -> (usize, String) {
         "dos" => 2,
         "pointins" => 3,
         "ghostpoint" => 4,
-        _ => 5,
+        // The CNN table (paper Tab. "Architectural transferability"): supervised, pretrained, distilled.
+        "scratch-cnn" => 5,
+        "random-cnn" => 6,
+        "ghostpoint-cnn" => 7,
+        "distill-ghostpoint" => 8,
+        _ => 9,
     };
     (r, m.to_string())
 }
@@ -113,6 +118,10 @@ fn method_name(m: &str) -> String {
         "dos" => "DOS".into(),
         "pointins" => "PointINS".into(),
         "ghostpoint" => "GhostPoint".into(),
+        "scratch-cnn" => "CNN (sup.)".into(),
+        "random-cnn" => "CNN random init".into(),
+        "ghostpoint-cnn" => "CNN: Pretrain (GhostPoint on the CNN)".into(),
+        "distill-ghostpoint" => "CNN: Distill (GhostPoint PTv3 → CNN)".into(),
         o => o.into(),
     }
 }
