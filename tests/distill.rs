@@ -38,6 +38,26 @@ fn teacher_run(root: &Path, base: &Path) -> PathBuf {
     run
 }
 
+/// One `probe` step of the tiny CNN detector on `encoder` (OpenPCDet names) into `run`.
+fn probe_cnn(root: &Path, encoder: &Path, run: &Path) {
+    let mut p: Vec<String> =
+        vec!["probe".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-spunet.yaml").into()];
+    for s in [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        "val=null".into(),
+        "optim.max_steps=1".into(),
+        "loader.batch_size=1".into(),
+        "loader.workers=1".into(),
+        "device=cpu".into(),
+    ] {
+        p.extend(["--set".into(), s]);
+    }
+    p.extend(["--encoder".into(), encoder.display().to_string(), "--run-dir".into(), run.display().to_string()]);
+    common::gp_ok(&p);
+}
+
 #[test]
 fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
     let root = common::small_world();
@@ -80,22 +100,7 @@ fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
         names.iter().any(|n| n == "conv_input.0.weight")
             && names.iter().all(|n| !n.starts_with("cnn.") && !n.starts_with("sem."))
     );
-    let mut p: Vec<String> =
-        vec!["probe".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-spunet.yaml").into()];
-    for s in [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        "val=null".into(),
-        "optim.max_steps=1".into(),
-        "loader.batch_size=1".into(),
-        "loader.workers=1".into(),
-        "device=cpu".into(),
-    ] {
-        p.extend(["--set".into(), s]);
-    }
-    p.extend(["--encoder".into(), enc.display().to_string(), "--run-dir".into(), base.join("probe").display().to_string()]);
-    common::gp_ok(&p);
+    probe_cnn(&root, &enc, &base.join("probe"));
 
     // The encoder file as teacher (its run supplies the heads) gives the same first step.
     let via_file = base.join("via-file");
@@ -173,22 +178,7 @@ fn ghostpoint_pretrains_the_cnn_directly() {
     let enc = run.join("encoder.safetensors");
     let names: Vec<String> = tch::Tensor::read_safetensors(&enc).unwrap().into_iter().map(|(n, _)| n).collect();
     assert!(names.iter().any(|n| n == "conv4.0.0.weight") && names.iter().all(|n| !n.starts_with("encoder.")), "{names:?}");
-    let mut p: Vec<String> =
-        vec!["probe".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny-spunet.yaml").into()];
-    for s in [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        "val=null".into(),
-        "optim.max_steps=1".into(),
-        "loader.batch_size=1".into(),
-        "loader.workers=1".into(),
-        "device=cpu".into(),
-    ] {
-        p.extend(["--set".into(), s]);
-    }
-    p.extend(["--encoder".into(), enc.display().to_string(), "--run-dir".into(), base.join("probe").display().to_string()]);
-    common::gp_ok(&p);
+    probe_cnn(&root, &enc, &base.join("probe"));
     // Reports name the rows by these: the pretraining run and the probe on its encoder.
     for (dir, want) in [(run.clone(), "ghostpoint-cnn"), (base.join("probe"), "ghostpoint-cnn")] {
         let info: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap();

@@ -32,7 +32,7 @@ use crate::train::ckpt;
 use crate::train::kit::{check_finite, optimizer_step, write_checkpoint, TrainState};
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
-use crate::util::rundir::{Mode, RunDir, RunInfo};
+use crate::util::rundir::{RunDir, RunInfo, Started};
 use crate::util::{files, progress};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -216,18 +216,8 @@ fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &DetState, b
 /// settings of `RESUME_MAY_CHANGE` may differ and nothing is rewritten before the checkpoint loads).
 pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     cfg.validate()?;
-    let mode = Mode::from_flags(resume.is_some(), force)?;
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let run = RunDir::open_training(args.protocol.name(), resume.or(run_dir), mode)?;
-    crate::util::signal::install();
-    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
-    let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads);
-    }
-    if new_run {
-        run.write_config(&cfg)?;
-    }
+    let Started { run, changed, new_run } = RunDir::start_training(args.protocol.name(), run_dir, resume, force, &cfg, cfg.threads)?;
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
     let cnn = matches!(cfg.model.encoder, crate::det::config::EncoderConfig::Spunet(_));
     let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol, cnn);

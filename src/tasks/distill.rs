@@ -17,7 +17,7 @@ use crate::train::ckpt;
 use crate::train::kit::{accumulate, check_finite, optimizer_step, write_checkpoint, TrainState};
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
-use crate::util::rundir::{Mode, RunDir, RunInfo};
+use crate::util::rundir::{RunDir, RunInfo, Started};
 use crate::util::{files, progress};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -70,19 +70,9 @@ fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &TrainState)
 
 /// Run distillation; returns the run directory. Run-directory rules as `pretrain`.
 pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
-    let mode = Mode::from_flags(resume.is_some(), force)?;
     let device = crate::util::device::parse_device(&cfg.device)?;
     let teacher = load_teacher(teacher, device)?;
-    let run = RunDir::open_training("distill", resume.or(run_dir), mode)?;
-    crate::util::signal::install();
-    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
-    let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads);
-    }
-    if new_run {
-        run.write_config(&cfg)?;
-    }
+    let Started { run, changed, new_run } = RunDir::start_training("distill", run_dir, resume, force, &cfg, cfg.threads)?;
     let data = cfg.data.clone().unwrap_or_else(|| teacher.cfg.data.clone());
     let source = data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {

@@ -16,7 +16,7 @@ use crate::train::kit::{accumulate, check_finite, optimizer_step, write_checkpoi
 use crate::train::schedule::ema_momentum;
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
-use crate::util::rundir::{Mode, RunDir, RunInfo};
+use crate::util::rundir::{RunDir, RunInfo, Started};
 use crate::util::{files, progress};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -43,18 +43,8 @@ fn write_dump(run: &RunDir, step: u64, dump: Vec<(String, tch::Tensor)>) -> Resu
 /// continues one (see [`RunDir::check_resume_config`] for what may change); the directory is locked
 /// for the run's duration. On resume nothing is rewritten before the checkpoint has loaded.
 pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
-    let mode = Mode::from_flags(resume.is_some(), force)?;
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let run = RunDir::open_training("pretrain", resume.or(run_dir), mode)?;
-    crate::util::signal::install();
-    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
-    let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads);
-    }
-    if new_run {
-        run.write_config(&cfg)?;
-    }
+    let Started { run, changed, new_run } = RunDir::start_training("pretrain", run_dir, resume, force, &cfg, cfg.threads)?;
     let source = cfg.data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new("pretrain");

@@ -54,6 +54,15 @@ pub const RESUME_MAY_CHANGE: &[&str] = &[
 
 pub use crate::util::clock::{utc_iso, utc_stamp};
 
+/// A training run as [`RunDir::start_training`] left it.
+pub struct Started {
+    pub run: RunDir,
+    /// The settings a resume changed (key, saved, now), for `record_resume`.
+    pub changed: Vec<(String, String, String)>,
+    /// No `config.yaml` was there: this invocation starts the run.
+    pub new_run: bool,
+}
+
 impl RunDir {
     /// Create (or reuse, for resume) a run directory. `None` gives `runs/<command>-<UTC stamp>`.
     pub fn create(command: &str, dir: Option<&Path>) -> Result<RunDir> {
@@ -63,6 +72,32 @@ impl RunDir {
         };
         std::fs::create_dir_all(&path).at(&path)?;
         Ok(RunDir { path, metrics: None, _lock: None })
+    }
+
+    /// The common start of a training job (`pretrain`, `distill`, `probe`, `finetune`): the mode from
+    /// the flags, the directory opened under its lock, the signal handler installed, a resumed
+    /// config compared with the saved one, libtorch's threads set (`threads` > 0), and `config.yaml`
+    /// written for a new run (a resume writes it only after its checkpoint has loaded).
+    pub fn start_training<T: Serialize>(
+        command: &str,
+        run_dir: Option<&Path>,
+        resume: Option<&Path>,
+        force: bool,
+        cfg: &T,
+        threads: i32,
+    ) -> Result<Started> {
+        let mode = Mode::from_flags(resume.is_some(), force)?;
+        let run = RunDir::open_training(command, resume.or(run_dir), mode)?;
+        crate::util::signal::install();
+        let changed = if mode == Mode::Resume { run.check_resume_config(cfg)? } else { vec![] };
+        let new_run = mode != Mode::Resume || !run.join("config.yaml").exists();
+        if threads > 0 {
+            tch::set_num_threads(threads);
+        }
+        if new_run {
+            run.write_config(cfg)?;
+        }
+        Ok(Started { run, changed, new_run })
     }
 
     /// Open a training run directory under an exclusive lock (`.lock`; a second process on the same
