@@ -73,6 +73,7 @@ fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
     for r in &r_full {
         assert!(r.stats.total.is_finite() && r.stats.sem_vis > 0.0, "{r:?}");
         assert!(r.stats.n_vis > 0 && r.stats.n_vis < r.stats.n_o, "V^vis ⊂ V^o: {r:?}");
+        assert!((0.0..=1.0).contains(&r.stats.top1_agreement), "{r:?}");
         assert!((r.stats.total - (r.stats.sem_vis + 0.1 * r.stats.geo_vis)).abs() < 1e-4, "L = sem + λ geo: {r:?}");
     }
     assert!(r_full.iter().any(|r| r.stats.n_instances > 0 && r.stats.geo_vis > 0.0), "GhostPoint teacher: offsets distilled");

@@ -24,7 +24,7 @@ use crate::ssl::cnn::{cnn_upcast, hypercolumn_channels, Seen};
 use crate::ssl::config::{Method, SslConfig};
 use crate::ssl::heads::{OffsetHead, SoftmapHead};
 use crate::ssl::model::SslNet;
-use crate::ssl::objective::encoder::{discover_instances, encode_teacher_mode, geo_vis, sem_vis, TeacherOut};
+use crate::ssl::objective::encoder::{discover_instances, encode_teacher_mode, geo_vis, sem_vis_target, TeacherOut};
 use crate::ssl::objective::join::VisJoin;
 use crate::ssl::objective::ViewInput;
 use crate::util::progress::timed;
@@ -87,8 +87,9 @@ pub fn distill_loss(
     st.student_ms = t0.ms();
     let join = VisJoin::new(&t.keys, &keys)?;
     let z = student.sem.forward(&f);
-    let (sem, err) = sem_vis(&t.z, &z, &join, ssl);
+    let (sem, err, target) = sem_vis_target(&t.z, &z, &join, ssl);
     st.sinkhorn_err = err;
+    st.top1_agreement = top1_agreement(&target, &z);
     (st.n_o, st.n_vis) = (t.keys.len(), keys.len());
     let mut loss = sem.shallow_clone();
     st.sem_vis = sem.double_value(&[]);
@@ -101,6 +102,14 @@ pub fn distill_loss(
     }
     st.total = loss.double_value(&[]);
     Ok((loss, st))
+}
+
+/// Fraction of V^vis cells whose most likely prototype is the same under the teacher's target
+/// `[N_vis, K]` (its Zipf-Sinkhorn plan, what the KL term fits) and the student's similarities
+/// `[N_vis, K]`: how far the CNN has come to assign cells as the teacher does.
+pub fn top1_agreement(target: &Tensor, s_z: &Tensor) -> f64 {
+    let same = target.argmax(1, false).eq_tensor(&s_z.argmax(1, false));
+    same.to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[])
 }
 
 impl CnnStudent {
@@ -117,6 +126,15 @@ mod tests {
     use crate::ssl::cnn::testing::{cnn, view};
     use crate::ssl::cnn::{Hypercolumns, Seen};
     use tch::{Device, Kind};
+
+    /// By hand: the first cell agrees (prototype 1 under both), the second not (target 0, student 2).
+    #[test]
+    fn top1_agreement_counts_cells_with_the_same_most_likely_prototype() {
+        let t = Tensor::from_slice2(&[[0.1f32, 0.9, 0.0], [0.8, 0.1, 0.1]]).log();
+        let s = Tensor::from_slice2(&[[0.0f32, 0.5, 0.2], [0.1, 0.2, 0.7]]);
+        assert_eq!(top1_agreement(&t, &s), 0.5);
+        assert_eq!(top1_agreement(&t, &t), 1.0);
+    }
 
     #[test]
     fn the_loss_is_sem_plus_lambda_geo_and_reaches_only_the_student() {
@@ -150,5 +168,32 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("point_cloud_range"), "{err}");
+    }
+
+    /// The student learns the teacher's assignments: on two fixed views, 30 AdamW steps (lr 1e-3)
+    /// lower the loss and raise the top-1 agreement with the teacher's prototypes.
+    #[test]
+    fn distillation_fits_the_teachers_assignments() {
+        let ssl = SslConfig { prototypes: 16, head_hidden: 64, head_embed: 16, offset_hidden: 32, ..Default::default() };
+        let model = Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 2 });
+        tch::manual_seed(2);
+        let vs_t = nn::VarStore::new(Device::Cpu);
+        let teacher = SslNet::new(&vs_t.root(), &model, &ssl, 0.0).unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let student = CnnStudent::new(&vs.root(), &cnn(), &ssl).unwrap();
+        let views = [view(1200, 6), view(1200, 7)];
+        let mut opt = crate::train::adamw::AdamW::new(Default::default());
+        let mut first = None;
+        let mut last = DistillStats::default();
+        for _ in 0..30 {
+            let (loss, st) = distill_loss(&student, &teacher, &ssl, &views, &mut Rng::new(0)).unwrap();
+            loss.backward();
+            crate::train::kit::optimizer_step(&vs, &mut opt, 1e-3, &[], 3.0);
+            first.get_or_insert(st.clone());
+            last = st;
+        }
+        let first = first.unwrap();
+        assert!(last.total < 0.8 * first.total, "loss {} → {}", first.total, last.total);
+        assert!(last.top1_agreement > first.top1_agreement + 0.1, "agreement {} → {}", first.top1_agreement, last.top1_agreement);
     }
 }

@@ -112,9 +112,15 @@ pub fn encode_student(student: &SslNet, sb: &PointBatch, views: &[ViewInput], g:
 /// L_sem,vis: Zipf-Sinkhorn target on the teacher's V^vis rows against the student's log-softmap
 /// over V^vis (DOS). Returns the term and the Sinkhorn row-marginal error.
 pub fn sem_vis(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfig) -> (Tensor, f64) {
+    let (l, err, _) = sem_vis_target(t_z, s_z, join, cfg);
+    (l, err)
+}
+
+/// [`sem_vis`] and the target itself: `[N_vis, K]` log-probabilities of the teacher's plan.
+pub fn sem_vis_target(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfig) -> (Tensor, f64, Tensor) {
     let idx = t_i64(&join.vis_to_o, s_z.device());
     let sk = zipf_sinkhorn(&t_z.index_select(0, &idx), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
-    (softmap_kl(&sk.log_target, &log_softmap(s_z, cfg.tau_student)), sk.row_err)
+    (softmap_kl(&sk.log_target, &log_softmap(s_z, cfg.tau_student)), sk.row_err, sk.log_target)
 }
 
 /// One view's pseudo-instances: its rows of V^o and the instances as lists of positions in `rows`.

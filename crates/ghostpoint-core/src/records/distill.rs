@@ -17,6 +17,9 @@ pub struct DistillStats {
     pub n_instances: usize,
     /// Sinkhorn row-marginal error of the teacher targets.
     pub sinkhorn_err: f64,
+    /// Fraction of V^vis cells whose most likely prototype is the same under the teacher's
+    /// Zipf-Sinkhorn target and the student.
+    pub top1_agreement: f64,
     #[serde(rename = "time.teacher_ms")]
     pub teacher_ms: f64,
     #[serde(rename = "time.student_ms")]
