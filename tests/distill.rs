@@ -3,7 +3,7 @@
 //! encoder that `probe` with `configs/detect/tiny-spunet.yaml` loads; a resumed run continues the
 //! bit-identical loss trajectory; wrong teachers and configs are refused naming the file or key.
 mod common;
-use ghostpoint::records::distill::DistillRow;
+use ghostpoint::records::pretrain::PretrainRow;
 use std::path::{Path, PathBuf};
 
 const DISTILL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/distill/tiny.yaml");
@@ -17,7 +17,7 @@ fn distill_args(teacher: &Path, extra: &[&str]) -> Vec<String> {
     a
 }
 
-fn rows(run: &Path) -> Vec<DistillRow> {
+fn rows(run: &Path) -> Vec<PretrainRow> {
     ghostpoint::records::read_jsonl(&run.join("metrics.jsonl"), "a distillation row").unwrap()
 }
 
@@ -71,12 +71,13 @@ fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
     let r_full = rows(&full);
     assert_eq!(r_full.len(), 4);
     for r in &r_full {
-        assert!(r.stats.total.is_finite() && r.stats.sem_vis > 0.0, "{r:?}");
-        assert!(r.stats.n_vis > 0 && r.stats.n_vis < r.stats.n_o, "V^vis ⊂ V^o: {r:?}");
-        assert!((0.0..=1.0).contains(&r.stats.top1_agreement), "{r:?}");
-        assert!((r.stats.total - (r.stats.sem_vis + 0.1 * r.stats.geo_vis)).abs() < 1e-4, "L = sem + λ geo: {r:?}");
+        let (l, c) = (&r.losses, &r.counts);
+        assert!(l.total.is_finite() && l.sem_vis > 0.0 && r.momentum == 0.0, "{r:?}");
+        assert!(c.n_vis > 0 && c.n_vis < c.n_o, "V^vis ⊂ V^o: {r:?}");
+        assert!(c.top1_agreement.is_some_and(|a| (0.0..=1.0).contains(&a)), "{r:?}");
+        assert!((l.total - (l.sem_vis + 0.1 * l.geo_vis)).abs() < 1e-4 && c.q_vis == 0, "L = sem + λ geo, no Q: {r:?}");
     }
-    assert!(r_full.iter().any(|r| r.stats.n_instances > 0 && r.stats.geo_vis > 0.0), "GhostPoint teacher: offsets distilled");
+    assert!(r_full.iter().any(|r| r.counts.n_instances > 0 && r.losses.geo_vis > 0.0), "GhostPoint teacher: offsets distilled");
     common::copy_checkpoint(&full.join("ckpt/step_2"), &part.join("ckpt/step_2"));
     std::fs::write(part.join("ckpt/LATEST"), "step_2\n").unwrap();
     let mut a = distill_args(&teacher, &["optim.max_steps=4", "checkpoint_every=2"]);
@@ -86,8 +87,8 @@ fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
     assert_eq!(r_part.len(), 2);
     for (x, y) in r_full[2..].iter().zip(&r_part) {
         assert_eq!(
-            (x.step, x.stats.total, x.grad_norm),
-            (y.step, y.stats.total, y.grad_norm),
+            (x.step, x.losses.total, x.grad_norm),
+            (y.step, y.losses.total, y.grad_norm),
             "resume continues the same trajectory"
         );
     }
@@ -108,7 +109,27 @@ fn distill_trains_the_cnn_resumes_exactly_and_its_encoder_probes() {
     let mut a = distill_args(&teacher.join("encoder.safetensors"), &["optim.max_steps=1"]);
     a.extend(["--run-dir".into(), via_file.display().to_string()]);
     common::gp_ok(&a);
-    assert_eq!(rows(&via_file)[0].stats.total, r_full[0].stats.total);
+    assert_eq!(rows(&via_file)[0].losses.total, r_full[0].losses.total);
+
+    // The predictor-level terms: Q around the teacher's instances, the teacher predictor's targets
+    // on Q_unobs, and the step dump `ghostpoint viz dump` reads.
+    let pred = base.join("predictor");
+    let mut a = distill_args(&teacher, &["optim.max_steps=2", "predictor=true", "dump_every=2"]);
+    a.extend(["--run-dir".into(), pred.display().to_string()]);
+    common::gp_ok(&a);
+    let last = rows(&pred).pop().unwrap();
+    assert!(last.counts.q_unobs > 0 && last.counts.q_mask > 0 && last.losses.sem_nvis > 0.0, "{last:?}");
+    let dump = tch::Tensor::read_safetensors(pred.join("dumps/step_2.safetensors")).unwrap();
+    assert!(dump.iter().any(|(n, _)| n == "view0/q_kind"));
+    let pngs = base.join("dump-png");
+    common::gp_ok(&[
+        "viz",
+        "dump",
+        &pred.join("dumps/step_2.safetensors").display().to_string(),
+        "--out-dir",
+        &pngs.display().to_string(),
+    ]);
+    assert!(std::fs::read_dir(&pngs).unwrap().flatten().any(|e| e.path().extension().is_some_and(|x| x == "png")));
 }
 
 #[test]
@@ -143,8 +164,6 @@ fn wrong_teachers_and_configs_are_refused_naming_the_file_or_key() {
     let e = fails(&edited, &[], "d");
     assert!(e.contains("teacher.safetensors"), "{e}");
     // Keys of the distillation config.
-    let e = fails(&teacher, &["predictor=true"], "e");
-    assert!(e.contains("predictor") && e.contains("not built"), "{e}");
     let e = fails(&teacher, &["student.in_channels=4"], "f");
     assert!(e.contains("student.in_channels"), "{e}");
 }
@@ -189,5 +208,5 @@ fn ghostpoint_pretrains_the_cnn_directly() {
     let mut a = distill_args(&enc, &["optim.max_steps=1"]);
     a.extend(["--run-dir".into(), d.display().to_string()]);
     common::gp_ok(&a);
-    assert!(rows(&d)[0].stats.total.is_finite());
+    assert!(rows(&d)[0].losses.total.is_finite());
 }

@@ -27,9 +27,13 @@ pub struct DistillConfig {
     pub optim: OptimConfig,
     /// Checkpoint every N optimizer steps (0 = only at the end).
     pub checkpoint_every: u64,
-    /// GhostPoint's predictor-level terms for the student (a predictor of its own against the
-    /// teacher predictor's targets on Q). Not built: `true` is refused.
+    /// GhostPoint's predictor-level terms for the student: a predictor of its own on Q around the
+    /// teacher's instances, against the teacher encoder's targets on occupied cells and the frozen
+    /// teacher predictor's on Q_unobs (GhostPoint teachers only).
     pub predictor: bool,
+    /// Write the step's internals every N steps to `dumps/step_N.safetensors` (`ghostpoint viz dump`
+    /// reads them; 0 = off).
+    pub dump_every: u64,
 }
 
 impl Default for DistillConfig {
@@ -44,6 +48,7 @@ impl Default for DistillConfig {
             optim: OptimConfig::default(),
             checkpoint_every: 1000,
             predictor: false,
+            dump_every: 0,
         }
     }
 }
@@ -56,12 +61,6 @@ impl Validate for DistillConfig {
             self.optim.validate("optim")?;
             if self.optim.encoder_lr_scale != 1.0 {
                 return Err(Error::config("optim.encoder_lr_scale", "distillation trains every part at one lr"));
-            }
-            if self.predictor {
-                return Err(Error::config(
-                    "predictor",
-                    "the predictor-level distillation terms are not built yet; distillation uses the encoder-level terms",
-                ));
             }
             crate::util::device::parse_device(&self.device).map(|_| ())
         };

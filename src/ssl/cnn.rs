@@ -335,5 +335,9 @@ mod tests {
         let want = conv1.index_select(0, &Tensor::from_slice(&rows)).mean_dim([0].as_slice(), false, Kind::Float);
         let got = f.get(0).narrow(0, 0, 16);
         assert!((got - want).abs().max().double_value(&[]) < 1e-5);
+        // Nothing seen in range: an error naming the key, not an empty tensor.
+        let none = ViewInput { visible: vec![false; v.points.len()], ..v.clone() };
+        let e = Hypercolumns::of_views(std::slice::from_ref(&none), &cnn(), g, Seen::Visible).unwrap_err();
+        assert!(e.to_string().contains("point_cloud_range"), "{e}");
     }
 }

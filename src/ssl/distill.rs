@@ -1,130 +1,84 @@
 //! Distillation of a frozen pretrained PTv3 teacher into CenterPoint's sparse CNN (`ghostpoint
-//! distill`, the paper's "Architectural transferability" table; issue 14):
+//! distill`, the paper's "Architectural transferability" table; issue 14). It is pretraining's own
+//! step ([`crate::ssl::objective::ssl_loss`]) with two differences: the student is the CNN (read at
+//! the loss cells through `ssl::cnn`, with Softmap, offset and predictor heads of the teacher's
+//! sizes) and the teacher is another network, frozen (its run's EMA weights, eval mode, no update):
 //!
-//! 1. the teacher (its pretraining run's EMA network: encoder + Softmap and offset heads, eval mode,
-//!    no gradient) encodes the full view: V^o at its loss cells (0.2 m), softmap logits, offsets;
-//! 2. PointINS' pseudo-instances and offset targets on V^o, from the teacher alone;
-//! 3. the CNN student encodes the *visible* points of the same view (the teacher's block mask);
-//! 4. its features at the teacher's 0.2 m cells are the pooled hypercolumns of `ssl::cnn` (the
-//!    matching rule between the CNN's anisotropic, strided grids and the loss cells);
-//! 5. the student's own Softmap and offset heads read those features on V^vis, and the terms are
-//!    pretraining's encoder-level ones: L = L_sem,vis + λ L_geo,vis (Zipf-Sinkhorn targets of the
-//!    teacher's softmaps, offsets against the pseudo-instance targets).
+//! 1. the teacher encodes the full view: V^o at its 0.2 m loss cells, softmap logits, offsets;
+//! 2. the CNN student encodes the visible points of the same view (the teacher's block mask);
+//! 3. L_sem,vis against the teacher's Zipf-Sinkhorn targets; for PointINS / GhostPoint teachers the
+//!    pseudo-instances and L_geo,vis; for DOS / PointINS teachers their cross-view terms;
+//! 4. with `predictor` (GhostPoint teachers): Q around the teacher's instances, the student's own
+//!    predictor on its tokens, and the predictor-level terms against the asymmetric targets — the
+//!    teacher encoder's on occupied cells, the frozen teacher *predictor*'s on Q_unobs.
 //!
-//! The paper specifies only that a frozen GhostPoint PTv3 teacher is distilled into the CNN "as
-//! DOS does"; steps 3–5 (the student seeing the masked view without mask tokens, the hypercolumn
-//! matching, fresh student heads of the teacher's sizes, the encoder-level terms only) are our
-//! assumptions, listed in docs/ARCHITECTURE.md. The predictor-level terms (`distill.predictor`) are
-//! not built.
-use crate::data::scan::POINT_FEATS;
+//! Every branch is on from the first step (the teacher's targets are trained already; no warm-up).
+//! The paper specifies only that a frozen GhostPoint PTv3 teacher is distilled into the CNN "as DOS
+//! does"; the rest is our reading, listed in docs/ARCHITECTURE.md.
 use crate::error::{Error, Result};
-use crate::nn::spunet::{SpUnet, SpUnetConfig};
-pub use crate::records::distill::DistillStats;
-use crate::ssl::cnn::{cnn_upcast, hypercolumn_channels, Seen};
+use crate::nn::ptv3::Ptv3Config;
+use crate::nn::spunet::SpUnetConfig;
 use crate::ssl::config::{Method, SslConfig};
-use crate::ssl::heads::{OffsetHead, SoftmapHead};
 use crate::ssl::model::SslNet;
-use crate::ssl::objective::encoder::{discover_instances, encode_teacher_mode, geo_vis, sem_vis_target, TeacherOut};
-use crate::ssl::objective::join::VisJoin;
-use crate::ssl::objective::ViewInput;
-use crate::util::progress::timed;
+use crate::ssl::objective::{ssl_loss, StepStats, ViewInput};
+use crate::ssl::schedules::{Branch, Branches};
 use crate::util::rng::Rng;
 use tch::{nn, Tensor};
 
-/// The CNN student: the backbone under `cnn.*` (OpenPCDet names below it) and its heads.
-pub struct CnnStudent {
-    pub cnn: SpUnet,
-    pub sem: SoftmapHead,
-    pub off: OffsetHead,
-    /// Hypercolumn width: Σ channels of conv1 … conv4 + conv_out.
-    pub channels: i64,
+/// The CNN student of a teacher with `model` (its input grid, loss cell and serialization orders)
+/// and `ssl`: the CNN under `encoder.*` and heads of the teacher's sizes.
+pub fn student(p: &nn::Path, cnn: &SpUnetConfig, model: &Ptv3Config, ssl: &SslConfig) -> Result<SslNet> {
+    if cnn.in_channels != crate::data::scan::POINT_FEATS as i64 {
+        return Err(Error::config(
+            "student.in_channels",
+            format!("{}; our points carry 5 features [x, y, z, intensity/255, Δt]", cnn.in_channels),
+        ));
+    }
+    SslNet::build(p, model, Some(cnn), ssl, 0.0)
 }
 
-impl CnnStudent {
-    /// Heads of the teacher's sizes (`ssl.head_hidden`, `head_embed`, `prototypes`, `offset_hidden`).
-    pub fn new(p: &nn::Path, cnn: &SpUnetConfig, ssl: &SslConfig) -> Result<CnnStudent> {
-        if cnn.in_channels != POINT_FEATS as i64 {
-            return Err(Error::config(
-                "student.in_channels",
-                format!("{}; our points carry {POINT_FEATS} features [x, y, z, intensity/255, Δt]", cnn.in_channels),
-            ));
-        }
-        let channels = hypercolumn_channels(cnn);
-        Ok(CnnStudent {
-            cnn: SpUnet::new(&(p / "cnn"), cnn)?,
-            sem: SoftmapHead::new(&(p / "sem"), channels, ssl.head_hidden as i64, ssl.head_embed as i64, ssl.prototypes as i64),
-            off: OffsetHead::new(&(p / "off"), channels, ssl.offset_hidden as i64),
-            channels,
-        })
+/// The branches of a distillation step: offsets for PointINS / GhostPoint teachers, the predictor
+/// when asked for (it needs a teacher predictor: GhostPoint), all end to end.
+pub fn branches(ssl: &SslConfig, predictor: bool) -> Branches {
+    Branches {
+        geo: if ssl.method == Method::Dos { Branch::Off } else { Branch::On },
+        predictor: if predictor { Branch::On } else { Branch::Off },
     }
 }
 
-/// The teacher's frozen outputs on the full views (eval mode, no gradient).
-pub fn teacher_targets(teacher: &SslNet, views: &[ViewInput], dev: tch::Device, rng: &Rng) -> Result<TeacherOut> {
-    let (tb, _) = crate::ssl::objective::batches(views, dev)?;
-    encode_teacher_mode(teacher, &tb, views, teacher.grid, rng, false)
+/// Refuse `predictor: true` for a teacher without a predictor, naming the key.
+pub fn check_predictor(teacher: &SslNet, ssl: &SslConfig, predictor: bool) -> Result<()> {
+    if predictor && teacher.predictor.is_none() {
+        return Err(Error::config(
+            "predictor",
+            format!("the predictor-level terms need a GhostPoint teacher with a predictor; this one is {:?}", ssl.method),
+        ));
+    }
+    Ok(())
 }
 
-/// One distillation step's loss: L_sem,vis + λ L_geo,vis of the CNN student against the frozen
-/// teacher on the same views (the geometric term only for PointINS / GhostPoint teachers, whose
-/// offset heads were trained).
+/// One distillation step's loss and statistics (see the module comment); `teacher.frozen` must be set.
 pub fn distill_loss(
-    student: &CnnStudent,
+    student: &SslNet,
     teacher: &SslNet,
     ssl: &SslConfig,
     views: &[ViewInput],
+    predictor: bool,
     rng: &mut Rng,
-) -> Result<(Tensor, DistillStats)> {
-    let dev = student.sem_device();
-    let grid = teacher.grid;
-    let mut st = DistillStats::default();
-    let t0 = timed("teacher");
-    let t = teacher_targets(teacher, views, dev, rng)?;
-    st.teacher_ms = t0.ms();
-    let t0 = timed("student");
-    let u = cnn_upcast(&student.cnn, views, grid, Seen::Visible, true, dev)?;
-    let (f, keys) = (u.feat, crate::ssl::objective::vec_i64(&u.key));
-    st.student_ms = t0.ms();
-    let join = VisJoin::new(&t.keys, &keys)?;
-    let z = student.sem.forward(&f);
-    let (sem, err, target) = sem_vis_target(&t.z, &z, &join, ssl);
-    st.sinkhorn_err = err;
-    st.top1_agreement = top1_agreement(&target, &z);
-    (st.n_o, st.n_vis) = (t.keys.len(), keys.len());
-    let mut loss = sem.shallow_clone();
-    st.sem_vis = sem.double_value(&[]);
-    if ssl.method != Method::Dos {
-        let inst = discover_instances(&t, views.len(), ssl, grid, rng);
-        st.n_instances = inst.views.iter().map(|v| v.instances.len()).sum();
-        let (geo, _) = geo_vis(&student.off.forward(&f), &join, &inst);
-        st.geo_vis = geo.double_value(&[]);
-        loss = loss + geo * ssl.lambda();
+    dump: bool,
+) -> Result<(Tensor, StepStats)> {
+    if !teacher.frozen {
+        return Err(Error::runtime("distillation needs a frozen teacher (SslNet::frozen)"));
     }
-    st.total = loss.double_value(&[]);
-    Ok((loss, st))
-}
-
-/// Fraction of V^vis cells whose most likely prototype is the same under the teacher's target
-/// `[N_vis, K]` (its Zipf-Sinkhorn plan, what the KL term fits) and the student's similarities
-/// `[N_vis, K]`: how far the CNN has come to assign cells as the teacher does.
-pub fn top1_agreement(target: &Tensor, s_z: &Tensor) -> f64 {
-    let same = target.argmax(1, false).eq_tensor(&s_z.argmax(1, false));
-    same.to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[])
-}
-
-impl CnnStudent {
-    fn sem_device(&self) -> tch::Device {
-        self.cnn.conv_input.conv.weight.device()
-    }
+    ssl_loss(student, teacher, ssl, views, branches(ssl, predictor), rng, dump)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::nn::ptv3::config::Ptv3Mode;
-    use crate::nn::ptv3::Ptv3Config;
     use crate::ssl::cnn::testing::{cnn, view};
-    use crate::ssl::cnn::{Hypercolumns, Seen};
+    use crate::ssl::objective::encoder::top1_agreement;
     use tch::{Device, Kind};
 
     /// By hand: the first cell agrees (prototype 1 under both), the second not (target 0, student 2).
@@ -136,64 +90,78 @@ mod tests {
         assert_eq!(top1_agreement(&t, &t), 1.0);
     }
 
-    #[test]
-    fn the_loss_is_sem_plus_lambda_geo_and_reaches_only_the_student() {
-        let ssl = SslConfig { prototypes: 32, head_hidden: 64, head_embed: 16, offset_hidden: 32, ..Default::default() };
+    fn small_ssl(k: usize) -> SslConfig {
+        SslConfig { prototypes: k, head_hidden: 64, head_embed: 16, offset_hidden: 32, ..Default::default() }
+    }
+
+    /// A tiny GhostPoint teacher, frozen, and the CNN student, in their own stores.
+    fn nets(ssl: &SslConfig, seed: i64) -> (nn::VarStore, SslNet, nn::VarStore, SslNet) {
         let model = Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 2 });
-        tch::manual_seed(1);
+        tch::manual_seed(seed);
         let vs_t = nn::VarStore::new(Device::Cpu);
-        let teacher = SslNet::new(&vs_t.root(), &model, &ssl, 0.0).unwrap();
+        let mut teacher = SslNet::new(&vs_t.root(), &model, ssl, 0.0).unwrap();
+        teacher.frozen = true;
         let vs = nn::VarStore::new(Device::Cpu);
-        let student = CnnStudent::new(&vs.root(), &cnn(), &ssl).unwrap();
+        let s = student(&vs.root(), &cnn(), &model, ssl).unwrap();
+        (vs_t, teacher, vs, s)
+    }
+
+    fn graded(vs: &nn::VarStore, prefix: &str) -> usize {
+        vs.variables()
+            .into_iter()
+            .filter(|(n, t)| {
+                n.starts_with(prefix) && t.grad().defined() && t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0
+            })
+            .count()
+    }
+
+    /// Encoder level: L = L_sem,vis + λ L_geo,vis, only the student's encoder and heads get
+    /// gradients, the frozen teacher none. With the predictor: the predictor-level terms join and
+    /// the student's predictor learns.
+    #[test]
+    fn the_terms_reach_only_the_student() {
+        let ssl = small_ssl(32);
         let views = [view(1500, 3), view(1500, 4)];
-        let (loss, st) = distill_loss(&student, &teacher, &ssl, &views, &mut Rng::new(0)).unwrap();
-        assert!((st.total - (st.sem_vis + ssl.lambda() * st.geo_vis)).abs() < 1e-5, "{st:?}");
-        assert!(st.sem_vis > 0.0 && st.n_vis < st.n_o && st.n_vis > 0, "{st:?}");
-        loss.backward();
-        let graded = |vs: &nn::VarStore, p: &str| {
-            vs.variables()
-                .into_iter()
-                .filter(|(n, t)| {
-                    n.starts_with(p) && t.grad().defined() && t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0
-                })
-                .count()
-        };
-        assert!(graded(&vs, "cnn.") > 50 && graded(&vs, "sem.") > 0, "the student learns");
-        assert_eq!(graded(&vs_t, ""), 0, "the frozen teacher gets no gradient");
-        let err = Hypercolumns::of_views(
-            &[ViewInput { visible: vec![false; 1500], ..view(1500, 5) }],
-            &cnn(),
-            teacher.grid,
-            Seen::Visible,
-        )
-        .unwrap_err();
-        assert!(err.to_string().contains("point_cloud_range"), "{err}");
+        for predictor in [false, true] {
+            let (vs_t, teacher, vs, s) = nets(&ssl, 1);
+            let (loss, st) = distill_loss(&s, &teacher, &ssl, &views, predictor, &mut Rng::new(0), false).unwrap();
+            let (l, c) = (&st.losses, &st.counts);
+            assert!(c.n_vis > 0 && c.n_vis < c.n_o && l.sem_vis > 0.0, "{st:?}");
+            let enc_level = l.sem_vis + ssl.lambda() * l.geo_vis;
+            loss.backward();
+            assert!(graded(&vs, "encoder.") > 50 && graded(&vs, "sem.") > 0 && graded(&vs, "off.") > 0, "the student learns");
+            assert_eq!(graded(&vs_t, ""), 0, "the frozen teacher gets no gradient");
+            if predictor {
+                assert!(c.q_unobs > 0 && l.sem_nvis > 0.0, "{st:?}");
+                assert!((l.total - (enc_level + l.sem_nvis + ssl.lambda() * l.geo_nvis)).abs() < 1e-4, "{st:?}");
+                assert!(graded(&vs, "predictor.") > 0);
+            } else {
+                assert!((l.total - enc_level).abs() < 1e-5 && l.sem_nvis == 0.0, "{st:?}");
+                assert_eq!(graded(&vs, "predictor."), 0);
+            }
+        }
+        let (_, mut teacher, _, s) = nets(&ssl, 1);
+        teacher.frozen = false;
+        assert!(distill_loss(&s, &teacher, &ssl, &views, false, &mut Rng::new(0), false).is_err(), "an EMA teacher is refused");
     }
 
     /// The student learns the teacher's assignments: on two fixed views, 30 AdamW steps (lr 1e-3)
-    /// lower the loss and raise the top-1 agreement with the teacher's prototypes.
+    /// lower the loss and raise the top-1 agreement with the teacher's targets.
     #[test]
     fn distillation_fits_the_teachers_assignments() {
-        let ssl = SslConfig { prototypes: 16, head_hidden: 64, head_embed: 16, offset_hidden: 32, ..Default::default() };
-        let model = Ptv3Config::tiny().with_mode(Ptv3Mode::EncoderOnly { up_cast_level: 2 });
-        tch::manual_seed(2);
-        let vs_t = nn::VarStore::new(Device::Cpu);
-        let teacher = SslNet::new(&vs_t.root(), &model, &ssl, 0.0).unwrap();
-        let vs = nn::VarStore::new(Device::Cpu);
-        let student = CnnStudent::new(&vs.root(), &cnn(), &ssl).unwrap();
+        let ssl = small_ssl(16);
+        let (_vs_t, teacher, vs, s) = nets(&ssl, 2);
         let views = [view(1200, 6), view(1200, 7)];
         let mut opt = crate::train::adamw::AdamW::new(Default::default());
-        let mut first = None;
-        let mut last = DistillStats::default();
+        let mut seen = Vec::new();
         for _ in 0..30 {
-            let (loss, st) = distill_loss(&student, &teacher, &ssl, &views, &mut Rng::new(0)).unwrap();
+            let (loss, st) = distill_loss(&s, &teacher, &ssl, &views, false, &mut Rng::new(0), false).unwrap();
             loss.backward();
             crate::train::kit::optimizer_step(&vs, &mut opt, 1e-3, &[], 3.0);
-            first.get_or_insert(st.clone());
-            last = st;
+            seen.push((st.losses.total, st.counts.top1_agreement.unwrap()));
         }
-        let first = first.unwrap();
-        assert!(last.total < 0.8 * first.total, "loss {} → {}", first.total, last.total);
-        assert!(last.top1_agreement > first.top1_agreement + 0.1, "agreement {} → {}", first.top1_agreement, last.top1_agreement);
+        let (first, last) = (seen[0], seen[29]);
+        assert!(last.0 < 0.8 * first.0, "loss {} → {}", first.0, last.0);
+        assert!(last.1 > first.1 + 0.1, "agreement {} → {}", first.1, last.1);
     }
 }

@@ -167,6 +167,9 @@ pub struct SslNet {
     pub channels: i64,
     /// The input grid and the loss level of the up-cast output.
     pub grid: crate::ssl::objective::LossGrid,
+    /// A frozen teacher (distillation): its encoder runs in eval mode (running statistics, no drop
+    /// path). False for pretraining's EMA teacher, which uses batch statistics like the student.
+    pub frozen: bool,
 }
 
 impl SslNet {
@@ -202,7 +205,7 @@ impl SslNet {
         };
         let boxes = ssl.box_regression.as_ref().map(|b| BoxHead::new(&(p / "box"), channels, b.hidden as i64));
         let grid = crate::ssl::objective::LossGrid::from_model(&mcfg)?;
-        Ok(SslNet { encoder, sem, off, predictor, boxes, channels, grid })
+        Ok(SslNet { encoder, sem, off, predictor, boxes, channels, grid, frozen: false })
     }
 }
 

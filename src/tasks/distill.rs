@@ -1,14 +1,14 @@
 //! `ghostpoint distill --teacher T --config X.yaml`: a frozen pretrained PTv3 teacher distilled into
 //! CenterPoint's sparse CNN (`ssl::distill`). Reads top to bottom: resolve config → teacher (its
 //! run's config and EMA network) → data (the teacher's views and masks) → student → (resume) → loop
-//! {views, loss, backward, clip, AdamW, log, checkpoint} → export the CNN (`encoder.safetensors`,
+//! {views, loss, backward, clip, AdamW, log (pretraining's rows), checkpoint} → export the CNN (`encoder.safetensors`,
 //! OpenPCDet names: `probe` / `finetune --encoder` with `model.encoder: {type: spunet}` load it).
 use crate::data::loader::{Loader, Prepare};
 use crate::error::{Error, Result};
 pub use crate::jobs::distill::DistillConfig;
 use crate::jobs::pretrain::PretrainConfig;
-use crate::records::distill::DistillRow;
-use crate::ssl::distill::{distill_loss, CnnStudent};
+use crate::records::pretrain::PretrainRow;
+use crate::ssl::distill::{branches, check_predictor, distill_loss, student as cnn_student};
 use crate::ssl::model::SslNet;
 use crate::ssl::objective::ViewInput;
 use crate::ssl::views::{make_views, ViewSpec};
@@ -61,6 +61,7 @@ pub fn load_teacher(path: &Path, device: Device) -> Result<Teacher> {
         net.encoder.load(&vs, file)?;
     }
     vs.freeze();
+    let net = SslNet { frozen: true, ..net };
     Ok(Teacher { cfg, net, vs, run })
 }
 
@@ -95,7 +96,8 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
 
     tch::manual_seed(cfg.seed as i64);
     let mut vs = VarStore::new(device);
-    let student = CnnStudent::new(&vs.root(), &cfg.student, &t.ssl)?;
+    let student = cnn_student(&vs.root(), &cfg.student, &t.model, &t.ssl)?;
+    check_predictor(&teacher.net, &t.ssl, cfg.predictor)?;
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = TrainState::new(total, cfg.seed);
     if let Some(r) = resume {
@@ -115,7 +117,7 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
         run.record_resume(state.step, &changed)?;
     }
     let run = train_loop(&cfg, run, &loader, &vs, &student, &teacher, opt, state)?;
-    crate::nn::spunet::save_openpcdet_at(&vs, "cnn.", &run.join("encoder.safetensors"))?;
+    student.encoder.save(&vs, &run.join("encoder.safetensors"))?;
     Ok(run.path.clone())
 }
 
@@ -125,7 +127,7 @@ fn train_loop(
     mut run: RunDir,
     loader: &Loader<Vec<ViewInput>>,
     vs: &VarStore,
-    student: &CnnStudent,
+    student: &SslNet,
     teacher: &Teacher,
     mut opt: AdamW,
     mut state: TrainState,
@@ -153,19 +155,38 @@ fn train_loop(
             let step = state.step;
             let lr = cfg.optim.lr_at(step, total);
             let mut rng = Rng::derived(cfg.seed, &[0x4449_5354, step, micro]);
-            let (loss, stats) = distill_loss(student, &teacher.net, &teacher.cfg.ssl, &views, &mut rng)?;
-            let terms = format!("sem_vis {} geo_vis {}", stats.sem_vis, stats.geo_vis);
-            check_finite(stats.total, step, &terms, &run.join("ckpt"))?;
+            let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
+            let (loss, mut st) =
+                distill_loss(student, &teacher.net, &teacher.cfg.ssl, &views, cfg.predictor, &mut rng, want_dump)?;
+            if !st.dump.is_empty() {
+                crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
+            }
+            let l = &st.losses;
+            let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
+            check_finite(l.total, step, &terms, &run.join("ckpt"))?;
             let t_bw = timed("backward");
             let done = accumulate(&loss, accum, &mut micro);
-            let backward_ms = t_bw.ms();
+            (st.timings.backward_ms, st.timings.load_ms) = (t_bw.ms(), load_ms);
             if !done {
                 continue;
             }
             let grad_norm = optimizer_step(vs, &mut opt, lr, &[], cfg.optim.grad_clip);
             state.step += 1;
-            bar.set_message(format!("loss {:.4} sem {:.3} geo {:.3}", stats.total, stats.sem_vis, stats.geo_vis));
-            run.log_metrics(&DistillRow { step: state.step, lr, grad_norm, stats, load_ms, backward_ms })?;
+            bar.set_message(format!("loss {:.4} sem {:.3} geo {:.3}", st.losses.total, st.losses.sem_vis, st.losses.geo_vis));
+            // Pretraining's row; `momentum` is 0: the teacher is frozen, not an EMA.
+            let phase = branches(&teacher.cfg.ssl, cfg.predictor).phase();
+            let row = PretrainRow {
+                step: state.step,
+                phase,
+                lr,
+                momentum: 0.0,
+                grad_norm,
+                losses: st.losses,
+                counts: st.counts,
+                quality: st.quality,
+                timings: st.timings,
+            };
+            run.log_metrics(&row)?;
             bar.inc(1);
             if cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every) {
                 save_checkpoint(&run, vs, &opt, &state)?;

@@ -27,16 +27,6 @@ fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, 
     write_checkpoint(&run.join("ckpt"), state.step, false, &stores, Some(opt), state).map(|_| ())
 }
 
-/// Write a step dump atomically to `dumps/step_N.safetensors`.
-fn write_dump(run: &RunDir, step: u64, dump: Vec<(String, tch::Tensor)>) -> Result<()> {
-    let path = run.join(format!("dumps/step_{step}.safetensors"));
-    std::fs::create_dir_all(run.join("dumps")).map_err(|e| Error::io(run.join("dumps"), e))?;
-    let refs: Vec<(&str, &tch::Tensor)> = dump.iter().map(|(k, t)| (k.as_str(), t)).collect();
-    let tmp = path.with_extension("safetensors.tmp");
-    tch::Tensor::write_safetensors(&refs, &tmp)?;
-    std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
-}
-
 /// Run pretraining; returns the run directory.
 ///
 /// A new run needs an absent or empty `run_dir` (`force`: its contents are deleted); `resume`
@@ -149,7 +139,7 @@ fn train_loop(
             let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
             let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, branches, &mut rng, want_dump)?;
             if !st.dump.is_empty() {
-                write_dump(&run, step + 1, std::mem::take(&mut st.dump))?;
+                crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
             }
             let l = &st.losses;
             let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);

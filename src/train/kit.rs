@@ -237,3 +237,13 @@ mod tests {
         assert!(e.to_string().contains("lr_typo"), "{e}");
     }
 }
+
+/// Write a step dump atomically to `RUN/dumps/step_N.safetensors` (`pretrain`, `distill --dump-every`).
+pub fn write_dump(run: &Path, step: u64, dump: Vec<(String, tch::Tensor)>) -> Result<()> {
+    let path = run.join(format!("dumps/step_{step}.safetensors"));
+    std::fs::create_dir_all(run.join("dumps")).map_err(|e| Error::io(run.join("dumps"), e))?;
+    let refs: Vec<(&str, &tch::Tensor)> = dump.iter().map(|(k, t)| (k.as_str(), t)).collect();
+    let tmp = path.with_extension("safetensors.tmp");
+    tch::Tensor::write_safetensors(&refs, &tmp)?;
+    std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
+}

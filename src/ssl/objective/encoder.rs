@@ -69,7 +69,7 @@ fn upcast(
 
 /// Teacher encoder on the full views (no gradient; batch statistics like the student).
 pub fn encode_teacher(teacher: &SslNet, tb: &PointBatch, views: &[ViewInput], g: LossGrid, rng: &Rng) -> Result<TeacherOut> {
-    encode_teacher_mode(teacher, tb, views, g, rng, true)
+    encode_teacher_mode(teacher, tb, views, g, rng, !teacher.frozen)
 }
 
 /// [`encode_teacher`] with the encoder's mode: `train` false for a frozen teacher (its running
@@ -121,6 +121,14 @@ pub fn sem_vis_target(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfi
     let idx = t_i64(&join.vis_to_o, s_z.device());
     let sk = zipf_sinkhorn(&t_z.index_select(0, &idx), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
     (softmap_kl(&sk.log_target, &log_softmap(s_z, cfg.tau_student)), sk.row_err, sk.log_target)
+}
+
+/// Fraction of V^vis cells whose most likely prototype is the same under the teacher's target
+/// `[N_vis, K]` (its Zipf-Sinkhorn plan, what the KL term fits) and the student's similarities
+/// `[N_vis, K]`: how far the student has come to assign cells as the teacher does.
+pub fn top1_agreement(target: &Tensor, s_z: &Tensor) -> f64 {
+    let same = target.argmax(1, false).eq_tensor(&s_z.argmax(1, false));
+    same.to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
 }
 
 /// One view's pseudo-instances: its rows of V^o and the instances as lists of positions in `rows`.

@@ -224,9 +224,11 @@ pub fn ssl_loss_parts(
     // 2. V^vis ⊆ V^o.
     let join = join::VisJoin::new(&t.keys, &s.keys)?;
     // 3. Softmaps on V^vis (and across views).
-    let (sem_vis, sinkhorn_err) = encoder::sem_vis(&t.z, &s.z, &join, cfg);
+    let (sem_vis, sinkhorn_err, target) = encoder::sem_vis_target(&t.z, &s.z, &join, cfg);
     parts.sem_vis = sem_vis;
     st.counts.sinkhorn_err = sinkhorn_err;
+    st.counts.top1_agreement = Some(encoder::top1_agreement(&target, &s.z));
+    (st.counts.n_o, st.counts.n_vis) = (t.keys.len(), s.keys.len());
     let cross = if cfg.cross_view() {
         let m = cross::CrossMatch::new(views, &s.batch, &s.xyz, &t.batch, &t.xyz, cfg.cross_view_radius)?;
         st.counts.cross_matched = Some(m.student.len());

@@ -1,10 +1,9 @@
 //! The rows and files a run writes and `report`, `viz` and users' scripts read back: one `Serialize` /
 //! `Deserialize` struct each, shared by the writer and every reader, so that a key is spelled once.
 //!
-//! * [`pretrain::PretrainRow`]: a pretraining run's `metrics.jsonl` line.
+//! * [`pretrain::PretrainRow`]: a pretraining (and distillation) run's `metrics.jsonl` line.
 //! * [`detect::DetectRow`]: a probe / finetune run's `metrics.jsonl` line.
 //! * [`detect::ValRow`]: a probe / finetune run's `val.jsonl` line (nuScenes or Waymo metrics).
-//! * [`distill::DistillRow`]: a distillation run's `metrics.jsonl` line.
 //! * [`detect::LabelSubset`]: a probe / finetune run's `label_subset.json`.
 //! * [`run::RunInfo`]: every run's `run.json`.
 //!
@@ -14,7 +13,6 @@ use crate::error::{Error, Result};
 use std::path::Path;
 
 pub mod detect;
-pub mod distill;
 pub mod pretrain;
 pub mod run;
 

@@ -70,6 +70,12 @@ pub struct Counts {
     pub n_boxes: usize,
     /// Mean |N · row mass − 1| of the L_sem,vis Zipf-Sinkhorn plan.
     pub sinkhorn_err: f64,
+    /// Teacher cells V^o and student cells V^vis of the step.
+    pub n_o: usize,
+    pub n_vis: usize,
+    /// Fraction of V^vis cells whose most likely prototype is the same under the teacher's
+    /// Zipf-Sinkhorn target and the student (rows of older builds: absent).
+    pub top1_agreement: Option<f64>,
     /// Mean PIT-remapped offset magnitude (m) of the clustered voxels: the spec check of the
     /// LogNormal(μ, σ) unit (exp(μ + σ²/2) = 5.6 m at the paper's values if the unit is metres).
     pub mean_pit_magnitude: Option<f64>,
