@@ -26,18 +26,20 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 /// Encoders in table order: the frozen random one, the three methods, and GhostPoint's controls
-/// `nohalluc` (predictor loss on Q_mask only) and `knn` (no predictor); the controls' rows appear
-/// only when they have runs.
-pub const ENCODERS: [&str; 6] = ["random", "dos", "pointins", "ghostpoint", "nohalluc", "knn"];
-const CONTROLS: [&str; 2] = ["nohalluc", "knn"];
+/// `nohalluc` (predictor loss on Q_mask only), `knn` (no predictor) and `xview` (GhostPoint with
+/// DOS / PointINS' cross-view terms); the controls' rows appear only when they have runs.
+pub const ENCODERS: [&str; 7] = ["random", "dos", "pointins", "ghostpoint", "nohalluc", "knn", "xview"];
+const CONTROLS: [&str; 3] = ["nohalluc", "knn", "xview"];
 /// (A, B): rows of the contrast table, A − B (those with a control only when it has runs).
-pub const CONTRASTS: [(&str, &str); 6] = [
+pub const CONTRASTS: [(&str, &str); 8] = [
     ("ghostpoint", "pointins"),
     ("pointins", "dos"),
     ("dos", "random"),
     ("ghostpoint", "dos"),
     ("ghostpoint", "nohalluc"),
     ("ghostpoint", "knn"),
+    ("xview", "ghostpoint"),
+    ("xview", "pointins"),
 ];
 /// Bootstrap resamples and their seed.
 const RESAMPLES: usize = 1000;
@@ -411,7 +413,8 @@ fn contrast_table(md: &mut String, cells: &BTreeMap<(String, u64), Cell>) {
     let _ = writeln!(md, "| A − B | {} |", Metric::ALL.map(|m| m.title()).join(" | "));
     let _ = writeln!(md, "|---|{}", "---|".repeat(Metric::ALL.len()));
     for (a, b) in CONTRASTS {
-        if CONTROLS.contains(&b) && !cells.keys().any(|(k, _)| k == b) {
+        let missing = |e: &str| CONTROLS.contains(&e) && !cells.keys().any(|(k, _)| k == e);
+        if missing(a) || missing(b) {
             continue;
         }
         let row: Vec<String> = Metric::ALL
