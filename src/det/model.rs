@@ -415,7 +415,7 @@ impl Detector {
     pub fn load_encoder(&self, vs: &nn::VarStore, path: &std::path::Path) -> Result<LoadReport> {
         match &self.encoder {
             Encoder::Ptv3(enc) => load_encoder(enc, path),
-            Encoder::Spunet(_) => complete(crate::nn::spunet::load_openpcdet_at(vs, "encoder.", path)?, path),
+            Encoder::Spunet(_) => crate::nn::spunet::load_openpcdet_at(vs, "encoder.", path)?.complete(path),
         }
     }
 }
@@ -438,24 +438,10 @@ impl Encoded {
     }
 }
 
-/// Every tensor the encoder has must be in the file (a different `model.encoder` config is the usual cause).
-fn complete(rep: LoadReport, path: &std::path::Path) -> Result<LoadReport> {
-    if let Some(first) = rep.missing.first() {
-        return Err(Error::data(
-            path,
-            format!(
-                "{} encoder weights missing (first: {first}); is model.encoder the config the encoder was pretrained with?",
-                rep.missing.len()
-            ),
-        ));
-    }
-    Ok(rep)
-}
-
 /// Load a pretrained `encoder.safetensors` (Pointcept names) into `encoder`; every tensor the encoder
 /// has must be in the file.
 pub fn load_encoder(encoder: &Ptv3, path: &std::path::Path) -> Result<LoadReport> {
-    complete(encoder.load_pointcept(path)?, path)
+    encoder.load_pointcept(path)?.complete(path)
 }
 
 #[cfg(test)]

@@ -134,24 +134,7 @@ impl SslEncoder {
             SslEncoder::Ptv3(e) => e.load_pointcept(path)?,
             SslEncoder::Cnn(_) => crate::nn::spunet::load_openpcdet_at(vs, "encoder.", path)?,
         };
-        match rep.missing.first() {
-            Some(first) => Err(crate::Error::data(
-                path,
-                format!(
-                    "{} encoder weights missing (first: {first}); is it the encoder of this run's config?",
-                    rep.missing.len()
-                ),
-            )),
-            None => Ok(()),
-        }
-    }
-
-    /// The PTv3 encoder, or an error naming `what` for the CNN.
-    pub fn ptv3(&self, what: &str) -> Result<&Ptv3> {
-        match self {
-            SslEncoder::Ptv3(e) => Ok(e),
-            SslEncoder::Cnn(_) => Err(crate::Error::config("cnn", format!("{what} needs a PTv3 encoder"))),
-        }
+        rep.complete(path).map(|_| ())
     }
 }
 

@@ -191,6 +191,23 @@ pub struct LoadReport {
     pub unexpected: Vec<String>,
 }
 
+impl LoadReport {
+    /// The report of an encoder file that must fill every tensor of the encoder, or an error naming
+    /// `path` and the first missing entry (a different model config is the usual cause).
+    pub fn complete(self, path: &Path) -> Result<LoadReport> {
+        match self.missing.first() {
+            Some(first) => Err(crate::Error::data(
+                path,
+                format!(
+                    "{} encoder weights missing (first: {first}); is model.encoder the config the encoder was pretrained with?",
+                    self.missing.len()
+                ),
+            )),
+            None => Ok(self),
+        }
+    }
+}
+
 /// Save a VarStore (internal names) as safetensors, atomically.
 pub fn save_varstore(vs: &tch::nn::VarStore, path: &Path) -> Result<()> {
     let tmp = path.with_extension("tmp.safetensors");

@@ -67,23 +67,11 @@ fn upcast(
     }
 }
 
-/// Teacher encoder on the full views (no gradient; batch statistics like the student).
+/// Teacher encoder on the full views (no gradient): batch statistics like the student for
+/// pretraining's EMA teacher, eval mode (running statistics, no drop path) for a frozen one.
 pub fn encode_teacher(teacher: &SslNet, tb: &PointBatch, views: &[ViewInput], g: LossGrid, rng: &Rng) -> Result<TeacherOut> {
-    encode_teacher_mode(teacher, tb, views, g, rng, !teacher.frozen)
-}
-
-/// [`encode_teacher`] with the encoder's mode: `train` false for a frozen teacher (its running
-/// statistics, no drop path), as distillation runs it.
-pub fn encode_teacher_mode(
-    teacher: &SslNet,
-    tb: &PointBatch,
-    views: &[ViewInput],
-    g: LossGrid,
-    rng: &Rng,
-    train: bool,
-) -> Result<TeacherOut> {
     tch::no_grad(|| {
-        let u = upcast(&teacher.encoder, tb, views, g, Seen::All, &mut rng.clone(), train)?;
+        let u = upcast(&teacher.encoder, tb, views, g, Seen::All, &mut rng.clone(), !teacher.frozen)?;
         let z = teacher.sem.forward(&u.feat);
         let o = teacher.off.forward(&u.feat);
         let (batch, grid) = (vec_i64(&u.batch), rows3_i64(&u.grid));
