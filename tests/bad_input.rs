@@ -23,7 +23,8 @@ fn err_of<T, E: Into<ghostpoint::Error>>(r: Result<T, E>) -> String {
 
 #[test]
 fn valid_tiny_tree_loads_with_sweeps_boxes_and_velocity() {
-    let root = common::tiny_tree(&common::scratch("tiny-ok"));
+    let dir = common::scratch("tiny-ok");
+    let root = common::tiny_tree(&dir);
     let src = NuScenesSource::open(view(&root, 2)).unwrap();
     assert_eq!(src.len(), 2);
     let s1 = src.load(1).unwrap();
@@ -45,7 +46,8 @@ fn valid_tiny_tree_loads_with_sweeps_boxes_and_velocity() {
 
 #[test]
 fn missing_table_is_named() {
-    let root = common::tiny_tree(&common::scratch("tiny-missing-table"));
+    let dir = common::scratch("tiny-missing-table");
+    let root = common::tiny_tree(&dir);
     std::fs::remove_file(root.join("v1.0-test/ego_pose.json")).unwrap();
     let e = err_of(NuScenesDb::load(&root, "v1.0-test"));
     assert!(e.contains("ego_pose.json") && e.contains("missing table 'ego_pose'"), "{e}");
@@ -53,7 +55,8 @@ fn missing_table_is_named() {
 
 #[test]
 fn broken_token_link_names_table_row_and_key() {
-    let root = common::tiny_tree(&common::scratch("tiny-broken-link"));
+    let dir = common::scratch("tiny-broken-link");
+    let root = common::tiny_tree(&dir);
     let p = root.join("v1.0-test/sample_data.json");
     let t = std::fs::read_to_string(&p).unwrap().replacen("\"ego1\"", "\"ego-nope\"", 1);
     std::fs::write(&p, t).unwrap();
@@ -63,7 +66,8 @@ fn broken_token_link_names_table_row_and_key() {
 
 #[test]
 fn wrong_type_in_table_names_the_field() {
-    let root = common::tiny_tree(&common::scratch("tiny-bad-type"));
+    let dir = common::scratch("tiny-bad-type");
+    let root = common::tiny_tree(&dir);
     let p = root.join("v1.0-test/sample.json");
     let t = std::fs::read_to_string(&p).unwrap().replacen("1000000", "\"soon\"", 1);
     std::fs::write(&p, t).unwrap();
@@ -73,7 +77,8 @@ fn wrong_type_in_table_names_the_field() {
 
 #[test]
 fn missing_and_truncated_point_files() {
-    let root = common::tiny_tree(&common::scratch("tiny-files"));
+    let dir = common::scratch("tiny-files");
+    let root = common::tiny_tree(&dir);
     std::fs::remove_file(root.join("sweeps/LIDAR_TOP/w1.pcd.bin")).unwrap();
     let src = NuScenesSource::open(view(&root, 2)).unwrap();
     let e = err_of(src.load(1));
@@ -87,7 +92,8 @@ fn missing_and_truncated_point_files() {
 
 #[test]
 fn nan_points_and_empty_scans_are_counted_warnings() {
-    let root = common::tiny_tree(&common::scratch("tiny-nan"));
+    let dir = common::scratch("tiny-nan");
+    let root = common::tiny_tree(&dir);
     let mut pts = ghostpoint::data::pcd::read(&root.join("samples/LIDAR_TOP/k0.pcd.bin")).unwrap().0;
     pts[1][2] = f32::NAN;
     pts[2][0] = f32::INFINITY;
@@ -105,7 +111,8 @@ fn nan_points_and_empty_scans_are_counted_warnings() {
 
 #[test]
 fn unknown_split_and_version_are_clear() {
-    let root = common::tiny_tree(&common::scratch("tiny-split"));
+    let dir = common::scratch("tiny-split");
+    let root = common::tiny_tree(&dir);
     let mut v = view(&root, 1);
     v.split = "nope".into();
     let e = NuScenesSource::open(v).err().unwrap();
@@ -136,7 +143,8 @@ fn hostile_geometry_names_table_row_and_key() {
         ("sample_annotation", 0, "size", serde_json::json!([1.9, 4.5, 1e9]), "at most 100"),
     ];
     for (i, (table, row, key, value, also)) in cases.into_iter().enumerate() {
-        let root = common::tiny_tree(&common::scratch(&format!("tiny-hostile-{i}")));
+        let dir = common::scratch(&format!("tiny-hostile-{i}"));
+        let root = common::tiny_tree(&dir);
         poke(&root, table, row, key, value);
         let e = err_of(NuScenesDb::load(&root, "v1.0-test"));
         assert!(e.contains(&format!("{table}.json")) && e.contains(&format!("row {row}")) && e.contains(key) && e.contains(also), "{e}");

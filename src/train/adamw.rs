@@ -283,6 +283,7 @@ mod tests {
         let mut back = AdamW::new(AdamWConfig::default());
         back.load(&cur, tch::Device::Cpu).unwrap();
         assert_eq!((back.steps, back.param_steps("lin.bs")), (17, 17));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -331,6 +332,7 @@ mod tests {
                 clip_grad_norm(&vs, 10.0);
                 opt.step(&vs, 0.05, &[]);
             }
+            let _ = std::fs::remove_dir_all(&dir);
             losses
         };
         let a = run(60, None);

@@ -43,12 +43,38 @@ pub fn tiny_pretrain_args(root: &std::path::Path, sets: &[String]) -> Vec<String
     a
 }
 
-/// A fresh scratch directory under the target dir.
-pub fn scratch(name: &str) -> PathBuf {
+/// A fresh scratch directory under the target dir, removed when the guard drops, unless the test is
+/// failing (a panicking thread keeps it, to look at) or `GHOSTPOINT_KEEP_SCRATCH` is set. Bind the
+/// guard for the whole test (`let dir = scratch(..)`): a temporary would remove the directory at once.
+pub fn scratch(name: &str) -> Scratch {
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     std::fs::create_dir_all(&base).expect("create scratch dir");
-    base
+    Scratch(base)
+}
+
+/// See [`scratch`].
+pub struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() && std::env::var_os("GHOSTPOINT_KEEP_SCRATCH").is_none() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 use ghostpoint::data::nuscenes::schema::*;
