@@ -405,6 +405,39 @@ pub enum EvalCommand {
     Nuscenes(EvalNuscenesArgs),
     /// Waymo 3D detection AP/APH at LEVEL_1/LEVEL_2 by type and range, from Objects files.
     Waymo(EvalWaymoArgs),
+    /// nuScenes-lidarseg mIoU (the devkit's LidarSegEval) of `PREDICTIONS/lidarseg/<split>/*.bin`:
+    /// writes OUT/lidarseg_metrics.json.
+    Lidarseg(EvalSegArgs),
+    /// Panoptic nuScenes PQ / SQ / RQ, mIoU and PQ† (the devkit's NuScenesPanopticEval, task
+    /// segmentation) of `PREDICTIONS/panoptic/<split>/*.npz`: writes OUT/panoptic_metrics.json.
+    Panoptic(EvalPanopticArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct EvalSegArgs {
+    #[arg(long)]
+    pub dataroot: PathBuf,
+    #[arg(long, default_value = "v1.0-mini")]
+    pub version: String,
+    #[arg(long, default_value = "mini_val")]
+    pub split: String,
+    /// The submission folder (holding lidarseg/<split>/ or panoptic/<split>/, and optionally
+    /// <split>/submission.json).
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalPanopticArgs {
+    #[command(flatten)]
+    pub seg: EvalSegArgs,
+    /// Ground-truth and predicted segments smaller than this are neither FN nor FP (the devkit's
+    /// --min_inst_points).
+    #[arg(long, default_value_t = crate::eval::seg::panoptic::MIN_INST_POINTS)]
+    pub min_inst_points: u64,
 }
 
 #[derive(Args, Debug)]

@@ -8,6 +8,9 @@
 //!   range, as `compute_detection_metrics_main` computes them. Checked against Waymo's own metrics op
 //!   on random frames (`waymo/testdata`): all 32 values agree bit for bit.
 //!
+//! * [`seg`]: nuScenes-lidarseg mIoU and Panoptic nuScenes PQ / SQ / RQ, as `nuscenes.eval.lidarseg`
+//!   and `nuscenes.eval.panoptic` compute them; checked against nuscenes-devkit 1.2.0 (`seg/testdata`).
+//!
 //! [`binned_ap`] is the extent probe's AP from score histograms and [`bootstrap`] the paired
 //! resampling of validation samples behind the evidence report's intervals.
 //!
@@ -18,4 +21,5 @@ pub mod bootstrap;
 pub mod numpy;
 pub mod nuscenes;
 pub mod pyjson;
+pub mod seg;
 pub mod waymo;

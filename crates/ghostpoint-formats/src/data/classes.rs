@@ -1,5 +1,6 @@
-//! Class vocabularies: the 10 nuScenes detection classes (with the devkit's category mapping), the
-//! Waymo label types, and the nuScenes category / attribute / visibility tables.
+//! Class vocabularies: the 10 nuScenes detection classes (with the devkit's category mapping), the 16
+//! lidarseg / panoptic challenge classes (with the devkit's 32 → 16 merge), the Waymo label types, and
+//! the nuScenes category / attribute / visibility tables.
 use serde::{Deserialize, Serialize};
 
 /// The nuScenes detection classes, in the devkit's `DETECTION_NAMES` order.
@@ -122,6 +123,79 @@ pub const NUSCENES_CATEGORIES: [(&str, u8, &str); 32] = [
     ("vehicle.ego", 31, "The vehicle on which the cameras, radar and lidar are mounted, that is sometimes visible at the bottom of the image."),
 ];
 
+/// The 16 classes of the nuScenes-lidarseg and Panoptic nuScenes challenges by index, with `ignore` at
+/// 0 (the devkit's `LidarsegClassMapper.get_coarse2idx`). 1–10 are the panoptic *things*, 11–16 *stuff*.
+pub const LIDARSEG_CLASSES: [&str; 17] = [
+    "ignore",
+    "barrier",
+    "bicycle",
+    "bus",
+    "car",
+    "construction_vehicle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "trailer",
+    "truck",
+    "driveable_surface",
+    "other_flat",
+    "sidewalk",
+    "terrain",
+    "manmade",
+    "vegetation",
+];
+
+/// The challenge's ignore index.
+pub const LIDARSEG_IGNORE: u8 = 0;
+
+/// Whether a challenge class (1–16) is a panoptic thing (1–10) rather than stuff (11–16): the devkit's
+/// `PanopticClassMapper.get_things` / `get_stuff`.
+pub fn lidarseg_is_thing(class: u8) -> bool {
+    (1..=10).contains(&class)
+}
+
+/// The challenge class (0–16) of a fine category name: the devkit's `get_fine2coarse` merge, with the
+/// categories it sends to `ignore` (animal, the rare pedestrian and vehicle kinds, debris,
+/// pushable_pullable, bicycle racks, static.other, ego and noise) at 0. `None` for a name that is not
+/// a nuScenes category.
+pub fn lidarseg_class(category: &str) -> Option<u8> {
+    let coarse = match category {
+        "noise"
+        | "animal"
+        | "human.pedestrian.wheelchair"
+        | "human.pedestrian.stroller"
+        | "human.pedestrian.personal_mobility"
+        | "vehicle.emergency.ambulance"
+        | "vehicle.emergency.police"
+        | "movable_object.pushable_pullable"
+        | "movable_object.debris"
+        | "static_object.bicycle_rack"
+        | "static.other"
+        | "vehicle.ego" => "ignore",
+        "human.pedestrian.adult"
+        | "human.pedestrian.child"
+        | "human.pedestrian.police_officer"
+        | "human.pedestrian.construction_worker" => "pedestrian",
+        "vehicle.car" => "car",
+        "vehicle.motorcycle" => "motorcycle",
+        "vehicle.bicycle" => "bicycle",
+        "vehicle.bus.bendy" | "vehicle.bus.rigid" => "bus",
+        "vehicle.truck" => "truck",
+        "vehicle.construction" => "construction_vehicle",
+        "vehicle.trailer" => "trailer",
+        "movable_object.barrier" => "barrier",
+        "movable_object.trafficcone" => "traffic_cone",
+        "flat.driveable_surface" => "driveable_surface",
+        "flat.sidewalk" => "sidewalk",
+        "flat.terrain" => "terrain",
+        "flat.other" => "other_flat",
+        "static.manmade" => "manmade",
+        "static.vegetation" => "vegetation",
+        _ => return None,
+    };
+    LIDARSEG_CLASSES.iter().position(|c| *c == coarse).map(|i| i as u8)
+}
+
 /// lidarseg index of a category name.
 pub fn category_index(name: &str) -> Option<u8> {
     NUSCENES_CATEGORIES.iter().find(|(n, _, _)| *n == name).map(|(_, i, _)| *i)
@@ -197,5 +271,24 @@ mod tests {
         for c in DetClass::ALL {
             assert_eq!(DetClass::from_name(c.name()), Some(c));
         }
+    }
+
+    /// The devkit's `get_fine2coarse` (nuscenes-devkit 1.2.0, `eval/lidarseg/utils.py`) sends 12 of the
+    /// 32 categories to ignore, 4 to pedestrian, 2 to bus and one each to the other 14 classes.
+    #[test]
+    fn lidarseg_merge_covers_every_category_as_the_devkit() {
+        let mut count = [0usize; 17];
+        for (name, _, _) in NUSCENES_CATEGORIES {
+            count[lidarseg_class(name).unwrap_or_else(|| panic!("{name}")) as usize] += 1;
+        }
+        let mut expected = [1usize; 17];
+        expected[0] = 12;
+        expected[3] = 2; // bus
+        expected[7] = 4; // pedestrian
+        assert_eq!(count, expected);
+        assert_eq!(lidarseg_class("flat.other"), Some(12));
+        assert_eq!(lidarseg_class("human.pedestrian.stroller"), Some(LIDARSEG_IGNORE));
+        assert_eq!(lidarseg_class("vehicle.spaceship"), None);
+        assert!(lidarseg_is_thing(10) && !lidarseg_is_thing(11) && !lidarseg_is_thing(0));
     }
 }
