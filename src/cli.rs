@@ -313,6 +313,9 @@ pub enum TransferTask {
     Detect,
     /// Per-cell box extent on the frozen encoder's BEV features (issue 13's extent probe).
     Extent,
+    /// Semantic segmentation over lidarseg's 16 classes (a `configs/seg/*.yaml` config): predictions
+    /// of the val split in the devkit's layout and `eval/lidarseg_metrics.json`.
+    Semseg,
 }
 
 #[derive(Args, Debug)]

@@ -13,6 +13,7 @@ pub mod det;
 pub mod error;
 pub mod jobs;
 pub mod nn;
+pub mod seg;
 pub mod ssl;
 pub mod tasks;
 pub mod train;

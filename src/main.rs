@@ -61,6 +61,17 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
     if let Some(f) = a.label_fraction {
         overrides.push(format!("label_fraction={f}"));
     }
+    if a.task == ghostpoint::cli::TransferTask::Semseg {
+        let cfg: ghostpoint::jobs::seg::SegConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;
+        let (run, resume) = (&a.run, a.run.resume.as_deref());
+        let dir = tasks::seg::run(cfg, protocol, a.encoder.as_deref(), run.run_dir.as_deref(), resume, run.force)?;
+        println!(
+            "{} --task semseg finished: {} (eval/lidarseg_metrics.json, eval/predictions/, ckpt/, metrics.jsonl)",
+            protocol.name(),
+            dir.display()
+        );
+        return Ok(());
+    }
     let cfg: tasks::detect::DetectConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;
     if a.task == ghostpoint::cli::TransferTask::Extent {
         if protocol != tasks::detect::Protocol::Probe {

@@ -1,5 +1,6 @@
 """Run the official nuscenes-devkit segmentation evaluations on a submission folder and compare them
-with `ghostpoint eval lidarseg` / `eval panoptic` outputs of the same folder.
+with `ghostpoint eval lidarseg` / `eval panoptic` outputs of the same folder (each task whose
+prediction folder is there).
 
   python devkit_seg.py DATAROOT VERSION SPLIT PREDICTIONS OURS_DIR
 
@@ -77,21 +78,25 @@ def main(root, version, split, preds, ours_dir):
             ours_splits = json.load(f)
         lidarseg_utils.create_splits_scenes = lambda verbose=False: {**official, **ours_splits}
     nusc = NuScenes(version=version, dataroot=root, verbose=False)
-    lidarseg = LidarSegEval(nusc, preds, split).evaluate()
-    out = tempfile.mkdtemp()
-    NuScenesPanopticEval(nusc, preds, split, "segmentation", 15, out_dir=out).evaluate()
-    with open(os.path.join(out, "segmentation-result.json")) as f:
-        panoptic = json.load(f)
-    with open(os.path.join(ours_dir, "lidarseg_metrics.json")) as f:
-        ours_l = json.load(f)
-    with open(os.path.join(ours_dir, "panoptic_metrics.json")) as f:
-        ours_p = json.load(f)
-    bad = False
-    for name, o, t in [("lidarseg", ours_l, lidarseg), ("panoptic", ours_p, panoptic)]:
-        d, where = worst(o, t)
-        print(f"{name}: largest difference {d:.3g} at {where}")
+    checked, bad = [], False
+    if os.path.isdir(os.path.join(preds, "lidarseg", split)):
+        lidarseg = LidarSegEval(nusc, preds, split).evaluate()
+        checked.append(("lidarseg", "lidarseg_metrics.json", lidarseg, f"mIoU {lidarseg['miou']:.6f}"))
+    if os.path.isdir(os.path.join(preds, "panoptic", split)):
+        out = tempfile.mkdtemp()
+        NuScenesPanopticEval(nusc, preds, split, "segmentation", 15, out_dir=out).evaluate()
+        with open(os.path.join(out, "segmentation-result.json")) as f:
+            panoptic = json.load(f)
+        checked.append(("panoptic", "panoptic_metrics.json", panoptic, f"PQ {panoptic['segmentation']['all']['PQ']:.6f}"))
+    for name, file, theirs, headline in checked:
+        with open(os.path.join(ours_dir, file)) as f:
+            ours = json.load(f)
+        d, where = worst(ours, theirs)
+        print(f"{name}: devkit {headline}; largest difference {d:.3g} at {where}")
         bad |= not d <= 1e-9
-    print(f"devkit lidarseg mIoU {lidarseg['miou']:.6f}, panoptic PQ {panoptic['segmentation']['all']['PQ']:.6f}")
+    if not checked:
+        print(f"no lidarseg/{split} or panoptic/{split} under {preds}")
+        bad = True
     sys.exit(1 if bad else 0)
 
 

@@ -4,3 +4,4 @@
 pub mod detect;
 pub mod distill;
 pub mod pretrain;
+pub mod seg;

@@ -11,5 +11,6 @@ pub mod inspect;
 pub mod predict;
 pub mod pretrain;
 pub mod report;
+pub mod seg;
 pub mod synth;
 pub mod viz;

@@ -65,6 +65,20 @@ impl OptimConfig {
         }
     }
 
+    /// Pointcept's nuScenes semantic segmentation: AdamW lr 2e-3, weight decay 5e-3, a one-cycle
+    /// rising over 4 % of the steps (its `block` parameters' lr × 0.1 is `encoder_lr_scale` in a
+    /// fine-tune, left at 1 here), 50 epochs; clip 10 [assumed].
+    pub fn segmentation() -> Self {
+        OptimConfig {
+            lr: 2e-3,
+            warmup: 0.04,
+            adamw: AdamWConfig { weight_decay: 5e-3, ..Default::default() },
+            grad_clip: 10.0,
+            epochs: 50,
+            ..Default::default()
+        }
+    }
+
     pub fn validate(&self, key: &str) -> Result<()> {
         let k = |f: &str| format!("{key}.{f}");
         check_positive(&k("lr"), self.lr)?;
@@ -98,9 +112,18 @@ impl OptimConfig {
 /// Deserialize an [`OptimConfig`] whose missing keys come from [`OptimConfig::detection`] (serde's
 /// `default` would fill them from the pretraining preset).
 pub fn detection_optim<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<OptimConfig, D::Error> {
+    optim_over(OptimConfig::detection(), d)
+}
+
+/// Deserialize an [`OptimConfig`] whose missing keys come from [`OptimConfig::segmentation`].
+pub fn segmentation_optim<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<OptimConfig, D::Error> {
+    optim_over(OptimConfig::segmentation(), d)
+}
+
+fn optim_over<'de, D: serde::Deserializer<'de>>(preset: OptimConfig, d: D) -> std::result::Result<OptimConfig, D::Error> {
     use serde::de::Error as _;
     let given = serde_yaml::Value::deserialize(d)?;
-    let mut base = serde_yaml::to_value(OptimConfig::detection()).map_err(D::Error::custom)?;
+    let mut base = serde_yaml::to_value(preset).map_err(D::Error::custom)?;
     merge(&mut base, given);
     OptimConfig::deserialize(base).map_err(D::Error::custom)
 }

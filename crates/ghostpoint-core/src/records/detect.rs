@@ -182,3 +182,30 @@ mod tests {
         assert_eq!((way.maph_l2, way.map), (Some(0.15), None));
     }
 }
+
+/// One optimizer step of a segmentation probe or fine-tune (`--task semseg`, `metrics.jsonl`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SegRow {
+    pub step: u64,
+    pub epoch: u64,
+    pub lr: f64,
+    #[serde(rename = "loss.total")]
+    pub loss_total: f64,
+    #[serde(rename = "loss.ce")]
+    pub loss_ce: f64,
+    #[serde(rename = "loss.lovasz")]
+    pub loss_lovasz: f64,
+    pub grad_norm: f64,
+    pub scans: usize,
+    /// Grid-sampled points with a label other than ignore.
+    pub labelled_points: usize,
+    /// Share of those the head classifies right (argmax).
+    pub accuracy: f64,
+    #[serde(rename = "time.load_ms")]
+    pub load_ms: f64,
+    #[serde(rename = "time.encoder_ms")]
+    pub encoder_ms: f64,
+    #[serde(rename = "time.step_ms")]
+    pub step_ms: f64,
+}

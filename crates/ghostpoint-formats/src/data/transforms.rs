@@ -209,7 +209,8 @@ pub fn retain_points(scan: &mut Scan, keep: &[bool]) {
     }
 }
 
-fn inside(p: &Point, min: Vec3, max: Vec3) -> bool {
+/// Whether a point lies in the box `[min, max]` (bounds included), as `RangeFilter` keeps it.
+pub fn inside(p: &Point, min: Vec3, max: Vec3) -> bool {
     (0..3).all(|a| (p[a] as f64) >= min[a] && (p[a] as f64) <= max[a])
 }
 

@@ -1,0 +1,320 @@
+//! `ghostpoint probe --task semseg` (frozen encoder) and `finetune --task semseg` (end to end):
+//! train the segmentation head ([`crate::seg`]) on the lidarseg labels of a nuScenes tree, predict
+//! every keyframe of the val split in the devkit's submission layout, and score it with `eval
+//! lidarseg`.
+//!
+//! Reads top to bottom: config → training subset (label fraction) → model (encoder weights) →
+//! (resume) → loop {lr, batch, encoder, head, CE + Lovász, backward, clip, AdamW, log, checkpoint}
+//! → validation: per keyframe crop → grid sample → encoder → head → a label for every file point →
+//! `eval/predictions/lidarseg/<split>/<token>_lidarseg.bin` → `eval/lidarseg_metrics.json`.
+use crate::config::Validate;
+use crate::data::loader::{Loader, OnBadScan, Prepare};
+use crate::data::nuscenes::db::NuScenesDb;
+use crate::data::scan::{Point, Scan};
+use crate::data::source::DataSource;
+use crate::data::transforms::{augment, inside, Augment};
+use crate::det::infer::batch_of;
+use crate::det::train_set::label_subset;
+use crate::error::{Error, Result};
+use crate::geom::voxel::grid_sample;
+use crate::jobs::detect::Protocol;
+use crate::jobs::seg::SegConfig;
+use crate::nn::ptv3::Ptv3;
+use crate::records::detect::SegRow;
+use crate::seg::head::SegHead;
+use crate::seg::labels::{labels_for_every_point, merge_table};
+use crate::seg::loss::seg_loss;
+use crate::train::adamw::AdamW;
+use crate::train::ckpt;
+use crate::train::kit::{check_finite, optimizer_step, write_checkpoint, TrainState};
+use crate::util::progress::{self, timed};
+use crate::util::rng::Rng;
+use crate::util::rundir::{Mode, RunDir, RunInfo};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+/// One prepared training scan: grid-sampled points and their challenge classes (0 = ignore).
+#[derive(Debug)]
+pub struct SegSample {
+    pub points: Vec<Point>,
+    pub grid: Vec<[i32; 3]>,
+    pub labels: Vec<u8>,
+}
+
+/// Grid sample (one random point a voxel, as Pointcept's training GridSample) `points`; the kept rows
+/// and their grid cells, or None under 16 points.
+fn sample(points: &[Point], cell: f64, rng: Option<&mut Rng>, id: &str) -> Result<Option<(Vec<usize>, Vec<[i32; 3]>, Vec<u32>)>> {
+    let gs = grid_sample(points.iter().map(|p| [p[0], p[1], p[2]]), cell as f32, rng).map_err(|e| Error::data(id, e.to_string()))?;
+    if gs.kept.len() < 16 {
+        return Ok(None);
+    }
+    let o = gs.origin;
+    let grid = gs.grid_coord.iter().map(|g| [g[0] + o[0] as i32, g[1] + o[1] as i32, g[2] + o[2] as i32]).collect();
+    Ok(Some((gs.kept, grid, gs.inverse)))
+}
+
+/// Augment → grid sample → merged labels of the kept points.
+fn prepare(mut scan: Scan, cfg: &SegConfig, merge: &[u8; 256], augs: &[Augment], rng: &mut Rng) -> Result<Option<SegSample>> {
+    if scan.semantic.is_none() {
+        return Err(Error::data(&scan.id, "no lidarseg labels: the tree needs lidarseg.json and its label files"));
+    }
+    augment(&mut scan, augs, rng);
+    let Some((kept, grid, _)) = sample(&scan.points, cfg.encoder.grid_size, Some(rng), &scan.id)? else { return Ok(None) };
+    let sem = scan.semantic.as_ref().expect("checked above");
+    Ok(Some(SegSample {
+        points: kept.iter().map(|&i| scan.points[i]).collect(),
+        labels: kept.iter().map(|&i| merge[sem[i] as usize]).collect(),
+        grid,
+    }))
+}
+
+/// The encoder and the head, under `encoder.*` and `seg.*`.
+pub struct SegProbe {
+    pub encoder: Ptv3,
+    pub head: SegHead,
+    /// Whether the encoder is trained (finetune) or frozen in eval mode (probe).
+    pub train_encoder: bool,
+}
+
+impl SegProbe {
+    pub fn new(vs: &VarStore, cfg: &SegConfig, protocol: Protocol) -> Result<SegProbe> {
+        let (c_up, c_emb) = cfg.channels()?;
+        let encoder = Ptv3::new(&(vs.root() / "encoder"), &cfg.encoder)?;
+        let head = SegHead::new(&(vs.root() / "seg"), cfg.head, c_up, c_emb);
+        Ok(SegProbe { encoder, head, train_encoder: protocol == Protocol::Finetune })
+    }
+
+    /// `[N_0, 16]` logits of the batch's grid-sampled points and the encoder's seconds.
+    pub fn forward<'a>(&self, parts: impl Iterator<Item = (&'a [Point], &'a [[i32; 3]])>, device: Device, rng: &mut Rng, train: bool) -> Result<(Tensor, f64)> {
+        let pb = batch_of(parts, device)?;
+        let t = timed("encoder");
+        let out = if self.train_encoder && train {
+            self.encoder.forward(&pb, rng, true)?
+        } else {
+            tch::no_grad(|| self.encoder.forward(&pb, rng, false))?
+        };
+        let t_enc = t.ms() / 1e3;
+        Ok((self.head.forward(&out)?, t_enc))
+    }
+}
+
+/// Where a nuScenes source's keyframes are: for each sample token, its LIDAR_TOP sample_data token
+/// and the number of points of its file.
+struct Keyframes {
+    db: NuScenesDb,
+    split: String,
+}
+
+impl Keyframes {
+    fn open(src: &DataSource) -> Result<Keyframes> {
+        let DataSource::Nuscenes(v) = src else { return Err(Error::config("val", "segmentation validates on a nuScenes tree")) };
+        Ok(Keyframes { db: NuScenesDb::load(&v.dataroot, &v.version)?, split: v.split.clone() })
+    }
+
+    /// (sample_data token, points of the keyframe file) of sample `token`.
+    fn of(&self, token: &str) -> Result<(String, usize)> {
+        let si = *self.db.idx.sample.get(token).ok_or_else(|| Error::data(self.db.version_dir().join("sample.json"), format!("no sample {token}")))?;
+        let sd = self.db.lidar_of(si)?;
+        let path = self.db.dataroot.join(&sd.filename);
+        let bytes = std::fs::metadata(&path).map_err(|e| Error::io(&path, e))?.len() as usize;
+        Ok((sd.token.clone(), bytes / 20))
+    }
+}
+
+/// Predict every keyframe of `val` into `dir/lidarseg/<split>/`; returns the number of keyframes.
+pub fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, dir: &Path, device: Device) -> Result<usize> {
+    let frames = Keyframes::open(val)?;
+    let src = val.open(OnBadScan::Error)?;
+    let out_dir = dir.join("lidarseg").join(&frames.split);
+    std::fs::create_dir_all(&out_dir).map_err(|e| Error::io(&out_dir, e))?;
+    let bar = progress::bar(src.len() as u64, "semseg validation");
+    let (min, max) = ([cfg.range[0], cfg.range[1], cfg.range[2]], [cfg.range[3], cfg.range[4], cfg.range[5]]);
+    for i in 0..src.len() {
+        let scan = src.load(i)?;
+        let (sd, rows) = frames.of(&scan.id)?;
+        let key: Vec<Point> = scan.points.iter().take(rows).copied().collect();
+        if key.len() != rows || key.iter().any(|p| p[4] != 0.0) {
+            return Err(Error::data(
+                src.file(i).unwrap_or(scan.id.clone()),
+                format!("the loader kept {} keyframe points of the file's {rows} (non-finite rows dropped): a prediction must cover every row", key.iter().filter(|p| p[4] == 0.0).count()),
+            ));
+        }
+        let labels = predict_scan(probe, cfg, &key, (min, max), device, &scan.id)?;
+        crate::util::files::write_atomic(out_dir.join(format!("{sd}_lidarseg.bin")), &labels)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(src.len())
+}
+
+/// Labels 1–16 for every point of one keyframe, in file order.
+fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], (min, max): ([f64; 3], [f64; 3]), device: Device, id: &str) -> Result<Vec<u8>> {
+    let inside_mask: Vec<bool> = points.iter().map(|p| inside(p, min, max)).collect();
+    let cropped: Vec<Point> = points.iter().zip(&inside_mask).filter(|(_, &k)| k).map(|(p, _)| *p).collect();
+    let xyz: Vec<[f32; 3]> = points.iter().map(|p| [p[0], p[1], p[2]]).collect();
+    // Without rng the first point of each voxel is kept (deterministic validation).
+    let Some((kept, grid, inverse)) = sample(&cropped, cfg.encoder.grid_size, None, id)? else {
+        return Err(Error::data(id, "fewer than 16 voxels inside `range`: the keyframe cannot be segmented"));
+    };
+    let pts: Vec<Point> = kept.iter().map(|&i| cropped[i]).collect();
+    let mut rng = Rng::new(0);
+    let (logits, _) = tch::no_grad(|| probe.forward(std::iter::once((pts.as_slice(), grid.as_slice())), device, &mut rng, false))?;
+    let cls = logits.argmax(1, false).to(Device::Cpu) + 1;
+    let sampled: Vec<u8> = Vec::<i64>::try_from(&cls).map_err(|e| Error::runtime(e.to_string()))?.into_iter().map(|c| c as u8).collect();
+    Ok(labels_for_every_point(&xyz, &inside_mask, &inverse, &sampled))
+}
+
+type SegState = TrainState;
+
+fn save(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
+    write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
+}
+
+/// Train and validate a segmentation probe / fine-tune; returns the run directory.
+pub fn run(cfg: SegConfig, protocol: Protocol, encoder: Option<&Path>, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
+    cfg.validate()?;
+    let mode = Mode::from_flags(resume.is_some(), force)?;
+    let device = crate::util::device::parse_device(&cfg.device)?;
+    let mut run = RunDir::open_training(&format!("{}-semseg", protocol.name()), resume.or(run_dir), mode)?;
+    crate::util::signal::install();
+    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
+    if cfg.threads > 0 {
+        tch::set_num_threads(cfg.threads);
+    }
+    let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
+    if mode != Mode::Resume || !run.join("run.json").exists() {
+        run.write_config(&cfg)?;
+        let mut info = RunInfo::new(&format!("{} --task semseg", protocol.name()));
+        let (method, parent) = super::detect::encoder_method(encoder, protocol, false);
+        info.method = Some(method);
+        info.protocol = Some(format!("semseg-{}", protocol.name()));
+        info.label_fraction = Some(cfg.label_fraction);
+        info.dataset = Some(train_src.describe());
+        info.parent_run = parent;
+        run.write_info(&info)?;
+    }
+    let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
+    let (c2, augs, merge) = (cfg.clone(), cfg.augments.clone(), merge_table());
+    let prep: Prepare<Option<SegSample>> = Arc::new(move |scan, rng: &mut Rng| {
+        if scan.points.is_empty() {
+            return Err(crate::data::loader::empty_scan_error(&scan));
+        }
+        prepare(scan, &c2, &merge, &augs, rng).map_err(Into::into)
+    });
+    let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prep).with_subset(subset);
+    let total = cfg.optim.total_steps(loader.batches_per_epoch());
+
+    tch::manual_seed(cfg.seed as i64);
+    let mut vs = VarStore::new(device);
+    let probe = SegProbe::new(&vs, &cfg, protocol)?;
+    if let Some(enc) = encoder {
+        crate::det::model::load_encoder(&probe.encoder, enc)?;
+    }
+    let mut opt = AdamW::new(cfg.optim.adamw);
+    let mut state = TrainState::new(total, cfg.seed);
+    if let Some(r) = resume {
+        if let Some(found) = ckpt::find(&r.join("ckpt"), ckpt::LATEST, None)? {
+            ckpt::load_exact(&mut vs, &found.dir.join("model.safetensors"))?;
+            opt.load(&found.dir.join("optim.safetensors"), device)?;
+            state = crate::util::files::read_json(found.dir.join("state.json"))?;
+            eprintln!("resuming from {} at step {}", found.dir.display(), state.step);
+        }
+        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+        run.write_config(&cfg)?;
+        run.record_resume(state.step, &changed)?;
+    }
+    train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device)?;
+    save(&run, &vs, &opt, &state)?;
+    if let Some(val) = &cfg.val {
+        let preds = run.join("eval").join("predictions");
+        predict_split(&probe, &cfg, val, &preds, device)?;
+        let DataSource::Nuscenes(v) = val else { unreachable!("validated: nuScenes") };
+        let m = super::eval::eval_lidarseg(&v.dataroot, &v.version, &v.split, &preds, &run.join("eval"))?;
+        print!("{}", super::eval::render_lidarseg(&m));
+    }
+    Ok(run.path.clone())
+}
+
+/// The optimizer loop from `state` to `state.total_steps`; a pending signal writes a checkpoint and
+/// stops with the interrupted error.
+#[allow(clippy::too_many_arguments)]
+fn train(
+    run: &mut RunDir,
+    vs: &VarStore,
+    probe: &SegProbe,
+    opt: &mut AdamW,
+    state: &mut SegState,
+    loader: &Loader<Option<SegSample>>,
+    cfg: &SegConfig,
+    device: Device,
+) -> Result<()> {
+    let total = state.total_steps;
+    let bar = progress::bar(total, "semseg");
+    bar.set_position(state.step);
+    let lr_scale = [("encoder.", cfg.optim.encoder_lr_scale)];
+    while state.step < total {
+        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
+        while state.step < total {
+            let t_load = timed("load");
+            let Some(batch) = it.next() else { break };
+            let load_ms = t_load.ms();
+            let batch = batch?;
+            state.batch_in_epoch = it.position();
+            let samples: Vec<&SegSample> = batch.iter().flatten().collect();
+            let labels: Vec<i64> = samples.iter().flat_map(|s| s.labels.iter().map(|&l| l as i64 - 1)).collect();
+            let labelled: Vec<i64> = (0..labels.len() as i64).filter(|&i| labels[i as usize] >= 0).collect();
+            if labelled.is_empty() {
+                continue;
+            }
+            let lr = cfg.optim.lr_at(state.step, total);
+            let mut rng = Rng::derived(cfg.seed, &[0x5345_4753, state.step]);
+            let t0 = timed("step");
+            let parts = samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice()));
+            let (logits, t_enc) = probe.forward(parts, device, &mut rng, true)?;
+            let idx = Tensor::from_slice(&labelled).to(device);
+            let logits = logits.index_select(0, &idx);
+            let target = Tensor::from_slice(&labels).to(device).index_select(0, &idx);
+            let loss = seg_loss(&logits, &target, &cfg.loss);
+            let lv = loss.total.double_value(&[]);
+            check_finite(lv, state.step, "segmentation loss", &run.join("ckpt"))?;
+            loss.total.backward();
+            let step_ms = t0.ms();
+            let grad_norm = optimizer_step(vs, opt, lr, &lr_scale, cfg.optim.grad_clip);
+            let accuracy = logits.argmax(1, false).eq_tensor(&target).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+            state.step += 1;
+            run.log_metrics(&SegRow {
+                step: state.step,
+                epoch: state.epoch,
+                lr,
+                loss_total: lv,
+                loss_ce: loss.ce,
+                loss_lovasz: loss.lovasz,
+                grad_norm,
+                scans: samples.len(),
+                labelled_points: labelled.len(),
+                accuracy,
+                load_ms,
+                encoder_ms: t_enc * 1e3,
+                step_ms,
+            })?;
+            bar.set_message(format!("loss {lv:.4}"));
+            bar.inc(1);
+            if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
+                save(run, vs, opt, state)?;
+            }
+            if let Some(sig) = crate::util::signal::pending() {
+                bar.finish_and_clear();
+                save(run, vs, opt, state)?;
+                return Err(crate::util::signal::interrupted(sig, state.step, &run.path).into());
+            }
+        }
+        if state.step < total {
+            state.epoch += 1;
+            state.batch_in_epoch = 0;
+        }
+    }
+    bar.finish_and_clear();
+    Ok(())
+}

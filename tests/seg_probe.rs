@@ -1,0 +1,118 @@
+//! `probe --task semseg` / `finetune --task semseg` end to end on the small synthetic world: every
+//! val keyframe gets a prediction file in the devkit's layout with one label 1–16 for every file
+//! point (those outside the crop included), the metrics file is `eval lidarseg`'s, the probe leaves
+//! the encoder untouched and the fine-tune moves it.
+mod common;
+
+use ghostpoint::data::nuscenes::db::NuScenesDb;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn semseg(protocol: &str, root: &Path, run: &Path, steps: u64, extra: &[&str]) {
+    let mut args: Vec<String> = vec![
+        protocol.into(),
+        "--task".into(),
+        "semseg".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml").into(),
+        "--run-dir".into(),
+        run.display().to_string(),
+    ];
+    let sets = [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+        format!("optim.max_steps={steps}"),
+        "threads=1".into(),
+        "loader.workers=1".into(),
+    ];
+    for s in sets.iter().map(String::as_str).chain(extra.iter().copied()) {
+        args.push("--set".into());
+        args.push(s.into());
+    }
+    common::gp_ok(&args);
+}
+
+fn encoder_tensors(run: &Path) -> BTreeMap<String, Vec<f32>> {
+    let file = common::checkpoint_file(run, "LATEST", "model.safetensors");
+    tch::Tensor::read_safetensors(&file)
+        .unwrap()
+        .into_iter()
+        .filter(|(k, _)| k.starts_with("encoder."))
+        .map(|(k, t)| (k, Vec::<f32>::try_from(t.to_kind(tch::Kind::Float).flatten(0, -1)).unwrap()))
+        .collect()
+}
+
+#[test]
+fn semseg_probe_predicts_every_point_and_keeps_the_encoder() {
+    let root = common::small_world();
+    let dir = common::scratch("seg-probe");
+    // A crop of ±12 m: many points lie outside it and must still be labelled.
+    let crop = "range=[-12.0, -12.0, -5.0, 12.0, 12.0, 3.0]";
+    semseg("probe", &root, &dir.join("p1"), 1, &[crop]);
+    semseg("probe", &root, &dir.join("p3"), 3, &[crop]);
+
+    let db = NuScenesDb::load(&root, "v1.0-synth").unwrap();
+    let preds = dir.join("p3/eval/predictions/lidarseg/val");
+    let mut outside = 0usize;
+    for si in db.split_samples("val").unwrap() {
+        let sd = db.lidar_of(si).unwrap();
+        let labels = std::fs::read(preds.join(format!("{}_lidarseg.bin", sd.token))).unwrap();
+        let raw = std::fs::read(root.join(&sd.filename)).unwrap();
+        assert_eq!(labels.len() * 20, raw.len(), "one label a point of {}", sd.filename);
+        assert!(labels.iter().all(|&l| (1..=16).contains(&l)));
+        outside += raw
+            .chunks_exact(20)
+            .filter(|c| {
+                let f = |o: usize| f32::from_le_bytes(c[o..o + 4].try_into().unwrap());
+                f(0).abs() > 12.0 || f(4).abs() > 12.0
+            })
+            .count();
+    }
+    assert!(outside > 100, "the crop should leave points outside ({outside})");
+    // The metrics are `eval lidarseg`'s on those files.
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("p3/eval/lidarseg_metrics.json")).unwrap()).unwrap();
+    let miou = m["miou"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&miou), "{m}");
+    let out = dir.join("re-eval");
+    common::gp_ok(&[
+        "eval",
+        "lidarseg",
+        "--dataroot",
+        root.to_str().unwrap(),
+        "--version",
+        "v1.0-synth",
+        "--split",
+        "val",
+        "--predictions",
+        dir.join("p3/eval/predictions").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("lidarseg_metrics.json")).unwrap()).unwrap();
+    assert_eq!(again["miou"], m["miou"]);
+    // Frozen: after 1 and 3 steps from the same seed the encoder is the same bit for bit, and the
+    // steps were taken (the head moved).
+    let (e1, e3) = (encoder_tensors(&dir.join("p1")), encoder_tensors(&dir.join("p3")));
+    assert!(!e1.is_empty());
+    assert_eq!(e1, e3);
+    let rows = std::fs::read_to_string(dir.join("p3/metrics.jsonl")).unwrap();
+    assert_eq!(rows.lines().count(), 3);
+    assert!(rows.lines().all(|l| l.contains("\"loss.lovasz\"") && l.contains("\"accuracy\"")));
+}
+
+#[test]
+fn semseg_finetune_trains_the_encoder() {
+    let root = common::small_world();
+    let dir = common::scratch("seg-finetune");
+    semseg("probe", &root, &dir.join("probe"), 2, &["head={type: decoder, hidden: 32}"]);
+    semseg("finetune", &root, &dir.join("ft"), 2, &["head={type: decoder, hidden: 32}"]);
+    let (p, f) = (encoder_tensors(&dir.join("probe")), encoder_tensors(&dir.join("ft")));
+    assert_eq!(p.keys().collect::<Vec<_>>(), f.keys().collect::<Vec<_>>());
+    let moved = p.iter().filter(|(k, v)| f[*k] != **v).count();
+    assert!(moved > p.len() / 2, "{moved} of {} encoder tensors moved", p.len());
+    assert!(dir.join("ft/eval/lidarseg_metrics.json").exists());
+}
