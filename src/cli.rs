@@ -316,6 +316,9 @@ pub enum TransferTask {
     /// Semantic segmentation over lidarseg's 16 classes (a `configs/seg/*.yaml` config): predictions
     /// of the val split in the devkit's layout and `eval/lidarseg_metrics.json`.
     Semseg,
+    /// Panoptic segmentation: the semantic head plus centre offsets grouped into instances; both
+    /// submission layouts, `eval/lidarseg_metrics.json` and `eval/panoptic_metrics.json`.
+    Panoptic,
 }
 
 #[derive(Args, Debug)]

@@ -61,15 +61,17 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
     if let Some(f) = a.label_fraction {
         overrides.push(format!("label_fraction={f}"));
     }
-    if a.task == ghostpoint::cli::TransferTask::Semseg {
+    let seg_task = match a.task {
+        ghostpoint::cli::TransferTask::Semseg => Some(tasks::seg::SegTask::Semseg),
+        ghostpoint::cli::TransferTask::Panoptic => Some(tasks::seg::SegTask::Panoptic),
+        _ => None,
+    };
+    if let Some(task) = seg_task {
         let cfg: ghostpoint::jobs::seg::SegConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;
-        let (run, resume) = (&a.run, a.run.resume.as_deref());
-        let dir = tasks::seg::run(cfg, protocol, a.encoder.as_deref(), run.run_dir.as_deref(), resume, run.force)?;
-        println!(
-            "{} --task semseg finished: {} (eval/lidarseg_metrics.json, eval/predictions/, ckpt/, metrics.jsonl)",
-            protocol.name(),
-            dir.display()
-        );
+        let args = tasks::seg::SegArgs { protocol, task, encoder: a.encoder.as_deref() };
+        let dir = tasks::seg::run(cfg, args, a.run.run_dir.as_deref(), a.run.resume.as_deref(), a.run.force)?;
+        let files = if task == tasks::seg::SegTask::Panoptic { "lidarseg_metrics.json, panoptic_metrics.json" } else { "lidarseg_metrics.json" };
+        println!("{} --task {} finished: {} (eval/{files}, eval/predictions/, ckpt/, metrics.jsonl)", protocol.name(), task.name(), dir.display());
         return Ok(());
     }
     let cfg: tasks::detect::DetectConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;

@@ -116,3 +116,61 @@ fn semseg_finetune_trains_the_encoder() {
     assert!(moved > p.len() / 2, "{moved} of {} encoder tensors moved", p.len());
     assert!(dir.join("ft/eval/lidarseg_metrics.json").exists());
 }
+
+#[test]
+fn panoptic_probe_writes_both_layouts_with_stuff_as_instance_zero() {
+    let root = common::small_world();
+    let dir = common::scratch("pan-probe");
+    let run = dir.join("pan");
+    let mut a: Vec<String> = vec![
+        "probe".into(),
+        "--task".into(),
+        "panoptic".into(),
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml").into(),
+        "--run-dir".into(),
+        run.display().to_string(),
+    ];
+    for s in [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+        "optim.max_steps=3".into(),
+        "threads=1".into(),
+        "loader.workers=1".into(),
+    ] {
+        a.push("--set".into());
+        a.push(s);
+    }
+    common::gp_ok(&a);
+    let rows = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    assert!(rows.lines().all(|l| l.contains("\"loss.offset\"")), "{rows}");
+    let db = NuScenesDb::load(&root, "v1.0-synth").unwrap();
+    let mut things = 0usize;
+    for si in db.split_samples("val").unwrap() {
+        let sd = db.lidar_of(si).unwrap();
+        let n = std::fs::metadata(root.join(&sd.filename)).unwrap().len() as usize / 20;
+        let sem = std::fs::read(run.join(format!("eval/predictions/lidarseg/val/{}_lidarseg.bin", sd.token))).unwrap();
+        let pan = ghostpoint::util::npz::read_npz_u16(&run.join(format!("eval/predictions/panoptic/val/{}_panoptic.npz", sd.token))).unwrap();
+        assert_eq!((sem.len(), pan.len()), (n, n));
+        for (&c, &v) in sem.iter().zip(&pan) {
+            // The panoptic class is the semantic prediction; stuff has instance 0, things one ≥ 1
+            // (but for those beyond a scan's 999 instances, which a barely trained offset head can
+            // make by scattering the centres).
+            assert_eq!((v / 1000) as u8, c);
+            if !ghostpoint::data::classes::lidarseg_is_thing(c) {
+                assert_eq!(v % 1000, 0, "value {v}");
+            } else if v % 1000 > 0 {
+                things += 1;
+            }
+        }
+    }
+    assert!(things > 0);
+    for f in ["lidarseg_metrics.json", "panoptic_metrics.json"] {
+        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("eval").join(f)).unwrap()).unwrap();
+        assert!(m["meta"]["keyframes"].as_u64().unwrap() > 0, "{f}");
+    }
+}

@@ -41,6 +41,27 @@ pub struct SegConfig {
     pub label_fraction: f64,
     /// Save a checkpoint every N steps (0 = only at the end).
     pub checkpoint_every: u64,
+    /// The offset branch and the instance grouping (`--task panoptic` only).
+    pub panoptic: PanopticHeadConfig,
+}
+
+/// Panoptic segmentation on top of the semantic head: an offset branch trained with L1 to each thing
+/// point's instance centre (the mean of the instance's points in the scan), and at prediction time
+/// the thing points' predicted centres grouped per class as connected components of their `k`
+/// nearest neighbours within `radius` (our pseudo-instance BFS; the references use mean-shift or
+/// BFS on the shifted points [assumed]).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PanopticHeadConfig {
+    pub offset_weight: f64,
+    pub radius: f64,
+    pub k: usize,
+}
+
+impl Default for PanopticHeadConfig {
+    fn default() -> Self {
+        PanopticHeadConfig { offset_weight: 1.0, radius: 0.5, k: 16 }
+    }
 }
 
 impl Default for SegConfig {
@@ -66,6 +87,7 @@ impl Default for SegConfig {
             optim: OptimConfig::segmentation(),
             label_fraction: 1.0,
             checkpoint_every: 500,
+            panoptic: PanopticHeadConfig::default(),
         }
     }
 }
@@ -100,6 +122,11 @@ impl Validate for SegConfig {
             }
             self.optim.validate("optim")?;
             check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
+            check_range("panoptic.offset_weight", self.panoptic.offset_weight, 0.0, 1e3, true, true)?;
+            check_range("panoptic.radius", self.panoptic.radius, 0.0, 10.0, false, true)?;
+            if self.panoptic.k == 0 {
+                return Err(Error::config("panoptic.k", "must be ≥ 1"));
+            }
             for (key, src) in [("train", Some(&self.train)), ("val", self.val.as_ref())] {
                 match src {
                     None => {}

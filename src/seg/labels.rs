@@ -1,6 +1,7 @@
 //! Labels between the dataset and the head: the fine lidarseg index of a point merged to the 16
 //! challenge classes (the devkit's merge, [`crate::data::classes::lidarseg_class`], through the
-//! official category indices), and a prediction for every point of the keyframe file.
+//! official category indices), a prediction for every point of the keyframe file, and the panoptic
+//! instances of the offset-shifted thing points.
 use crate::data::classes::{lidarseg_class, NUSCENES_CATEGORIES};
 
 /// Fine lidarseg index (official `category.json` numbering, 0–31) → challenge class 0–16 (0 =
@@ -18,9 +19,10 @@ pub fn merge_table() -> [u8; 256] {
 /// of the nearest point inside it.
 ///
 /// `points`: every file point; `inside[i]`: whether point i passed the crop; `inverse[j]`: the
-/// sampled row of the j-th inside point; `sampled`: the predicted class (1–16) of each sampled row.
-pub fn labels_for_every_point(points: &[[f32; 3]], inside: &[bool], inverse: &[u32], sampled: &[u8]) -> Vec<u8> {
-    let mut out = vec![0u8; points.len()];
+/// sampled row of the j-th inside point; `sampled`: the prediction (a class, a panoptic value) of each
+/// sampled row.
+pub fn labels_for_every_point<T: Copy + Default>(points: &[[f32; 3]], inside: &[bool], inverse: &[u32], sampled: &[T]) -> Vec<T> {
+    let mut out = vec![T::default(); points.len()];
     let mut inside_xyz = Vec::with_capacity(inverse.len());
     let mut inside_label = Vec::with_capacity(inverse.len());
     let mut j = 0;
@@ -43,6 +45,34 @@ pub fn labels_for_every_point(points: &[[f32; 3]], inside: &[bool], inverse: &[u
     out
 }
 
+/// Instances of the grid-sampled points from their classes (1–16) and predicted centres (point +
+/// offset): per thing class, the connected components of the centres linked to their `k` nearest
+/// neighbours within `radius` (m). Returns the panoptic value `class × 1000 + instance` of each
+/// point; instances are numbered 1… over the scan (at most 999; a scan with more gives the rest 0,
+/// i.e. stuff-like, and says so in the returned count), stuff points carry instance 0.
+pub fn panoptic_values(classes: &[u8], centres: &[[f32; 3]], k: usize, radius: f32) -> (Vec<u16>, usize) {
+    let mut values: Vec<u16> = classes.iter().map(|&c| c as u16 * 1000).collect();
+    let (mut next, mut overflow) = (1u16, 0usize);
+    for class in (1..=16u8).filter(|&c| crate::data::classes::lidarseg_is_thing(c)) {
+        let members: Vec<usize> = (0..classes.len()).filter(|&i| classes[i] == class).collect();
+        if members.is_empty() {
+            continue;
+        }
+        let pts: Vec<[f32; 3]> = members.iter().map(|&i| centres[i]).collect();
+        for comp in crate::geom::knn::radius_knn_components(&pts, k, radius, 1) {
+            if next > 999 {
+                overflow += comp.len();
+                continue;
+            }
+            for j in comp {
+                values[members[j]] = class as u16 * 1000 + next;
+            }
+            next += 1;
+        }
+    }
+    (values, overflow)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -62,5 +92,16 @@ mod tests {
         let inside = [true, true, false, true, false];
         let labels = labels_for_every_point(&pts, &inside, &[0, 1, 0], &[4, 11]);
         assert_eq!(labels, vec![4, 11, 4, 4, 11]);
+    }
+
+    #[test]
+    fn panoptic_values_cluster_thing_centres_per_class() {
+        // Two cars whose centres are 10 m apart, a pedestrian at the first car's centre (another
+        // class: its own instance), a driveable point (stuff: instance 0).
+        let classes = [4, 4, 4, 4, 7, 11];
+        let c = [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [10.0, 0.0, 0.0], [10.2, 0.0, 0.0], [0.0, 0.0, 0.0], [3.0, 0.0, 0.0]];
+        let (v, overflow) = panoptic_values(&classes, &c, 4, 0.5);
+        assert_eq!(overflow, 0);
+        assert_eq!(v, vec![4001, 4001, 4002, 4002, 7003, 11000]);
     }
 }

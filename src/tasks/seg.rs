@@ -1,12 +1,13 @@
-//! `ghostpoint probe --task semseg` (frozen encoder) and `finetune --task semseg` (end to end):
-//! train the segmentation head ([`crate::seg`]) on the lidarseg labels of a nuScenes tree, predict
-//! every keyframe of the val split in the devkit's submission layout, and score it with `eval
-//! lidarseg`.
+//! `ghostpoint probe --task semseg|panoptic` (frozen encoder) and `finetune --task semseg|panoptic`
+//! (end to end): train the segmentation head ([`crate::seg`]) on the lidarseg (and panoptic) labels
+//! of a nuScenes tree, predict every keyframe of the val split in the devkit's submission layouts,
+//! and score them with `eval lidarseg` (and `eval panoptic`).
 //!
 //! Reads top to bottom: config → training subset (label fraction) → model (encoder weights) →
 //! (resume) → loop {lr, batch, encoder, head, CE + Lovász, backward, clip, AdamW, log, checkpoint}
-//! → validation: per keyframe crop → grid sample → encoder → head → a label for every file point →
-//! `eval/predictions/lidarseg/<split>/<token>_lidarseg.bin` → `eval/lidarseg_metrics.json`.
+//! → validation: per keyframe crop → grid sample → encoder → head (→ offsets → instances) → a label
+//! for every file point → `eval/predictions/lidarseg/<split>/<token>_lidarseg.bin` (and
+//! `panoptic/<split>/<token>_panoptic.npz`) → `eval/lidarseg_metrics.json` (and `panoptic_metrics.json`).
 use crate::config::Validate;
 use crate::data::loader::{Loader, OnBadScan, Prepare};
 use crate::data::nuscenes::db::NuScenesDb;
@@ -21,8 +22,8 @@ use crate::jobs::detect::Protocol;
 use crate::jobs::seg::SegConfig;
 use crate::nn::ptv3::Ptv3;
 use crate::records::detect::SegRow;
-use crate::seg::head::SegHead;
-use crate::seg::labels::{labels_for_every_point, merge_table};
+use crate::seg::head::{SegHead, SegOutput};
+use crate::seg::labels::{labels_for_every_point, merge_table, panoptic_values};
 use crate::seg::loss::seg_loss;
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
@@ -35,12 +36,30 @@ use std::sync::Arc;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
-/// One prepared training scan: grid-sampled points and their challenge classes (0 = ignore).
+/// Which segmentation is trained and scored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SegTask {
+    Semseg,
+    Panoptic,
+}
+
+impl SegTask {
+    pub fn name(self) -> &'static str {
+        match self {
+            SegTask::Semseg => "semseg",
+            SegTask::Panoptic => "panoptic",
+        }
+    }
+}
+
+/// One prepared training scan: grid-sampled points, their challenge classes (0 = ignore) and, for
+/// panoptic, each thing point's offset to its instance centre (None elsewhere).
 #[derive(Debug)]
 pub struct SegSample {
     pub points: Vec<Point>,
     pub grid: Vec<[i32; 3]>,
     pub labels: Vec<u8>,
+    pub offsets: Option<Vec<Option<[f32; 3]>>>,
 }
 
 /// Grid sample (one random point a voxel, as Pointcept's training GridSample) `points`; the kept rows
@@ -55,19 +74,46 @@ fn sample(points: &[Point], cell: f64, rng: Option<&mut Rng>, id: &str) -> Resul
     Ok(Some((gs.kept, grid, gs.inverse)))
 }
 
-/// Augment → grid sample → merged labels of the kept points.
-fn prepare(mut scan: Scan, cfg: &SegConfig, merge: &[u8; 256], augs: &[Augment], rng: &mut Rng) -> Result<Option<SegSample>> {
+/// Augment → grid sample → merged labels (and instance-centre offsets) of the kept points.
+fn prepare(mut scan: Scan, cfg: &SegConfig, task: SegTask, merge: &[u8; 256], augs: &[Augment], rng: &mut Rng) -> Result<Option<SegSample>> {
     if scan.semantic.is_none() {
         return Err(Error::data(&scan.id, "no lidarseg labels: the tree needs lidarseg.json and its label files"));
+    }
+    if task == SegTask::Panoptic && scan.panoptic.is_none() {
+        return Err(Error::data(&scan.id, "no panoptic labels: the tree needs panoptic.json and its label files"));
     }
     augment(&mut scan, augs, rng);
     let Some((kept, grid, _)) = sample(&scan.points, cfg.encoder.grid_size, Some(rng), &scan.id)? else { return Ok(None) };
     let sem = scan.semantic.as_ref().expect("checked above");
-    Ok(Some(SegSample {
-        points: kept.iter().map(|&i| scan.points[i]).collect(),
-        labels: kept.iter().map(|&i| merge[sem[i] as usize]).collect(),
-        grid,
-    }))
+    let labels: Vec<u8> = kept.iter().map(|&i| merge[sem[i] as usize]).collect();
+    let offsets = match task {
+        SegTask::Semseg => None,
+        SegTask::Panoptic => Some(centre_offsets(&scan, merge, &kept)),
+    };
+    Ok(Some(SegSample { points: kept.iter().map(|&i| scan.points[i]).collect(), labels, grid, offsets }))
+}
+
+/// For each kept point of a thing instance (panoptic instance > 0, merged class 1–10), the vector to
+/// the mean of that instance's points in the scan.
+fn centre_offsets(scan: &Scan, merge: &[u8; 256], kept: &[usize]) -> Vec<Option<[f32; 3]>> {
+    let pan = scan.panoptic.as_ref().expect("checked by prepare");
+    let is_instance = |v: u16| v % 1000 > 0 && crate::data::classes::lidarseg_is_thing(merge[(v / 1000) as usize % 256]);
+    let mut sums: std::collections::HashMap<u16, ([f64; 3], f64)> = Default::default();
+    for (p, &v) in scan.points.iter().zip(pan) {
+        if is_instance(v) {
+            let e = sums.entry(v).or_default();
+            (0..3).for_each(|a| e.0[a] += p[a] as f64);
+            e.1 += 1.0;
+        }
+    }
+    kept.iter()
+        .map(|&i| {
+            let v = pan[i];
+            let (s, n) = sums.get(&v).filter(|_| is_instance(v))?;
+            let p = &scan.points[i];
+            Some([(s[0] / n) as f32 - p[0], (s[1] / n) as f32 - p[1], (s[2] / n) as f32 - p[2]])
+        })
+        .collect()
 }
 
 /// The encoder and the head, under `encoder.*` and `seg.*`.
@@ -79,15 +125,20 @@ pub struct SegProbe {
 }
 
 impl SegProbe {
-    pub fn new(vs: &VarStore, cfg: &SegConfig, protocol: Protocol) -> Result<SegProbe> {
+    pub fn new(vs: &VarStore, cfg: &SegConfig, protocol: Protocol, task: SegTask) -> Result<SegProbe> {
         let (c_up, c_emb) = cfg.channels()?;
         let encoder = Ptv3::new(&(vs.root() / "encoder"), &cfg.encoder)?;
-        let head = SegHead::new(&(vs.root() / "seg"), cfg.head, c_up, c_emb);
+        let head = SegHead::new(&(vs.root() / "seg"), cfg.head, c_up, c_emb, task == SegTask::Panoptic);
         Ok(SegProbe { encoder, head, train_encoder: protocol == Protocol::Finetune })
     }
 
-    /// `[N_0, 16]` logits of the batch's grid-sampled points and the encoder's seconds.
-    pub fn forward<'a>(&self, parts: impl Iterator<Item = (&'a [Point], &'a [[i32; 3]])>, device: Device, rng: &mut Rng, train: bool) -> Result<(Tensor, f64)> {
+    /// Whether the head has the offset branch.
+    pub fn panoptic(&self) -> bool {
+        self.head.has_offset()
+    }
+
+    /// The head's outputs for the batch's grid-sampled points and the encoder's seconds.
+    pub fn forward<'a>(&self, parts: impl Iterator<Item = (&'a [Point], &'a [[i32; 3]])>, device: Device, rng: &mut Rng, train: bool) -> Result<(SegOutput, f64)> {
         let pb = batch_of(parts, device)?;
         let t = timed("encoder");
         let out = if self.train_encoder && train {
@@ -123,14 +174,18 @@ impl Keyframes {
     }
 }
 
-/// Predict every keyframe of `val` into `dir/lidarseg/<split>/`; returns the number of keyframes.
+/// Predict every keyframe of `val` into `dir/lidarseg/<split>/` (and `dir/panoptic/<split>/`);
+/// returns the number of keyframes.
 pub fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, dir: &Path, device: Device) -> Result<usize> {
     let frames = Keyframes::open(val)?;
     let src = val.open(OnBadScan::Error)?;
-    let out_dir = dir.join("lidarseg").join(&frames.split);
-    std::fs::create_dir_all(&out_dir).map_err(|e| Error::io(&out_dir, e))?;
-    let bar = progress::bar(src.len() as u64, "semseg validation");
-    let (min, max) = ([cfg.range[0], cfg.range[1], cfg.range[2]], [cfg.range[3], cfg.range[4], cfg.range[5]]);
+    let seg_dir = dir.join("lidarseg").join(&frames.split);
+    let pan_dir = dir.join("panoptic").join(&frames.split);
+    for d in [&seg_dir, &pan_dir].into_iter().take(if probe.panoptic() { 2 } else { 1 }) {
+        std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+    }
+    let bar = progress::bar(src.len() as u64, "segmentation validation");
+    let mut overflow = 0;
     for i in 0..src.len() {
         let scan = src.load(i)?;
         let (sd, rows) = frames.of(&scan.id)?;
@@ -141,17 +196,32 @@ pub fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, dir: &
                 format!("the loader kept {} keyframe points of the file's {rows} (non-finite rows dropped): a prediction must cover every row", key.iter().filter(|p| p[4] == 0.0).count()),
             ));
         }
-        let labels = predict_scan(probe, cfg, &key, (min, max), device, &scan.id)?;
-        crate::util::files::write_atomic(out_dir.join(format!("{sd}_lidarseg.bin")), &labels)?;
+        let pred = predict_scan(probe, cfg, &key, device, &scan.id)?;
+        crate::util::files::write_atomic(seg_dir.join(format!("{sd}_lidarseg.bin")), &pred.classes)?;
+        if let Some(values) = pred.panoptic {
+            crate::util::files::write_atomic(pan_dir.join(format!("{sd}_panoptic.npz")), &crate::util::npz::npz_u16(&values)?)?;
+        }
+        overflow += pred.overflow;
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if overflow > 0 {
+        tracing::warn!("{overflow} thing points beyond a scan's 999 instances were written as instance 0");
+    }
     Ok(src.len())
 }
 
-/// Labels 1–16 for every point of one keyframe, in file order.
-fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], (min, max): ([f64; 3], [f64; 3]), device: Device, id: &str) -> Result<Vec<u8>> {
-    let inside_mask: Vec<bool> = points.iter().map(|p| inside(p, min, max)).collect();
+/// One keyframe's predictions, one entry a file point.
+struct ScanPrediction {
+    classes: Vec<u8>,
+    panoptic: Option<Vec<u16>>,
+    overflow: usize,
+}
+
+/// Classes 1–16 (and panoptic values) for every point of one keyframe, in file order.
+fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], device: Device, id: &str) -> Result<ScanPrediction> {
+    let r = cfg.range;
+    let inside_mask: Vec<bool> = points.iter().map(|p| inside(p, [r[0], r[1], r[2]], [r[3], r[4], r[5]])).collect();
     let cropped: Vec<Point> = points.iter().zip(&inside_mask).filter(|(_, &k)| k).map(|(p, _)| *p).collect();
     let xyz: Vec<[f32; 3]> = points.iter().map(|p| [p[0], p[1], p[2]]).collect();
     // Without rng the first point of each voxel is kept (deterministic validation).
@@ -160,10 +230,19 @@ fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], (min, max):
     };
     let pts: Vec<Point> = kept.iter().map(|&i| cropped[i]).collect();
     let mut rng = Rng::new(0);
-    let (logits, _) = tch::no_grad(|| probe.forward(std::iter::once((pts.as_slice(), grid.as_slice())), device, &mut rng, false))?;
-    let cls = logits.argmax(1, false).to(Device::Cpu) + 1;
+    let (out, _) = tch::no_grad(|| probe.forward(std::iter::once((pts.as_slice(), grid.as_slice())), device, &mut rng, false))?;
+    let cls = out.logits.argmax(1, false).to(Device::Cpu) + 1;
     let sampled: Vec<u8> = Vec::<i64>::try_from(&cls).map_err(|e| Error::runtime(e.to_string()))?.into_iter().map(|c| c as u8).collect();
-    Ok(labels_for_every_point(&xyz, &inside_mask, &inverse, &sampled))
+    let classes = labels_for_every_point(&xyz, &inside_mask, &inverse, &sampled);
+    let (mut panoptic, mut overflow) = (None, 0);
+    if let Some(off) = out.offset {
+        let off = Vec::<f32>::try_from(off.to(Device::Cpu).flatten(0, -1)).map_err(|e| Error::runtime(e.to_string()))?;
+        let centres: Vec<[f32; 3]> = pts.iter().enumerate().map(|(j, p)| [p[0] + off[3 * j], p[1] + off[3 * j + 1], p[2] + off[3 * j + 2]]).collect();
+        let (values, n) = panoptic_values(&sampled, &centres, cfg.panoptic.k, cfg.panoptic.radius as f32);
+        panoptic = Some(labels_for_every_point(&xyz, &inside_mask, &inverse, &values));
+        overflow = n;
+    }
+    Ok(ScanPrediction { classes, panoptic, overflow })
 }
 
 type SegState = TrainState;
@@ -172,12 +251,20 @@ fn save(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()
     write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
+/// Where a run comes from and goes.
+pub struct SegArgs<'a> {
+    pub protocol: Protocol,
+    pub task: SegTask,
+    pub encoder: Option<&'a Path>,
+}
+
 /// Train and validate a segmentation probe / fine-tune; returns the run directory.
-pub fn run(cfg: SegConfig, protocol: Protocol, encoder: Option<&Path>, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
+pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
+    let SegArgs { protocol, task, encoder } = args;
     cfg.validate()?;
     let mode = Mode::from_flags(resume.is_some(), force)?;
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let mut run = RunDir::open_training(&format!("{}-semseg", protocol.name()), resume.or(run_dir), mode)?;
+    let mut run = RunDir::open_training(&format!("{}-{}", protocol.name(), task.name()), resume.or(run_dir), mode)?;
     crate::util::signal::install();
     let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
     if cfg.threads > 0 {
@@ -186,10 +273,10 @@ pub fn run(cfg: SegConfig, protocol: Protocol, encoder: Option<&Path>, run_dir: 
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
     if mode != Mode::Resume || !run.join("run.json").exists() {
         run.write_config(&cfg)?;
-        let mut info = RunInfo::new(&format!("{} --task semseg", protocol.name()));
+        let mut info = RunInfo::new(&format!("{} --task {}", protocol.name(), task.name()));
         let (method, parent) = super::detect::encoder_method(encoder, protocol, false);
         info.method = Some(method);
-        info.protocol = Some(format!("semseg-{}", protocol.name()));
+        info.protocol = Some(format!("{}-{}", task.name(), protocol.name()));
         info.label_fraction = Some(cfg.label_fraction);
         info.dataset = Some(train_src.describe());
         info.parent_run = parent;
@@ -201,14 +288,14 @@ pub fn run(cfg: SegConfig, protocol: Protocol, encoder: Option<&Path>, run_dir: 
         if scan.points.is_empty() {
             return Err(crate::data::loader::empty_scan_error(&scan));
         }
-        prepare(scan, &c2, &merge, &augs, rng).map_err(Into::into)
+        prepare(scan, &c2, task, &merge, &augs, rng).map_err(Into::into)
     });
     let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prep).with_subset(subset);
     let total = cfg.optim.total_steps(loader.batches_per_epoch());
 
     tch::manual_seed(cfg.seed as i64);
     let mut vs = VarStore::new(device);
-    let probe = SegProbe::new(&vs, &cfg, protocol)?;
+    let probe = SegProbe::new(&vs, &cfg, protocol, task)?;
     if let Some(enc) = encoder {
         crate::det::model::load_encoder(&probe.encoder, enc)?;
     }
@@ -233,6 +320,12 @@ pub fn run(cfg: SegConfig, protocol: Protocol, encoder: Option<&Path>, run_dir: 
         let DataSource::Nuscenes(v) = val else { unreachable!("validated: nuScenes") };
         let m = super::eval::eval_lidarseg(&v.dataroot, &v.version, &v.split, &preds, &run.join("eval"))?;
         print!("{}", super::eval::render_lidarseg(&m));
+        if task == SegTask::Panoptic {
+            let (split, eval_dir) = (&v.split, run.join("eval"));
+            let min_points = crate::eval::seg::panoptic::MIN_INST_POINTS;
+            let m = super::eval::eval_panoptic(&v.dataroot, &v.version, split, &preds, &eval_dir, min_points)?;
+            print!("{}", super::eval::render_panoptic(&m));
+        }
     }
     Ok(run.path.clone())
 }
@@ -272,14 +365,22 @@ fn train(
             let mut rng = Rng::derived(cfg.seed, &[0x5345_4753, state.step]);
             let t0 = timed("step");
             let parts = samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice()));
-            let (logits, t_enc) = probe.forward(parts, device, &mut rng, true)?;
+            let (out, t_enc) = probe.forward(parts, device, &mut rng, true)?;
             let idx = Tensor::from_slice(&labelled).to(device);
-            let logits = logits.index_select(0, &idx);
+            let logits = out.logits.index_select(0, &idx);
             let target = Tensor::from_slice(&labels).to(device).index_select(0, &idx);
             let loss = seg_loss(&logits, &target, &cfg.loss);
-            let lv = loss.total.double_value(&[]);
+            let offset_l1 = match &out.offset {
+                Some(pred) => Some(offset_loss(pred, &samples, device)),
+                None => None,
+            };
+            let mut total_loss = loss.total.shallow_clone();
+            if let Some(l1) = &offset_l1 {
+                total_loss = total_loss + l1 * cfg.panoptic.offset_weight;
+            }
+            let lv = total_loss.double_value(&[]);
             check_finite(lv, state.step, "segmentation loss", &run.join("ckpt"))?;
-            loss.total.backward();
+            total_loss.backward();
             let step_ms = t0.ms();
             let grad_norm = optimizer_step(vs, opt, lr, &lr_scale, cfg.optim.grad_clip);
             let accuracy = logits.argmax(1, false).eq_tensor(&target).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
@@ -291,6 +392,7 @@ fn train(
                 loss_total: lv,
                 loss_ce: loss.ce,
                 loss_lovasz: loss.lovasz,
+                loss_offset: offset_l1.as_ref().map(|l| l.double_value(&[])),
                 grad_norm,
                 scans: samples.len(),
                 labelled_points: labelled.len(),
@@ -317,4 +419,46 @@ fn train(
     }
     bar.finish_and_clear();
     Ok(())
+}
+
+/// Mean L1 (over the 3 axes) between the predicted offsets and the thing points' offsets to their
+/// instance centres; 0 for a batch without thing points.
+fn offset_loss(pred: &Tensor, samples: &[&SegSample], device: Device) -> Tensor {
+    let mut rows = Vec::new();
+    let mut target = Vec::new();
+    let mut base = 0i64;
+    for s in samples {
+        for (j, o) in s.offsets.as_ref().expect("panoptic samples carry offsets").iter().enumerate() {
+            if let Some(o) = o {
+                rows.push(base + j as i64);
+                target.extend_from_slice(o);
+            }
+        }
+        base += s.points.len() as i64;
+    }
+    if rows.is_empty() {
+        return pred.sum(Kind::Float) * 0.0;
+    }
+    let n = rows.len() as i64;
+    let p = pred.index_select(0, &Tensor::from_slice(&rows).to(device));
+    let t = Tensor::from_slice(&target).view([n, 3]).to(device);
+    (p - t).abs().sum(Kind::Float) / (3 * n) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Offsets point from each kept point of a thing instance to the mean of all its points in the
+    /// scan; stuff, ignore and instance-0 points get none.
+    #[test]
+    fn centre_offsets_by_hand() {
+        let mut scan = crate::data::scan::Scan::default();
+        // A car (fine 17, instance 3) of points x = 0, 2, 4 → centre x = 2; a driveable point; a
+        // car point with instance 0 (void); a stroller (ignore-mapped) instance.
+        scan.points = [0.0f32, 2.0, 4.0, 9.0, 7.0, 5.0].iter().map(|&x| [x, 1.0, 0.5, 0.0, 0.0]).collect();
+        scan.panoptic = Some(vec![17003, 17003, 17003, 24000, 17000, 7004]);
+        let off = centre_offsets(&scan, &merge_table(), &[0, 2, 3, 4, 5]);
+        assert_eq!(off, vec![Some([2.0, 0.0, 0.0]), Some([-2.0, 0.0, 0.0]), None, None, None]);
+    }
 }

@@ -196,6 +196,9 @@ pub struct SegRow {
     pub loss_ce: f64,
     #[serde(rename = "loss.lovasz")]
     pub loss_lovasz: f64,
+    /// Panoptic: mean L1 of the thing points' centre offsets (before its weight).
+    #[serde(rename = "loss.offset", skip_serializing_if = "Option::is_none")]
+    pub loss_offset: Option<f64>,
     pub grad_norm: f64,
     pub scans: usize,
     /// Grid-sampled points with a label other than ignore.
