@@ -236,6 +236,10 @@ pub struct SynthArgs {
     pub beam_drop: Option<f64>,
     #[arg(long, value_enum)]
     pub occlusion: Option<OcclusionArg>,
+    /// World version: 2 (default without --config) adds flat.other forecourts, noise returns and void
+    /// points in box overlaps; 1 is the world before them. A --config file without the key is 1.
+    #[arg(long)]
+    pub world_version: Option<u32>,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]

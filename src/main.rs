@@ -49,6 +49,9 @@ fn synth_config(a: &SynthArgs) -> Result<SynthConfig> {
             OcclusionArg::Heavy => "heavy".to_string(),
         }),
     );
+    // New worlds are the newest version; a config file decides for itself (no key: version 1).
+    let version = a.world_version.or(if a.config.is_none() { Some(ghostpoint::data::synth::WORLD_VERSION) } else { None });
+    push("world_version", version.map(|v| v.to_string()));
     Ok(ghostpoint::config::load::<SynthConfig>(a.config.as_deref(), &ov)?)
 }
 

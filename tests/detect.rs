@@ -313,7 +313,7 @@ fn waymo_segments_train_validate_and_predict_objects() {
     use ghostpoint::data::synth::{Occlusion, SynthConfig};
     use ghostpoint_synth::{write_waymo_tree, WaymoTreeSpec};
     let base = common::scratch("detect-waymo");
-    let sim = SynthConfig { seed: 5, scenes: 2, scene_seconds: 1.0, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
+    let sim = SynthConfig { seed: 5, scenes: 2, scene_seconds: 1.0, sweeps_per_keyframe: 2, beams: 32, beam_drop: 0.0, world_version: 1, occlusion: Occlusion::Normal };
     let mut spec = WaymoTreeSpec::new(base.join("tree"), sim);
     spec.frame_rate_hz = 2;
     write_waymo_tree(&spec, &indicatif::ProgressBar::hidden()).unwrap();

@@ -361,7 +361,7 @@ fn waymo_segment_with_bad_records_errors_or_is_skipped() {
     use ghostpoint_synth::{write_waymo_tree, WaymoTreeSpec};
     let base = common::scratch("faults-waymo");
     let sim =
-        SynthConfig { seed: 7, scenes: 1, scene_seconds: 1.5, sweeps_per_keyframe: 0, beams: 32, beam_drop: 0.0, occlusion: Occlusion::Normal };
+        SynthConfig { seed: 7, scenes: 1, scene_seconds: 1.5, sweeps_per_keyframe: 0, beams: 32, beam_drop: 0.0, world_version: 1, occlusion: Occlusion::Normal };
     let mut spec = WaymoTreeSpec::new(base.join("tree"), sim);
     spec.frame_rate_hz = 2;
     spec.top.columns /= 4;

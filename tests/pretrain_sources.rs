@@ -62,6 +62,7 @@ fn pretrains_from_a_waymo_segment_folder() {
         beams: 32,
         beam_drop: 0.0,
         occlusion: Occlusion::Normal,
+        world_version: 1,
     };
     // Keyframes only (2 Hz) and a quarter of the TOP laser's columns keep the segment small.
     let mut spec = WaymoTreeSpec::new(base.join("tree"), sim);

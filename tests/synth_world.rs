@@ -42,6 +42,7 @@ fn same_seed_gives_byte_identical_trees() {
         beams: 32,
         beam_drop: 0.0,
         occlusion: Occlusion::Heavy,
+        world_version: 1,
     };
     let bar = indicatif::ProgressBar::hidden();
     write_tree(&TreeSpec { out: base.join("a"), version: "v1.0-x".into(), sim: sim.clone() }, &bar).unwrap();

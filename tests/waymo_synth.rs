@@ -28,6 +28,7 @@ fn sim(seed: u64, scenes: usize, seconds: f64) -> SynthConfig {
         beams: 32,
         beam_drop: 0.0,
         occlusion: Occlusion::Normal,
+        world_version: 1,
     }
 }
 

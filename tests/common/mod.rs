@@ -225,12 +225,13 @@ pub fn small_world() -> PathBuf {
         beams: 32,
         beam_drop: 0.0,
         occlusion: Occlusion::Normal,
+        world_version: ghostpoint::data::synth::WORLD_VERSION,
     };
     // scripts/test sets GHOSTPOINT_TEST_RUN per run, so a changed simulator is never served from an old
     // cache; plain `cargo test` reuses the last world of the same settings.
     let run = std::env::var("GHOSTPOINT_TEST_RUN").unwrap_or_else(|_| "manual".into());
     let run_hash = run.bytes().fold(0u64, |h, b| h.wrapping_mul(131).wrapping_add(b as u64));
-    let key = format!("{:016x}", ghostpoint::util::rng::derive_seed(7, &[3, 2, 2, 32, run_hash]));
+    let key = format!("{:016x}", ghostpoint::util::rng::derive_seed(7, &[3, 2, 2, 32, sim.world_version as u64, run_hash]));
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("small-world-{key}"));
     if base.join("ready").exists() {
         return base;

@@ -16,6 +16,7 @@
 //! `raster` (drivable-area map).
 pub mod bvh;
 pub mod ground;
+pub mod labels;
 pub mod lidar;
 pub mod motion;
 pub mod objects;
@@ -68,7 +69,19 @@ pub struct SynthConfig {
     pub beam_drop: f64,
     /// Occlusion level of the layouts.
     pub occlusion: Occlusion,
+    /// World version: 2 (the default for new worlds) adds what real labels have ([`labels`]:
+    /// flat.other forecourts, noise returns, void points in box overlaps); 1 is the world before it,
+    /// kept bit for bit. A `synth.json` without the key is version 1.
+    #[serde(default = "world_version_1")]
+    pub world_version: u32,
 }
+
+fn world_version_1() -> u32 {
+    1
+}
+
+/// The newest world version.
+pub const WORLD_VERSION: u32 = 2;
 
 impl Default for SynthConfig {
     fn default() -> Self {
@@ -80,6 +93,7 @@ impl Default for SynthConfig {
             beams: 32,
             beam_drop: 0.0,
             occlusion: Occlusion::Normal,
+            world_version: WORLD_VERSION,
         }
     }
 }
@@ -100,6 +114,9 @@ impl SynthConfig {
                 "sweeps_per_keyframe",
                 format!("{} is more than 49 (sweeps would be closer than 10 ms)", self.sweeps_per_keyframe),
             ));
+        }
+        if !(1..=WORLD_VERSION).contains(&self.world_version) {
+            return Err(Error::config("world_version", format!("{} is not a world version (1 to {WORLD_VERSION})", self.world_version)));
         }
         if self.beams != 32 && self.beams != 16 {
             return Err(Error::config("beams", format!("{} is not 32 or 16", self.beams)));

@@ -153,10 +153,14 @@ pub fn simulate_scene_with_sensor(cfg: &SynthConfig, index: usize, model: &Senso
         let (dynamic, placed) = frame_objects(&layout, t, ego_xy, CULL_RANGE_M);
         let fw = FrameWorld { ground: &layout.ground, statics: &layout.statics, dynamic: &dynamic };
         let sweep_seed = derive_seed(cfg.seed, &[idx, stream::SWEEP, fi as u64]);
-        let points = match model {
+        let mut points = match model {
             SensorModel::Hdl32e { .. } => lidar::sweep(&sensor, &fw, &sensor_pose, sweep_seed),
             SensorModel::Top(top) => lidar::sweep_top(&sensor, top, &fw, &sensor_pose, sweep_seed),
         };
+        if cfg.world_version >= 2 {
+            let noise_beams = matches!(model, SensorModel::Hdl32e { .. }).then_some(sensor.beams.as_slice());
+            super::labels::refine_sweep(cfg, &layout, idx, fi as u64, &sensor_pose, &placed, noise_beams, &mut points);
+        }
         let mut hits = vec![0u32; layout.objects.len()];
         for p in &points {
             if p.instance > 0 {

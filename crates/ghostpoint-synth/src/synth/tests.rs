@@ -557,3 +557,51 @@ fn render_bev() {
     enc.set_color(png::ColorType::Rgb);
     enc.write_header().expect("header").write_image_data(&img).expect("write");
 }
+
+/// World version 2 is version 1 plus its label rules: the same returns in the same order (with noise
+/// returns appended), terrain relabelled flat.other only in forecourts, instances cleared only where
+/// two boxes overlap; version 1 has none of them.
+#[test]
+fn world_version_2_adds_forecourts_noise_and_overlap_voids() {
+    let v1 = SynthConfig { world_version: 1, ..short_cfg(11) };
+    let v2 = SynthConfig { world_version: 2, ..short_cfg(11) };
+    let (a, b) = (simulate_scene_with(&v1, 0, 720).unwrap(), simulate_scene_with(&v2, 0, 720).unwrap());
+    let (terrain, other, noise) = (category_index("flat.terrain").unwrap(), category_index("flat.other").unwrap(), 0u8);
+    let layout = crate::synth::world::generate(&v2, 0);
+    let (mut n_other, mut n_noise, mut n_void) = (0, 0, 0);
+    for (fa, fb) in a.frames.iter().zip(&b.frames) {
+        let n = fa.points.len();
+        assert!(fa.points.iter().all(|p| p.category != other && p.category != noise), "v1 has no flat.other or noise");
+        // Noise: NOISE_SHARE of the returns, appended, all labelled noise, in the sensor's field.
+        let extra = &fb.points[n..];
+        assert_eq!(extra.len(), (n as f64 * labels::NOISE_SHARE).round() as usize);
+        assert!(extra.iter().all(|p| p.category == noise && p.instance == 0 && p.range >= 1.5 && p.range <= 30.0));
+        n_noise += extra.len();
+        let pose = fb.ego_pose.compose(&lidar_to_ego());
+        for (p, q) in fa.points.iter().zip(&fb.points[..n]) {
+            assert_eq!((p.xyz, p.ring, p.intensity), (q.xyz, q.ring, q.intensity));
+            if p.category != q.category {
+                // Only terrain → flat.other, and only in a forecourt.
+                assert_eq!((p.category, q.category), (terrain, other));
+                let g = pose.apply([p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64]);
+                let (s, d) = layout.road().to_road(g[0], g[1]);
+                assert!(labels::is_forecourt(&v2, layout.road(), 0, s, d));
+                n_other += 1;
+            }
+            if p.instance != q.instance {
+                assert_eq!(q.instance, 0);
+                n_void += 1;
+            }
+        }
+    }
+    assert!(n_other > 100 && n_noise > 100, "flat.other {n_other}, noise {n_noise}");
+    // Overlapping boxes are rare on ordinary streets (the rule itself: `labels::tests`).
+    assert!(n_void < 50, "{n_void}");
+}
+
+#[test]
+fn a_synth_json_without_world_version_is_version_1() {
+    let c: SynthConfig = serde_json::from_str(r#"{"seed": 3, "scenes": 2}"#).unwrap();
+    assert_eq!((c.world_version, SynthConfig::default().world_version), (1, WORLD_VERSION));
+    assert!(SynthConfig { world_version: 3, ..Default::default() }.validate().unwrap_err().to_string().contains("world_version"));
+}

@@ -28,6 +28,10 @@ pub(crate) mod stream {
     pub const TRAFFIC: u64 = 5;
     pub const SENSOR: u64 = 6;
     pub const SWEEP: u64 = 7;
+    /// World version 2: spurious (noise) returns.
+    pub const NOISE: u64 = 8;
+    /// World version 2: which terrain blocks are paved forecourts (flat.other).
+    pub const FORECOURT: u64 = 9;
 }
 
 /// How an object's nuScenes attribute is decided at each time.
