@@ -299,6 +299,7 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
     header(&mut md, dir, tokens.len())?;
     encoder_table(&mut md, &cells);
     contrast_table(&mut md, &cells);
+    segmentation_table(&mut md, dir)?;
     robustness_table(&mut md, dir)?;
     diagnostics_table(&mut md, &diags);
     if curves(&rows_of, &files_dir.join("pretraining.png"))? {
@@ -449,6 +450,44 @@ fn nds_at(path: &Path) -> Result<Option<f64>> {
     Ok(Some(crate::eval::nuscenes::metrics::SummaryHeadline::read(path)?.nd_score))
 }
 
+/// The segmentation linear probes (`seg-<encoder>-s<seed>`, `probe --task panoptic`): the paper's
+/// Tab. "Linear probing … Segmentation" layout, mIoU of `eval lidarseg` and PQ / SQ / RQ / PQ† of
+/// `eval panoptic`, mean ± sd over the seeds present (no paired interval: the devkit's metrics are
+/// not sums over samples).
+fn segmentation_table(md: &mut String, dir: &Path) -> Result<()> {
+    let mut rows: BTreeMap<String, Vec<[f64; 5]>> = BTreeMap::new();
+    let mut entries: Vec<PathBuf> =
+        std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    entries.sort();
+    for p in entries {
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let Some((enc, _)) = parse_run_name(&name, "seg") else { continue };
+        let (ls, pan) = (p.join("eval/lidarseg_metrics.json"), p.join("eval/panoptic_metrics.json"));
+        if !(ls.exists() && pan.exists()) {
+            continue;
+        }
+        let ls: serde_json::Value = crate::util::files::read_json(&ls)?;
+        let pan: serde_json::Value = crate::util::files::read_json(&pan)?;
+        let all = &pan["segmentation"]["all"];
+        let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+        rows.entry(enc).or_default().push([num(&ls["miou"]), num(&all["PQ"]), num(&all["SQ"]), num(&all["RQ"]), num(&all["PQ_dagger"])]);
+    }
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let _ = writeln!(md, "## Segmentation linear probe (in %, mean ± sd over seeds; `probe --task panoptic`)\n");
+    let _ = writeln!(md, "mIoU from `eval lidarseg`, PQ / SQ / RQ / PQ† from `eval panoptic` (the devkit's definitions), on the whole val split.\n");
+    let _ = writeln!(md, "| encoder | mIoU | PQ | SQ | RQ | PQ† |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for e in ENCODERS {
+        let Some(v) = rows.get(e) else { continue };
+        let cells: Vec<String> = (0..5).map(|i| fmt_cell(&v.iter().map(|r| r[i]).collect::<Vec<_>>())).collect();
+        let _ = writeln!(md, "| {e} | {} |", cells.join(" | "));
+    }
+    md.push('\n');
+    Ok(())
+}
+
 /// The robustness grid: per encoder (and the supervised-from-scratch baseline) NDS clean and under
 /// each corruption found in `dir/robust/<encoder>-s<seed>/<name>-<severity>/`, and Robo3D's CE / RR:
 /// CE = (1 − NDS) / (1 − NDS of the baseline under the same corruption), RR = NDS / clean NDS;
@@ -554,6 +593,32 @@ pub fn run(dir: &Path, out: &Path) -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Seg runs are gathered per encoder: mean ± sd of each metric over the seeds found.
+    #[test]
+    fn segmentation_table_gathers_seg_runs() {
+        let dir = std::env::temp_dir().join(format!("gp-evidence-seg-{}", std::process::id()));
+        let write = |run: &str, miou: f64, pq: f64| {
+            let e = dir.join(run).join("eval");
+            std::fs::create_dir_all(&e).unwrap();
+            std::fs::write(e.join("lidarseg_metrics.json"), format!(r#"{{"miou": {miou}}}"#)).unwrap();
+            let all = format!(r#"{{"PQ": {pq}, "SQ": 0.8, "RQ": 0.5, "PQ_dagger": 0.4}}"#);
+            std::fs::write(e.join("panoptic_metrics.json"), format!(r#"{{"segmentation": {{"all": {all}}}}}"#)).unwrap();
+        };
+        write("seg-dos-s0", 0.5, 0.3);
+        write("seg-dos-s1", 0.7, 0.5);
+        write("seg-random-s0", 0.1, 0.05);
+        std::fs::create_dir_all(dir.join("seg-ghostpoint-s0/eval")).unwrap(); // unfinished: no row
+        let mut md = String::new();
+        segmentation_table(&mut md, &dir).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        // dos: mIoU (0.5, 0.7) → 60.00 ± 14.14 (sample sd), PQ (0.3, 0.5) → 40.00 ± 14.14.
+        assert!(md.contains("| dos | 60.00 ± 14.14 (n=2) | 40.00 ± 14.14 (n=2) | 80.00 ± 0.00 (n=2) |"), "{md}");
+        assert!(md.contains("| random | 10.00 (n=1) | 5.00 (n=1) |"), "{md}");
+        assert!(!md.contains("| ghostpoint |"));
+        let (random, dos) = (md.find("| random |").unwrap(), md.find("| dos |").unwrap());
+        assert!(random < dos, "rows in ENCODERS order");
+    }
 
     #[test]
     fn run_names_give_encoder_and_seed() {
