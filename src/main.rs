@@ -204,12 +204,12 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval(EvalCommand::Lidarseg(a)) => {
             let m = tasks::eval::eval_lidarseg(&a.dataroot, &a.version, &a.split, &a.predictions, &a.out)?;
-            print!("{}", tasks::eval::render_lidarseg(&m));
+            print!("{}", ghostpoint::eval::seg::output::render_lidarseg(&m));
         }
         Command::Eval(EvalCommand::Panoptic(a)) => {
             let s = &a.seg;
             let m = tasks::eval::eval_panoptic(&s.dataroot, &s.version, &s.split, &s.predictions, &s.out, a.min_inst_points)?;
-            print!("{}", tasks::eval::render_panoptic(&m));
+            print!("{}", ghostpoint::eval::seg::output::render_panoptic(&m));
         }
         Command::Eval(EvalCommand::Waymo(a)) => {
             let m = tasks::eval::eval_waymo(&a.gt, &a.pred, a.config.as_deref())?;

@@ -7,7 +7,6 @@ use crate::data::waymo::objects::read_objects;
 use crate::error::{Error, Result};
 // Re-exported: callers of the library found it here before it moved to ghostpoint-eval.
 pub use crate::eval::nuscenes::ground_truth::nuscenes_ground_truth;
-use crate::data::classes::LIDARSEG_CLASSES;
 use crate::eval::nuscenes::{self as nus, DetectionConfig};
 use crate::eval::seg;
 use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox, WaymoMetrics};
@@ -51,29 +50,15 @@ pub fn eval_nuscenes(
     Ok(ev)
 }
 
-/// Where a segmentation evaluation's numbers came from, written beside them.
-#[derive(serde::Serialize)]
-struct SegMeta<'a> {
-    dataroot: String,
-    version: &'a str,
-    split: &'a str,
-    keyframes: usize,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    min_inst_points: Option<u64>,
-}
-
-/// `ghostpoint eval lidarseg`: `OUT/lidarseg_metrics.json` with the devkit's `miou`,
-/// `freq_weighted_iou` and `iou_per_class` (NaN as null) and a `meta` record.
+/// `ghostpoint eval lidarseg`: `OUT/lidarseg_metrics.json` ([`seg::output`]).
 pub fn eval_lidarseg(dataroot: &Path, version: &str, split: &str, predictions: &Path, out: &Path) -> Result<seg::lidarseg::LidarsegMetrics> {
     let db = NuScenesDb::load(dataroot, version)?;
     let (m, keyframes) = seg::files::evaluate_lidarseg(&db, split, predictions)?;
-    let meta = SegMeta { dataroot: dataroot.display().to_string(), version, split, keyframes, min_inst_points: None };
-    write_json(&out.join("lidarseg_metrics.json"), &WithMeta { metrics: &m, meta })?;
+    seg::output::write_lidarseg(out, &m, &seg::output::SegMeta::new(dataroot, version, split, keyframes, None))?;
     Ok(m)
 }
 
-/// `ghostpoint eval panoptic`: `OUT/panoptic_metrics.json` nested as the devkit's
-/// `segmentation-result.json`, with our `groups` (things / stuff means) and a `meta` record.
+/// `ghostpoint eval panoptic`: `OUT/panoptic_metrics.json` ([`seg::output`]).
 pub fn eval_panoptic(
     dataroot: &Path,
     version: &str,
@@ -84,56 +69,8 @@ pub fn eval_panoptic(
 ) -> Result<seg::panoptic::PanopticMetrics> {
     let db = NuScenesDb::load(dataroot, version)?;
     let (m, keyframes) = seg::files::evaluate_panoptic(&db, split, predictions, min_inst_points)?;
-    let meta = SegMeta { dataroot: dataroot.display().to_string(), version, split, keyframes, min_inst_points: Some(min_inst_points) };
-    write_json(&out.join("panoptic_metrics.json"), &WithMeta { metrics: &m.file(), meta })?;
+    seg::output::write_panoptic(out, &m, &seg::output::SegMeta::new(dataroot, version, split, keyframes, Some(min_inst_points)))?;
     Ok(m)
-}
-
-/// A metrics file's own keys, in their order, then `meta`.
-#[derive(serde::Serialize)]
-struct WithMeta<'a, T: serde::Serialize> {
-    #[serde(flatten)]
-    metrics: &'a T,
-    meta: SegMeta<'a>,
-}
-
-fn write_json(path: &Path, v: &impl serde::Serialize) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(v).map_err(|e| Error::runtime(format!("json: {e}")))?;
-    bytes.push(b'\n');
-    crate::util::files::write_atomic(path, &bytes)?;
-    Ok(())
-}
-
-fn pct(x: f64) -> String {
-    if x.is_finite() {
-        format!("{:6.2}", 100.0 * x)
-    } else {
-        "     –".into()
-    }
-}
-
-/// The lidarseg metrics as a table (percent; – where the devkit has NaN).
-pub fn render_lidarseg(m: &seg::lidarseg::LidarsegMetrics) -> String {
-    let mut s = format!("mIoU {}  fwIoU {}\n", pct(m.miou), pct(m.freq_weighted_iou));
-    for (name, v) in LIDARSEG_CLASSES.iter().zip(&m.iou_per_class).skip(1) {
-        s += &format!("  {name:<22} {}\n", pct(*v));
-    }
-    s
-}
-
-/// The panoptic metrics as a table (percent).
-pub fn render_panoptic(m: &seg::panoptic::PanopticMetrics) -> String {
-    let a = &m.all;
-    let mut s = format!("PQ {}  SQ {}  RQ {}  mIoU {}  PQ† {}\n", pct(a.pq), pct(a.sq), pct(a.rq), pct(a.miou), pct(a.pq_dagger));
-    for (things, label) in [(true, "things"), (false, "stuff")] {
-        let g = m.group(things);
-        s += &format!("  {label:<22} PQ {}  SQ {}  RQ {}  mIoU {}\n", pct(g.pq), pct(g.sq), pct(g.rq), pct(g.miou));
-    }
-    s += &format!("  {:<22} {:>6} {:>6} {:>6} {:>6}\n", "class", "PQ", "SQ", "RQ", "IoU");
-    for (name, c) in LIDARSEG_CLASSES.iter().zip(&m.classes).skip(1) {
-        s += &format!("  {name:<22} {} {} {} {}\n", pct(c.pq), pct(c.sq), pct(c.rq), pct(c.iou));
-    }
-    s
 }
 
 /// Waymo `Objects` → evaluation boxes (Waymo's box: length along the heading, width across).

@@ -317,17 +317,26 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
     if let Some(val) = &cfg.val {
         let preds = run.join("eval").join("predictions");
         predict_split(&probe, &cfg, val, &preds, device)?;
-        let DataSource::Nuscenes(v) = val else { unreachable!("validated: nuScenes") };
-        let m = super::eval::eval_lidarseg(&v.dataroot, &v.version, &v.split, &preds, &run.join("eval"))?;
-        print!("{}", super::eval::render_lidarseg(&m));
-        if task == SegTask::Panoptic {
-            let (split, eval_dir) = (&v.split, run.join("eval"));
-            let min_points = crate::eval::seg::panoptic::MIN_INST_POINTS;
-            let m = super::eval::eval_panoptic(&v.dataroot, &v.version, split, &preds, &eval_dir, min_points)?;
-            print!("{}", super::eval::render_panoptic(&m));
-        }
+        score(val, &preds, &run.join("eval"), task)?;
     }
     Ok(run.path.clone())
+}
+
+/// `eval lidarseg` (and `eval panoptic`) of the predictions in `preds`, written into `out`.
+fn score(val: &DataSource, preds: &Path, out: &Path, task: SegTask) -> Result<()> {
+    use crate::eval::seg::{files, output};
+    let frames = Keyframes::open(val)?;
+    let DataSource::Nuscenes(v) = val else { unreachable!("Keyframes::open takes nuScenes only") };
+    let (m, n) = files::evaluate_lidarseg(&frames.db, &frames.split, preds)?;
+    output::write_lidarseg(out, &m, &output::SegMeta::new(&v.dataroot, &v.version, &v.split, n, None))?;
+    print!("{}", output::render_lidarseg(&m));
+    if task == SegTask::Panoptic {
+        let min_points = crate::eval::seg::panoptic::MIN_INST_POINTS;
+        let (m, n) = files::evaluate_panoptic(&frames.db, &frames.split, preds, min_points)?;
+        output::write_panoptic(out, &m, &output::SegMeta::new(&v.dataroot, &v.version, &v.split, n, Some(min_points)))?;
+        print!("{}", output::render_panoptic(&m));
+    }
+    Ok(())
 }
 
 /// The optimizer loop from `state` to `state.total_steps`; a pending signal writes a checkpoint and
