@@ -102,6 +102,8 @@ fn semseg_probe_predicts_every_point_and_keeps_the_encoder() {
     let rows = std::fs::read_to_string(dir.join("p3/metrics.jsonl")).unwrap();
     assert_eq!(rows.lines().count(), 3);
     assert!(rows.lines().all(|l| l.contains("\"loss.lovasz\"") && l.contains("\"accuracy\"")));
+    let subset: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("p3/label_subset.json")).unwrap()).unwrap();
+    assert_eq!(subset["count"], subset["of"], "label_fraction 1 labels every training keyframe");
 }
 
 #[test]

@@ -21,7 +21,7 @@ use crate::geom::voxel::grid_sample;
 use crate::jobs::detect::Protocol;
 use crate::jobs::seg::SegConfig;
 use crate::nn::ptv3::Ptv3;
-use crate::records::detect::SegRow;
+use crate::records::detect::{LabelSubset, SegRow};
 use crate::seg::head::{SegHead, SegOutput};
 use crate::seg::labels::{labels_for_every_point, merge_table, panoptic_values};
 use crate::seg::loss::seg_loss;
@@ -283,6 +283,11 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
         run.write_info(&info)?;
     }
     let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
+    if !run.join("label_subset.json").exists() {
+        let ids: Vec<String> = subset.iter().map(|&i| train_src.id(i)).collect();
+        let rec = LabelSubset { fraction: cfg.label_fraction, seed: cfg.seed, of: train_src.len(), count: ids.len(), sample_tokens: ids };
+        crate::util::files::write_json_atomic(run.join("label_subset.json"), &rec)?;
+    }
     let (c2, augs, merge) = (cfg.clone(), cfg.augments.clone(), merge_table());
     let prep: Prepare<Option<SegSample>> = Arc::new(move |scan, rng: &mut Rng| {
         if scan.points.is_empty() {
