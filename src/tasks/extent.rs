@@ -20,7 +20,7 @@ use crate::nn::ptv3::Ptv3;
 use crate::records::detect::ExtentRow;
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
-use crate::train::kit::{check_finite, optimizer_step, write_checkpoint, TrainState};
+use crate::train::kit::{check_finite, epoch_loop, optimizer_step, write_checkpoint, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
 use crate::util::rundir::{Mode, RunDir, RunInfo};
@@ -142,6 +142,10 @@ pub fn validate(probe: &ExtentProbe, val: Arc<dyn ScanSource>, cfg: &DetectConfi
 type ExtentState = TrainState;
 
 fn save(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &ExtentState) -> Result<()> {
+    save_at(&run.path, vs, opt, state)
+}
+
+fn save_at(run: &Path, vs: &VarStore, opt: &AdamW, state: &ExtentState) -> Result<()> {
     write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
@@ -218,8 +222,7 @@ pub fn run(
     Ok(run.path.clone())
 }
 
-/// The optimizer loop from `state` to `state.total_steps`; a pending signal writes a checkpoint and
-/// stops with the interrupted error.
+/// The optimizer loop from `state` to `state.total_steps` ([`epoch_loop`]).
 #[allow(clippy::too_many_arguments)]
 fn train(
     run: &mut RunDir,
@@ -232,60 +235,38 @@ fn train(
     device: Device,
 ) -> Result<()> {
     let total = state.total_steps;
-    let bar = progress::bar(total, "extent probe");
-    bar.set_position(state.step);
-    while state.step < total {
-        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
-        while state.step < total {
-            let t_load = timed("load");
-            let Some(batch) = it.next() else { break };
-            let load_ms = t_load.ms();
-            let batch = batch?;
-            state.batch_in_epoch = it.position();
-            let samples: Vec<&ExtentSample> = batch.iter().flatten().collect();
-            if samples.is_empty() {
-                continue;
-            }
-            let lr = cfg.optim.lr_at(state.step, total);
-            let mut rng = Rng::derived(cfg.seed, &[0x4558_5445, state.step]);
-            let t0 = timed("step");
-            let (logits, t_enc) = probe.forward(&samples, device, &mut rng, true)?;
-            let target = probe.targets(&samples, device);
-            let loss = logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, Reduction::Mean);
-            let lv = loss.double_value(&[]);
-            check_finite(lv, state.step, "extent BCE", &run.join("ckpt"))?;
-            loss.backward();
-            let step_ms = t0.ms();
-            let grad_norm = optimizer_step(vs, opt, lr, &[], cfg.optim.grad_clip);
-            state.step += 1;
-            run.log_metrics(&ExtentRow {
-                step: state.step,
-                epoch: state.epoch,
-                lr,
-                loss_total: lv,
-                grad_norm,
-                scans: samples.len(),
-                positive_share: target.mean(Kind::Float).double_value(&[]),
-                load_ms,
-                encoder_ms: t_enc * 1e3,
-                step_ms,
-            })?;
-            bar.set_message(format!("loss {lv:.4}"));
-            bar.inc(1);
-            if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
-                save(run, vs, opt, state)?;
-            }
-            if let Some(sig) = crate::util::signal::pending() {
-                bar.finish_and_clear();
-                save(run, vs, opt, state)?;
-                return Err(crate::util::signal::interrupted(sig, state.step, &run.path).into());
-            }
+    let path = run.path.clone();
+    let opt = std::cell::RefCell::new(opt);
+    let step = |state: &TrainState, batch: Vec<Option<ExtentSample>>, load_ms: f64| -> Result<Stepped> {
+        let samples: Vec<&ExtentSample> = batch.iter().flatten().collect();
+        if samples.is_empty() {
+            return Ok(Stepped::Skipped);
         }
-        if state.step < total {
-            state.epoch += 1;
-            state.batch_in_epoch = 0;
-        }
-    }
-    bar.finish_and_clear();
-    Ok(())
+        let lr = cfg.optim.lr_at(state.step, total);
+        let mut rng = Rng::derived(cfg.seed, &[0x4558_5445, state.step]);
+        let t0 = timed("step");
+        let (logits, t_enc) = probe.forward(&samples, device, &mut rng, true)?;
+        let target = probe.targets(&samples, device);
+        let loss = logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, Reduction::Mean);
+        let lv = loss.double_value(&[]);
+        check_finite(lv, state.step, "extent BCE", &path.join("ckpt"))?;
+        loss.backward();
+        let step_ms = t0.ms();
+        let grad_norm = optimizer_step(vs, &mut opt.borrow_mut(), lr, &[], cfg.optim.grad_clip);
+        run.log_metrics(&ExtentRow {
+            step: state.step + 1,
+            epoch: state.epoch,
+            lr,
+            loss_total: lv,
+            grad_norm,
+            scans: samples.len(),
+            positive_share: target.mean(Kind::Float).double_value(&[]),
+            load_ms,
+            encoder_ms: t_enc * 1e3,
+            step_ms,
+        })?;
+        Ok(Stepped::Step(format!("loss {lv:.4}")))
+    };
+    let save_at = |state: &TrainState| save_at(&path, vs, &opt.borrow(), state);
+    epoch_loop(state, loader, "extent probe", cfg.checkpoint_every, &path, step, save_at)
 }

@@ -27,7 +27,7 @@ use crate::seg::labels::{labels_for_every_point, merge_table, panoptic_values};
 use crate::seg::loss::seg_loss;
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
-use crate::train::kit::{check_finite, optimizer_step, write_checkpoint, TrainState};
+use crate::train::kit::{check_finite, epoch_loop, optimizer_step, write_checkpoint, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
 use crate::util::rundir::{Mode, RunDir, RunInfo};
@@ -248,6 +248,10 @@ fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], device: Dev
 type SegState = TrainState;
 
 fn save(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
+    save_parts(&run.path, vs, opt, state)
+}
+
+fn save_parts(run: &Path, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
     write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
@@ -344,8 +348,7 @@ fn score(val: &DataSource, preds: &Path, out: &Path, task: SegTask) -> Result<()
     Ok(())
 }
 
-/// The optimizer loop from `state` to `state.total_steps`; a pending signal writes a checkpoint and
-/// stops with the interrupted error.
+/// The optimizer loop from `state` to `state.total_steps` ([`epoch_loop`]).
 #[allow(clippy::too_many_arguments)]
 fn train(
     run: &mut RunDir,
@@ -358,81 +361,56 @@ fn train(
     device: Device,
 ) -> Result<()> {
     let total = state.total_steps;
-    let bar = progress::bar(total, "semseg");
-    bar.set_position(state.step);
     let lr_scale = [("encoder.", cfg.optim.encoder_lr_scale)];
-    while state.step < total {
-        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
-        while state.step < total {
-            let t_load = timed("load");
-            let Some(batch) = it.next() else { break };
-            let load_ms = t_load.ms();
-            let batch = batch?;
-            state.batch_in_epoch = it.position();
-            let samples: Vec<&SegSample> = batch.iter().flatten().collect();
-            let labels: Vec<i64> = samples.iter().flat_map(|s| s.labels.iter().map(|&l| l as i64 - 1)).collect();
-            let labelled: Vec<i64> = (0..labels.len() as i64).filter(|&i| labels[i as usize] >= 0).collect();
-            if labelled.is_empty() {
-                continue;
-            }
-            let lr = cfg.optim.lr_at(state.step, total);
-            let mut rng = Rng::derived(cfg.seed, &[0x5345_4753, state.step]);
-            let t0 = timed("step");
-            let parts = samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice()));
-            let (out, t_enc) = probe.forward(parts, device, &mut rng, true)?;
-            let idx = Tensor::from_slice(&labelled).to(device);
-            let logits = out.logits.index_select(0, &idx);
-            let target = Tensor::from_slice(&labels).to(device).index_select(0, &idx);
-            let loss = seg_loss(&logits, &target, &cfg.loss);
-            let offset_l1 = match &out.offset {
-                Some(pred) => Some(offset_loss(pred, &samples, device)),
-                None => None,
-            };
-            let mut total_loss = loss.total.shallow_clone();
-            if let Some(l1) = &offset_l1 {
-                total_loss = total_loss + l1 * cfg.panoptic.offset_weight;
-            }
-            let lv = total_loss.double_value(&[]);
-            check_finite(lv, state.step, "segmentation loss", &run.join("ckpt"))?;
-            total_loss.backward();
-            let step_ms = t0.ms();
-            let grad_norm = optimizer_step(vs, opt, lr, &lr_scale, cfg.optim.grad_clip);
-            let accuracy = logits.argmax(1, false).eq_tensor(&target).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-            state.step += 1;
-            run.log_metrics(&SegRow {
-                step: state.step,
-                epoch: state.epoch,
-                lr,
-                loss_total: lv,
-                loss_ce: loss.ce,
-                loss_lovasz: loss.lovasz,
-                loss_offset: offset_l1.as_ref().map(|l| l.double_value(&[])),
-                grad_norm,
-                scans: samples.len(),
-                labelled_points: labelled.len(),
-                accuracy,
-                load_ms,
-                encoder_ms: t_enc * 1e3,
-                step_ms,
-            })?;
-            bar.set_message(format!("loss {lv:.4}"));
-            bar.inc(1);
-            if cfg.checkpoint_every > 0 && state.step % cfg.checkpoint_every == 0 {
-                save(run, vs, opt, state)?;
-            }
-            if let Some(sig) = crate::util::signal::pending() {
-                bar.finish_and_clear();
-                save(run, vs, opt, state)?;
-                return Err(crate::util::signal::interrupted(sig, state.step, &run.path).into());
-            }
+    let path = run.path.clone();
+    let opt = std::cell::RefCell::new(opt);
+    let step = |state: &TrainState, batch: Vec<Option<SegSample>>, load_ms: f64| -> Result<Stepped> {
+        let samples: Vec<&SegSample> = batch.iter().flatten().collect();
+        let labels: Vec<i64> = samples.iter().flat_map(|s| s.labels.iter().map(|&l| l as i64 - 1)).collect();
+        let labelled: Vec<i64> = (0..labels.len() as i64).filter(|&i| labels[i as usize] >= 0).collect();
+        if labelled.is_empty() {
+            return Ok(Stepped::Skipped);
         }
-        if state.step < total {
-            state.epoch += 1;
-            state.batch_in_epoch = 0;
-        }
-    }
-    bar.finish_and_clear();
-    Ok(())
+        let lr = cfg.optim.lr_at(state.step, total);
+        let mut rng = Rng::derived(cfg.seed, &[0x5345_4753, state.step]);
+        let t0 = timed("step");
+        let parts = samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice()));
+        let (out, t_enc) = probe.forward(parts, device, &mut rng, true)?;
+        let idx = Tensor::from_slice(&labelled).to(device);
+        let logits = out.logits.index_select(0, &idx);
+        let target = Tensor::from_slice(&labels).to(device).index_select(0, &idx);
+        let loss = seg_loss(&logits, &target, &cfg.loss);
+        let offset_l1 = out.offset.as_ref().map(|pred| offset_loss(pred, &samples, device));
+        let total_loss = match &offset_l1 {
+            Some(l1) => &loss.total + l1 * cfg.panoptic.offset_weight,
+            None => loss.total.shallow_clone(),
+        };
+        let lv = total_loss.double_value(&[]);
+        check_finite(lv, state.step, "segmentation loss", &path.join("ckpt"))?;
+        total_loss.backward();
+        let step_ms = t0.ms();
+        let grad_norm = optimizer_step(vs, &mut opt.borrow_mut(), lr, &lr_scale, cfg.optim.grad_clip);
+        let accuracy = logits.argmax(1, false).eq_tensor(&target).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+        run.log_metrics(&SegRow {
+            step: state.step + 1,
+            epoch: state.epoch,
+            lr,
+            loss_total: lv,
+            loss_ce: loss.ce,
+            loss_lovasz: loss.lovasz,
+            loss_offset: offset_l1.as_ref().map(|l| l.double_value(&[])),
+            grad_norm,
+            scans: samples.len(),
+            labelled_points: labelled.len(),
+            accuracy,
+            load_ms,
+            encoder_ms: t_enc * 1e3,
+            step_ms,
+        })?;
+        Ok(Stepped::Step(format!("loss {lv:.4}")))
+    };
+    let save_at = |state: &TrainState| save_parts(&path, vs, &opt.borrow(), state);
+    epoch_loop(state, loader, "segmentation", cfg.checkpoint_every, &path, step, save_at)
 }
 
 /// Mean L1 (over the 3 axes) between the predicted offsets and the thing points' offsets to their

@@ -162,6 +162,61 @@ impl TrainState {
     }
 }
 
+/// What one batch of [`epoch_loop`] did.
+pub enum Stepped {
+    /// No optimizer step (nothing trainable in the batch).
+    Skipped,
+    /// One optimizer step; the progress bar's message.
+    Step(String),
+}
+
+/// The loop the probes share, from `state` to `state.total_steps`: batches of `loader` in its
+/// deterministic epoch order (resuming mid-epoch), `step` on each (given the batch and its load
+/// time in ms; it does the optimizer step and logs), a checkpoint (`save`) every `checkpoint_every`
+/// steps, and on a pending signal a checkpoint and the interrupted error.
+pub fn epoch_loop<T: Send + 'static>(
+    state: &mut TrainState,
+    loader: &crate::data::loader::Loader<T>,
+    name: &str,
+    checkpoint_every: u64,
+    run: &Path,
+    mut step: impl FnMut(&TrainState, Vec<T>, f64) -> Result<Stepped>,
+    mut save: impl FnMut(&TrainState) -> Result<()>,
+) -> Result<()> {
+    let total = state.total_steps;
+    let bar = crate::util::progress::bar(total, name);
+    bar.set_position(state.step);
+    while state.step < total {
+        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
+        while state.step < total {
+            let t_load = crate::util::progress::timed("load");
+            let Some(batch) = it.next() else { break };
+            let load_ms = t_load.ms();
+            let batch = batch?;
+            state.batch_in_epoch = it.position();
+            let Stepped::Step(msg) = step(state, batch, load_ms)? else { continue };
+            state.step += 1;
+            bar.set_message(msg);
+            bar.inc(1);
+            if checkpoint_every > 0 && state.step % checkpoint_every == 0 {
+                save(state)?;
+            }
+            if let Some(sig) = crate::util::signal::pending() {
+                bar.finish_and_clear();
+                save(state)?;
+                return Err(crate::util::signal::interrupted(sig, state.step, run).into());
+            }
+        }
+        if state.step < total {
+            state.epoch += 1;
+            state.batch_in_epoch = 0;
+        }
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
+
 /// Set every defined gradient of `vs` to zero in place (AdamW's semantics rely on it: a parameter
 /// that has had a gradient keeps a defined one).
 pub fn zero_grad(vs: &VarStore) {
