@@ -184,7 +184,8 @@ fn killed_at_scripted_points_resumes_bit_identically() {
 #[test]
 fn sigint_and_sigterm_checkpoint_and_say_how_to_resume() {
     let root = common::small_world();
-    let run = common::scratch("faults-signals").join("run");
+    let dir = common::scratch("faults-signals");
+    let run = dir.join("run");
     std::fs::create_dir_all(&run).unwrap();
     for (sig, code, name) in [(libc::SIGINT, 130, "SIGINT"), (libc::SIGTERM, 143, "SIGTERM")] {
         let before = rows(&run).len();
@@ -240,10 +241,12 @@ fn run_directories_refuse_reuse_and_changed_configs() {
 
 /// A copy of the small world with the keyframes of scans 0–4 (in source order) truncated, empty,
 /// all-NaN, all-1e30 and missing; returns the tree and those five file names.
-fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
+/// The scratch guard (the world lives as long as it), the world's root and the corrupted files.
+fn corrupted_world(name: &str) -> (common::Scratch, PathBuf, Vec<String>) {
     use ghostpoint::data::nuscenes::source::{NuScenesSource, NuScenesView};
     use ghostpoint::data::source::ScanSource;
-    let root = common::scratch(name).join("w");
+    let dir = common::scratch(name);
+    let root = dir.join("w");
     common::copy_tree(&common::small_world(), &root);
     let view = NuScenesView {
         dataroot: root.clone(),
@@ -264,7 +267,7 @@ fn corrupted_world(name: &str) -> (PathBuf, Vec<String>) {
         std::fs::write(f, ghostpoint::data::pcd::encode(&vec![p; n])).unwrap();
     }
     std::fs::remove_file(&files[4]).unwrap();
-    (root, files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect())
+    (dir, root, files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect())
 }
 
 fn pretrain_on(root: &Path, run: &Path, policy: &str) -> std::process::Output {
@@ -290,7 +293,7 @@ fn pretrain_on(root: &Path, run: &Path, policy: &str) -> std::process::Output {
 /// aborted pretraining and a 1e30 point panicked a loader worker (a hang).
 #[test]
 fn corrupted_dataset_errors_name_the_file_and_skip_lists_them() {
-    let (root, files) = corrupted_world("faults-corrupt");
+    let (_world, root, files) = corrupted_world("faults-corrupt");
     let base = common::scratch("faults-corrupt-runs");
     let out = pretrain_on(&root, &base.join("error"), "error");
     let err = String::from_utf8_lossy(&out.stderr);

@@ -286,7 +286,8 @@ fn a_diverging_run_stops_with_a_clear_error_and_keeps_its_checkpoint() {
 #[test]
 fn box_regression_fits_boxes_to_pseudo_instances_and_trains_its_head() {
     let root = common::small_world();
-    let run = common::scratch("pretrain-box").join("run");
+    let dir = common::scratch("pretrain-box");
+    let run = dir.join("run");
     pretrain(
         &root,
         &run,

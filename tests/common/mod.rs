@@ -45,7 +45,8 @@ pub fn tiny_pretrain_args(root: &std::path::Path, sets: &[String]) -> Vec<String
 
 /// A fresh scratch directory under the target dir, removed when the guard drops, unless the test is
 /// failing (a panicking thread keeps it, to look at) or `GHOSTPOINT_KEEP_SCRATCH` is set. Bind the
-/// guard for the whole test (`let dir = scratch(..)`): a temporary would remove the directory at once.
+/// guard for the whole test (`let dir = scratch(..)`): a temporary (`scratch(..).join(..)`) would
+/// remove the directory at once and leave what the test then writes there behind.
 pub fn scratch(name: &str) -> Scratch {
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
