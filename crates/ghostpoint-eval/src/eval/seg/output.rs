@@ -71,8 +71,8 @@ pub fn render_lidarseg(m: &LidarsegMetrics) -> String {
 
 /// The panoptic metrics as a table (percent).
 pub fn render_panoptic(m: &PanopticMetrics) -> String {
-    let a = &m.all;
-    let mut s = format!("PQ {}  SQ {}  RQ {}  mIoU {}  PQ† {}\n", pct(a.pq), pct(a.sq), pct(a.rq), pct(a.miou), pct(a.pq_dagger));
+    let a = &m.all.means;
+    let mut s = format!("PQ {}  SQ {}  RQ {}  mIoU {}  PQ† {}\n", pct(a.pq), pct(a.sq), pct(a.rq), pct(a.miou), pct(m.all.pq_dagger));
     for (things, label) in [(true, "things"), (false, "stuff")] {
         let g = m.group(things);
         s += &format!("  {label:<22} PQ {}  SQ {}  RQ {}  mIoU {}\n", pct(g.pq), pct(g.sq), pct(g.rq), pct(g.miou));

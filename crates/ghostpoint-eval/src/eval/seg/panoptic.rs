@@ -117,17 +117,9 @@ impl PanopticAccumulator {
             let rq = tp / (tp + 0.5 * self.fp[c] as f64 + 0.5 * self.fn_[c] as f64).max(EPS);
             classes.push(ClassPanoptic { pq: sq * rq, sq, rq, iou: self.sem_iou(c) });
         }
-        let include = &classes[1..];
-        let mean = |f: fn(&ClassPanoptic) -> f64| numpy::mean(&include.iter().map(f).collect::<Vec<_>>());
         let dagger: Vec<f64> =
             (1..N).map(|c| if lidarseg_is_thing(c as u8) { classes[c].pq } else { classes[c].iou }).collect();
-        let all = PanopticAll {
-            pq: mean(|c| c.pq),
-            sq: mean(|c| c.sq),
-            rq: mean(|c| c.rq),
-            miou: mean(|c| c.iou),
-            pq_dagger: numpy::mean(&dagger),
-        };
+        let all = PanopticAll { means: GroupMeans::of(&classes[1..]), pq_dagger: numpy::mean(&dagger) };
         PanopticMetrics { all, classes }
     }
 
@@ -154,16 +146,11 @@ pub struct ClassPanoptic {
     pub iou: f64,
 }
 
+/// The devkit's `all`: the means over the 16 classes and PQ†.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PanopticAll {
-    #[serde(rename = "PQ")]
-    pub pq: f64,
-    #[serde(rename = "SQ")]
-    pub sq: f64,
-    #[serde(rename = "RQ")]
-    pub rq: f64,
-    #[serde(rename = "mIoU")]
-    pub miou: f64,
+    #[serde(flatten)]
+    pub means: GroupMeans,
     #[serde(rename = "PQ_dagger")]
     pub pq_dagger: f64,
 }
@@ -175,7 +162,8 @@ pub struct PanopticMetrics {
     pub classes: Vec<ClassPanoptic>,
 }
 
-/// Means over the things (1–10) or the stuff classes (11–16): not written by the devkit.
+/// Means of PQ, SQ, RQ and IoU over a set of classes: all 16 (the devkit's `all`), or the things
+/// (1–10) or stuff classes (11–16) (not written by the devkit).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GroupMeans {
     #[serde(rename = "PQ")]
@@ -188,12 +176,18 @@ pub struct GroupMeans {
     pub miou: f64,
 }
 
+impl GroupMeans {
+    fn of(members: &[ClassPanoptic]) -> GroupMeans {
+        let mean = |f: fn(&ClassPanoptic) -> f64| numpy::mean(&members.iter().map(f).collect::<Vec<_>>());
+        GroupMeans { pq: mean(|c| c.pq), sq: mean(|c| c.sq), rq: mean(|c| c.rq), miou: mean(|c| c.iou) }
+    }
+}
+
 impl PanopticMetrics {
     pub fn group(&self, things: bool) -> GroupMeans {
-        let members: Vec<&ClassPanoptic> =
-            (1..N).filter(|&c| lidarseg_is_thing(c as u8) == things).map(|c| &self.classes[c]).collect();
-        let mean = |f: fn(&ClassPanoptic) -> f64| numpy::mean(&members.iter().map(|c| f(c)).collect::<Vec<_>>());
-        GroupMeans { pq: mean(|c| c.pq), sq: mean(|c| c.sq), rq: mean(|c| c.rq), miou: mean(|c| c.iou) }
+        let members: Vec<ClassPanoptic> =
+            (1..N).filter(|&c| lidarseg_is_thing(c as u8) == things).map(|c| self.classes[c]).collect();
+        GroupMeans::of(&members)
     }
 
     /// `panoptic_metrics.json`: `{"segmentation": {"all": …, "<class>": …}}` in the key order of the

@@ -55,8 +55,8 @@ fn panoptic_merge_split_and_the_small_segment_rule() {
     assert_eq!(car.iou, 1.0);
     // Means over the 16 classes, the 14 empty ones as 0: PQ (0.3 + 1) / 16; PQ† = (0.3 + 1) / 16 too
     // (car's PQ and driveable's IoU).
-    assert!((m.all.pq - 1.3 / 16.0).abs() < 1e-15 && (m.all.pq_dagger - 1.3 / 16.0).abs() < 1e-15);
-    assert!((m.all.miou - 2.0 / 16.0).abs() < 1e-15);
+    assert!((m.all.means.pq - 1.3 / 16.0).abs() < 1e-15 && (m.all.pq_dagger - 1.3 / 16.0).abs() < 1e-15);
+    assert!((m.all.means.miou - 2.0 / 16.0).abs() < 1e-15);
     // Groups: things (10) hold car, stuff (6) driveable.
     assert!((m.group(true).pq - 0.03).abs() < 1e-15 && (m.group(false).pq - 1.0 / 6.0).abs() < 1e-15);
 }
