@@ -117,6 +117,32 @@ fn semseg_finetune_trains_the_encoder() {
     let moved = p.iter().filter(|(k, v)| f[*k] != **v).count();
     assert!(moved > p.len() / 2, "{moved} of {} encoder tensors moved", p.len());
     assert!(dir.join("ft/eval/lidarseg_metrics.json").exists());
+    // --resume continues the run from its last checkpoint (max_steps may only rise).
+    let mut args: Vec<String> = ["finetune", "--task", "semseg", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")]
+        .map(String::from)
+        .to_vec();
+    args.extend(["--resume".to_string(), dir.join("ft").display().to_string()]);
+    for s in [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+        "optim.max_steps=3".into(),
+        "threads=1".into(),
+        "loader.workers=1".into(),
+        "head={type: decoder, hidden: 32}".into(),
+    ] {
+        args.push("--set".into());
+        args.push(s);
+    }
+    let out = common::gp_ok(&args);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resuming from"), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows = std::fs::read_to_string(dir.join("ft/metrics.jsonl")).unwrap();
+    let steps: Vec<u64> = rows.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, vec![1, 2, 3]);
+    assert!(std::fs::read_to_string(dir.join("ft/resumes.jsonl")).unwrap().contains("max_steps"));
 }
 
 #[test]

@@ -26,8 +26,7 @@ use crate::seg::head::{SegHead, SegOutput};
 use crate::seg::labels::{labels_for_every_point, merge_table, panoptic_values};
 use crate::seg::loss::seg_loss;
 use crate::train::adamw::AdamW;
-use crate::train::ckpt;
-use crate::train::kit::{check_finite, epoch_loop, optimizer_step, write_checkpoint, Stepped, TrainState};
+use crate::train::kit::{check_finite, epoch_loop, optimizer_step, resume_single, write_checkpoint, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
 use crate::util::rundir::{Mode, RunDir, RunInfo};
@@ -311,15 +310,7 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = TrainState::new(total, cfg.seed);
     if let Some(r) = resume {
-        if let Some(found) = ckpt::find(&r.join("ckpt"), ckpt::LATEST, None)? {
-            ckpt::load_exact(&mut vs, &found.dir.join("model.safetensors"))?;
-            opt.load(&found.dir.join("optim.safetensors"), device)?;
-            state = crate::util::files::read_json(found.dir.join("state.json"))?;
-            eprintln!("resuming from {} at step {}", found.dir.display(), state.step);
-        }
-        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
-        run.write_config(&cfg)?;
-        run.record_resume(state.step, &changed)?;
+        resume_single(&run, r, &mut vs, &mut opt, &mut state, &cfg, &changed, device)?;
     }
     train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device)?;
     save(&run, &vs, &opt, &state)?;

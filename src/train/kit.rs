@@ -162,6 +162,34 @@ impl TrainState {
     }
 }
 
+/// `--resume` of a single-model run (the probes): the newest valid checkpoint's `model.safetensors`,
+/// optimizer state and train state (none yet: from step 0) with the total steps of the current config
+/// (as pretraining and detection), `metrics.jsonl` trimmed to its step, the config rewritten and the
+/// resume recorded with what changed.
+#[allow(clippy::too_many_arguments)]
+pub fn resume_single<C: Serialize>(
+    run: &crate::util::rundir::RunDir,
+    from: &Path,
+    vs: &mut VarStore,
+    opt: &mut AdamW,
+    state: &mut TrainState,
+    cfg: &C,
+    changed: &[(String, String, String)],
+    device: tch::Device,
+) -> Result<()> {
+    if let Some(found) = ckpt::find(&from.join("ckpt"), ckpt::LATEST, None)? {
+        ckpt::load_exact(vs, &found.dir.join("model.safetensors"))?;
+        opt.load(&found.dir.join("optim.safetensors"), device)?;
+        // The schedule spans the config's steps (a raised `optim.max_steps` extends the run).
+        let saved: TrainState = files::read_json(found.dir.join("state.json"))?;
+        *state = TrainState { total_steps: state.total_steps, ..saved };
+        eprintln!("resuming from {} at step {}", found.dir.display(), state.step);
+    }
+    crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+    run.write_config(cfg)?;
+    run.record_resume(state.step, changed)
+}
+
 /// What one batch of [`epoch_loop`] did.
 pub enum Stepped {
     /// No optimizer step (nothing trainable in the batch).
