@@ -227,4 +227,17 @@ mod tests {
         let e = parse_npy(p, &huge, "<u2", 2).unwrap_err().to_string();
         assert!(e.contains("t.npz") && e.contains("overflows"), "{e}");
     }
+
+    /// Files NumPy 2.4 wrote itself (`testdata/make_npz.py`): deflated and stored archives read back
+    /// the values; an int32 array is refused naming the file and the dtype.
+    #[test]
+    fn reads_what_numpy_writes() {
+        let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("src/util/testdata");
+        let want: Vec<u16> = (0..18000u32).step_by(7).map(|v| (v + 4001) as u16).collect();
+        for f in ["compressed_u16.npz", "stored_u16.npz"] {
+            assert_eq!(read_npz_u16(&dir.join(f)).unwrap(), want, "{f}");
+        }
+        let e = read_npz_u16(&dir.join("int32.npz")).unwrap_err().to_string();
+        assert!(e.contains("int32.npz") && e.contains("<i4"), "{e}");
+    }
 }
