@@ -18,51 +18,19 @@ not needed and are replaced by empty stand-in modules), e.g. with the extracted 
 
   python make_devkit_fixture.py OUT_DIR
 """
-import importlib.abc
-import importlib.machinery
 import json
 import os
 import random
 import shutil
 import sys
 import tempfile
-import types
 
 import numpy as np
 
-STUBBED = ("cv2", "matplotlib", "sklearn", "shapely", "descartes", "PIL", "cachetools", "fire", "pycocotools", "scipy", "pandas",
-           "pyquaternion")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), *[".."] * 6, "scripts", "checks"))
+import devkit_stubs  # noqa: E402
 
-
-class _Stub(types.ModuleType):
-    def __getattr__(self, k):
-        if k.startswith("__"):
-            raise AttributeError(k)
-        return _Stub(self.__name__ + "." + k)
-
-    def __call__(self, *a, **kw):
-        return _Stub("call")
-
-
-class _Finder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
-    def find_spec(self, name, path, target=None):
-        if name.split(".")[0] in STUBBED:
-            return importlib.machinery.ModuleSpec(name, self, is_package=True)
-        return None
-
-    def create_module(self, spec):
-        m = _Stub(spec.name)
-        m.__path__ = []
-        return m
-
-    def exec_module(self, module):
-        pass
-
-
-sys.meta_path.insert(0, _Finder())
-_tqdm = types.ModuleType("tqdm")
-_tqdm.tqdm = lambda it, **kw: it
-sys.modules["tqdm"] = _tqdm
+devkit_stubs.install(("pyquaternion",))
 
 import nuscenes.eval.lidarseg.utils as lidarseg_utils  # noqa: E402
 from nuscenes.eval.lidarseg.evaluate import LidarSegEval  # noqa: E402
