@@ -8,16 +8,13 @@ use ghostpoint::data::nuscenes::db::NuScenesDb;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-fn semseg(protocol: &str, root: &Path, run: &Path, steps: u64, extra: &[&str]) {
-    let mut args: Vec<String> = vec![
-        protocol.into(),
-        "--task".into(),
-        "semseg".into(),
-        "--config".into(),
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml").into(),
-        "--run-dir".into(),
-        run.display().to_string(),
-    ];
+/// `PROTOCOL --task TASK --config configs/seg/tiny.yaml RUN_FLAG RUN` on the small world with
+/// `steps` steps and the `extra` overrides; requires success.
+fn seg(protocol: &str, task: &str, root: &Path, run_flag: &str, run: &Path, steps: u64, extra: &[&str]) -> std::process::Output {
+    let mut args: Vec<String> = [protocol, "--task", task, "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml"), run_flag]
+        .map(String::from)
+        .to_vec();
+    args.push(run.display().to_string());
     let sets = [
         format!("train.dataroot={}", root.display()),
         "train.version=v1.0-synth".into(),
@@ -33,7 +30,11 @@ fn semseg(protocol: &str, root: &Path, run: &Path, steps: u64, extra: &[&str]) {
         args.push("--set".into());
         args.push(s.into());
     }
-    common::gp_ok(&args);
+    common::gp_ok(&args)
+}
+
+fn semseg(protocol: &str, root: &Path, run: &Path, steps: u64, extra: &[&str]) {
+    seg(protocol, "semseg", root, "--run-dir", run, steps, extra);
 }
 
 fn encoder_tensors(run: &Path) -> BTreeMap<String, Vec<f32>> {
@@ -118,26 +119,7 @@ fn semseg_finetune_trains_the_encoder() {
     assert!(moved > p.len() / 2, "{moved} of {} encoder tensors moved", p.len());
     assert!(dir.join("ft/eval/lidarseg_metrics.json").exists());
     // --resume continues the run from its last checkpoint (max_steps may only rise).
-    let mut args: Vec<String> = ["finetune", "--task", "semseg", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")]
-        .map(String::from)
-        .to_vec();
-    args.extend(["--resume".to_string(), dir.join("ft").display().to_string()]);
-    for s in [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        "optim.max_steps=3".into(),
-        "threads=1".into(),
-        "loader.workers=1".into(),
-        "head={type: decoder, hidden: 32}".into(),
-    ] {
-        args.push("--set".into());
-        args.push(s);
-    }
-    let out = common::gp_ok(&args);
+    let out = seg("finetune", "semseg", &root, "--resume", &dir.join("ft"), 3, &["head={type: decoder, hidden: 32}"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming from"), "{}", String::from_utf8_lossy(&out.stderr));
     let rows = std::fs::read_to_string(dir.join("ft/metrics.jsonl")).unwrap();
     let steps: Vec<u64> = rows.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["step"].as_u64().unwrap()).collect();
@@ -150,30 +132,7 @@ fn panoptic_probe_writes_both_layouts_with_stuff_as_instance_zero() {
     let root = common::small_world();
     let dir = common::scratch("pan-probe");
     let run = dir.join("pan");
-    let mut a: Vec<String> = vec![
-        "probe".into(),
-        "--task".into(),
-        "panoptic".into(),
-        "--config".into(),
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml").into(),
-        "--run-dir".into(),
-        run.display().to_string(),
-    ];
-    for s in [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        "optim.max_steps=3".into(),
-        "threads=1".into(),
-        "loader.workers=1".into(),
-    ] {
-        a.push("--set".into());
-        a.push(s);
-    }
-    common::gp_ok(&a);
+    seg("probe", "panoptic", &root, "--run-dir", &run, 3, &[]);
     let rows = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     assert!(rows.lines().all(|l| l.contains("\"loss.offset\"")), "{rows}");
     let db = NuScenesDb::load(&root, "v1.0-synth").unwrap();
