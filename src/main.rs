@@ -69,6 +69,7 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
         ghostpoint::cli::TransferTask::Panoptic => Some(tasks::seg::SegTask::Panoptic),
         _ => None,
     };
+    check_config_kind(&a.config.config, seg_task.is_some())?;
     if let Some(task) = seg_task {
         let cfg: ghostpoint::jobs::seg::SegConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;
         let args = tasks::seg::SegArgs { protocol, task, encoder: a.encoder.as_deref() };
@@ -96,6 +97,21 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
     let dir = tasks::detect::run(cfg, args, a.run.run_dir.as_deref(), a.run.resume.as_deref(), a.run.force)?;
     println!("{} finished: {} (eval/, ckpt/, metrics.jsonl, val.jsonl, label_subset.json)", protocol.name(), dir.display());
     Ok(())
+}
+
+/// A detection config given to a segmentation task, or the reverse, is named as such (the typed load
+/// would only report an unknown key).
+fn check_config_kind(path: &std::path::Path, seg: bool) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let Ok(serde_yaml::Value::Mapping(top)) = serde_yaml::from_str::<serde_yaml::Value>(&text) else { return Ok(()) };
+    let has = |k: &str| top.contains_key(serde_yaml::Value::from(k));
+    let (is_det, is_seg) = (has("model"), has("encoder") && !has("model"));
+    let msg = match (seg, is_det, is_seg) {
+        (true, true, _) => "--task semseg / panoptic takes a segmentation config (configs/seg/*.yaml, with `encoder:` and `head:`); this one is a detection config (`model:`)",
+        (false, _, true) => "--task detect / extent takes a detection config (configs/detect/*.yaml, with `model:`); this one is a segmentation config (`encoder:`): add --task semseg or --task panoptic",
+        _ => return Ok(()),
+    };
+    Err(ghostpoint::Error::config(path.display().to_string(), msg))
 }
 
 fn run(cli: Cli) -> Result<()> {

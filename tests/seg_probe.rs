@@ -161,3 +161,24 @@ fn panoptic_probe_writes_both_layouts_with_stuff_as_instance_zero() {
         assert!(m["meta"]["keyframes"].as_u64().unwrap() > 0, "{f}");
     }
 }
+
+/// A detection config given to a segmentation task, or the reverse, is refused (exit 2) by name.
+#[test]
+fn the_wrong_kind_of_config_is_named() {
+    let dir = common::scratch("seg-wrong-config");
+    let run = dir.join("run");
+    let det = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml");
+    let seg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml");
+    for (args, want) in [
+        (vec!["probe", "--task", "panoptic", "--config", det], "takes a segmentation config"),
+        (vec!["finetune", "--config", seg], "add --task semseg or --task panoptic"),
+    ] {
+        let mut a: Vec<&str> = args.clone();
+        a.extend(["--run-dir", run.to_str().unwrap()]);
+        let o = common::gp_output(&a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    assert!(!run.join("config.yaml").exists());
+}
