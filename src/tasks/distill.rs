@@ -14,7 +14,7 @@ use crate::ssl::objective::ViewInput;
 use crate::ssl::views::{make_views, ViewSpec};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
-use crate::train::kit::{accumulate, check_finite, optimizer_step, write_checkpoint, TrainState};
+use crate::train::kit::{accumulate, after_step, check_finite, optimizer_step, write_checkpoint, TrainState};
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo, Started};
@@ -188,17 +188,7 @@ fn train_loop(
             };
             run.log_metrics(&row)?;
             bar.inc(1);
-            if cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every) {
-                save_checkpoint(&run, vs, &opt, &state)?;
-                saved_at = Some(state.step);
-            }
-            if let Some(sig) = crate::util::signal::pending() {
-                bar.finish_and_clear();
-                if saved_at != Some(state.step) {
-                    save_checkpoint(&run, vs, &opt, &state)?;
-                }
-                return Err(crate::util::signal::interrupted(sig, state.step, &run.path).into());
-            }
+            after_step(state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, vs, &opt, &state))?;
             if state.step >= total {
                 break 'outer;
             }

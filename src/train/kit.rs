@@ -190,6 +190,31 @@ pub fn resume_single<C: Serialize>(
     run.record_resume(state.step, changed)
 }
 
+/// The checkpoint policy of a training loop after its optimizer step: a checkpoint every
+/// `checkpoint_every` steps, and on a pending signal one more (unless this step has one) and the
+/// interrupted error. `saved_at` is the step of the newest checkpoint.
+pub fn after_step(
+    step: u64,
+    checkpoint_every: u64,
+    saved_at: &mut Option<u64>,
+    run: &Path,
+    bar: &indicatif::ProgressBar,
+    mut save: impl FnMut() -> Result<()>,
+) -> Result<()> {
+    if checkpoint_every > 0 && step.is_multiple_of(checkpoint_every) {
+        save()?;
+        *saved_at = Some(step);
+    }
+    if let Some(sig) = crate::util::signal::pending() {
+        bar.finish_and_clear();
+        if *saved_at != Some(step) {
+            save()?;
+        }
+        return Err(crate::util::signal::interrupted(sig, step, run).into());
+    }
+    Ok(())
+}
+
 /// What one batch of [`epoch_loop`] did.
 pub enum Stepped {
     /// No optimizer step (nothing trainable in the batch).
@@ -214,6 +239,7 @@ pub fn epoch_loop<T: Send + 'static>(
     let total = state.total_steps;
     let bar = crate::util::progress::bar(total, name);
     bar.set_position(state.step);
+    let mut saved_at = (state.step > 0).then_some(state.step);
     while state.step < total {
         let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
         while state.step < total {
@@ -226,14 +252,8 @@ pub fn epoch_loop<T: Send + 'static>(
             state.step += 1;
             bar.set_message(msg);
             bar.inc(1);
-            if checkpoint_every > 0 && state.step % checkpoint_every == 0 {
-                save(state)?;
-            }
-            if let Some(sig) = crate::util::signal::pending() {
-                bar.finish_and_clear();
-                save(state)?;
-                return Err(crate::util::signal::interrupted(sig, state.step, run).into());
-            }
+            let st: &TrainState = state;
+            after_step(st.step, checkpoint_every, &mut saved_at, run, &bar, || save(st))?;
         }
         if state.step < total {
             state.epoch += 1;
