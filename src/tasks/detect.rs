@@ -205,6 +205,23 @@ pub(crate) fn encoder_method(encoder: Option<&Path>, protocol: Protocol, cnn: bo
     }
 }
 
+/// What a transfer run (detection, extent or segmentation) records when it starts, each file once:
+/// `run.json` (`info` with the label fraction and the dataset filled in) and `label_subset.json`, the
+/// labelled scans by id (the same on resume: seed and fraction cannot change). Returns the labelled
+/// subset (label efficiency: max(1, round(f·N)) scans chosen with the seed).
+pub(crate) fn record_transfer(run: &RunDir, new_run: bool, info: RunInfo, train_src: &dyn ScanSource, fraction: f64, seed: u64) -> Result<Vec<usize>> {
+    if new_run || !run.join("run.json").exists() {
+        run.write_info(&RunInfo { label_fraction: Some(fraction), dataset: Some(train_src.describe()), ..info })?;
+    }
+    let subset = label_subset(train_src.len(), fraction, seed);
+    if new_run || !run.join("label_subset.json").exists() {
+        let ids: Vec<String> = subset.iter().map(|&i| train_src.id(i)).collect();
+        let rec = LabelSubset { fraction, seed, of: train_src.len(), count: ids.len(), sample_tokens: ids };
+        files::write_json_atomic(run.join("label_subset.json"), &rec)?;
+    }
+    Ok(subset)
+}
+
 /// Write `ckpt/step_N` for the current step (LATEST points at it; BEST too when `best`).
 fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &DetState, best: bool) -> Result<()> {
     write_checkpoint(&run.join("ckpt"), state.train.step, best, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
@@ -221,32 +238,8 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
     let cnn = matches!(cfg.model.encoder, crate::det::config::EncoderConfig::Spunet(_));
     let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol, cnn);
-    if new_run || !run.join("run.json").exists() {
-        let mut info = RunInfo::new(args.protocol.name());
-        info.method = Some(method.clone());
-        info.protocol = Some(args.protocol.name().into());
-        info.label_fraction = Some(cfg.label_fraction);
-        info.dataset = Some(train_src.describe());
-        info.parent_run = parent;
-        run.write_info(&info)?;
-    }
-
-    // Labelled subset (label efficiency), recorded by scan id (the same on resume: seed and fraction
-    // cannot change).
-    let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
-    let ids: Vec<String> = subset.iter().map(|&i| train_src.id(i)).collect();
-    if new_run || !run.join("label_subset.json").exists() {
-        files::write_json_atomic(
-            run.join("label_subset.json"),
-            &LabelSubset {
-                fraction: cfg.label_fraction,
-                seed: cfg.seed,
-                of: train_src.len(),
-                count: ids.len(),
-                sample_tokens: ids,
-            },
-        )?;
-    }
+    let info = RunInfo { method: Some(method.clone()), protocol: Some(args.protocol.name().into()), parent_run: parent, ..RunInfo::new(args.protocol.name()) };
+    let subset = record_transfer(&run, new_run, info, train_src.as_ref(), cfg.label_fraction, cfg.seed)?;
     tracing::info!("{} on {} labelled scans of {} ({method} encoder)", args.protocol.name(), subset.len(), train_src.describe());
 
     // One pass over the labelled scans: GT database and per-scan classes (CBGS).

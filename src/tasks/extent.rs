@@ -12,7 +12,6 @@ use crate::data::transforms::{augment, Augment};
 use crate::det::extent::{occupancy, rasterize, ExtentHead, ExtentHistograms, ExtentTargets};
 use crate::det::infer::{range_only, sample_points};
 use crate::det::targets::Label;
-use crate::det::train_set::label_subset;
 use crate::error::{Error, Result};
 use crate::eval::binned_ap::ScoreBins;
 use crate::jobs::detect::DetectConfig;
@@ -22,7 +21,7 @@ use crate::train::adamw::AdamW;
 use crate::train::kit::{check_finite, epoch_loop, optimizer_step, resume_single, write_checkpoint, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
-use crate::util::rundir::{Mode, RunDir, RunInfo};
+use crate::util::rundir::{RunDir, RunInfo, Started};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::nn::VarStore;
@@ -140,10 +139,6 @@ pub fn validate(probe: &ExtentProbe, val: Arc<dyn ScanSource>, cfg: &DetectConfi
 /// What a checkpoint's `state.json` records.
 type ExtentState = TrainState;
 
-fn save(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &ExtentState) -> Result<()> {
-    save_at(&run.path, vs, opt, state)
-}
-
 fn save_at(run: &Path, vs: &VarStore, opt: &AdamW, state: &ExtentState) -> Result<()> {
     write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
@@ -161,27 +156,12 @@ pub fn run(
     cfg.extent.validate(&cfg.model)?;
     let val_src =
         cfg.val.as_ref().ok_or_else(|| Error::config("val", "the extent probe is scored on the val split: set `val`"))?;
-    let mode = Mode::from_flags(resume.is_some(), force)?;
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let mut run = RunDir::open_training("probe-extent", resume.or(run_dir), mode)?;
-    crate::util::signal::install();
-    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads);
-    }
+    let Started { mut run, changed, new_run } = RunDir::start_training("probe-extent", run_dir, resume, force, &cfg, cfg.threads)?;
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
-    if mode != Mode::Resume || !run.join("run.json").exists() {
-        run.write_config(&cfg)?;
-        let mut info = RunInfo::new("probe --task extent");
-        let (method, parent) = super::detect::encoder_method(encoder, super::detect::Protocol::Probe, false);
-        info.method = Some(method);
-        info.protocol = Some("extent".into());
-        info.label_fraction = Some(cfg.label_fraction);
-        info.dataset = Some(train_src.describe());
-        info.parent_run = parent;
-        run.write_info(&info)?;
-    }
-    let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
+    let (method, parent) = super::detect::encoder_method(encoder, super::detect::Protocol::Probe, false);
+    let info = RunInfo { method: Some(method), protocol: Some("extent".into()), parent_run: parent, ..RunInfo::new("probe --task extent") };
+    let subset = super::detect::record_transfer(&run, new_run, info, train_src.as_ref(), cfg.label_fraction, cfg.seed)?;
     let classes = probe_classes(&cfg);
     let (c2, augs, cl) = (cfg.clone(), cfg.augments.clone(), classes.clone());
     let prep: Prepare<Option<ExtentSample>> = Arc::new(move |scan, rng: &mut Rng| {
@@ -205,7 +185,7 @@ pub fn run(
         resume_single(&run, r, &mut vs, &mut opt, &mut state, &cfg, &changed, device)?;
     }
     train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device)?;
-    save(&run, &vs, &opt, &state)?;
+    save_at(&run.path, &vs, &opt, &state)?;
     let hist = validate(&probe, val_src.open(OnBadScan::Error)?, &cfg, device)?;
     let dir = run.join("eval");
     hist.write(&dir)?;

@@ -15,13 +15,12 @@ use crate::data::scan::{Point, Scan};
 use crate::data::source::DataSource;
 use crate::data::transforms::{augment, inside, Augment};
 use crate::det::infer::batch_of;
-use crate::det::train_set::label_subset;
 use crate::error::{Error, Result};
 use crate::geom::voxel::grid_sample;
 use crate::jobs::detect::Protocol;
 use crate::jobs::seg::SegConfig;
 use crate::nn::ptv3::Ptv3;
-use crate::records::detect::{LabelSubset, SegRow};
+use crate::records::detect::SegRow;
 use crate::seg::head::{SegHead, SegOutput};
 use crate::seg::labels::{labels_for_every_point, merge_table, panoptic_values};
 use crate::seg::loss::seg_loss;
@@ -29,7 +28,7 @@ use crate::train::adamw::AdamW;
 use crate::train::kit::{check_finite, epoch_loop, optimizer_step, resume_single, write_checkpoint, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
-use crate::util::rundir::{Mode, RunDir, RunInfo};
+use crate::util::rundir::{RunDir, RunInfo, Started};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::nn::VarStore;
@@ -175,8 +174,7 @@ impl Keyframes {
 
 /// Predict every keyframe of `val` into `dir/lidarseg/<split>/` (and `dir/panoptic/<split>/`);
 /// returns the number of keyframes.
-pub fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, dir: &Path, device: Device) -> Result<usize> {
-    let frames = Keyframes::open(val)?;
+fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, frames: &Keyframes, dir: &Path, device: Device) -> Result<usize> {
     let src = val.open(OnBadScan::Error)?;
     let seg_dir = dir.join("lidarseg").join(&frames.split);
     let pan_dir = dir.join("panoptic").join(&frames.split);
@@ -246,10 +244,6 @@ fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], device: Dev
 
 type SegState = TrainState;
 
-fn save(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
-    save_parts(&run.path, vs, opt, state)
-}
-
 fn save_parts(run: &Path, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
     write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
@@ -265,32 +259,14 @@ pub struct SegArgs<'a> {
 pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     let SegArgs { protocol, task, encoder } = args;
     cfg.validate()?;
-    let mode = Mode::from_flags(resume.is_some(), force)?;
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let mut run = RunDir::open_training(&format!("{}-{}", protocol.name(), task.name()), resume.or(run_dir), mode)?;
-    crate::util::signal::install();
-    let changed = if mode == Mode::Resume { run.check_resume_config(&cfg)? } else { vec![] };
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads);
-    }
+    let command = format!("{}-{}", protocol.name(), task.name());
+    let Started { mut run, changed, new_run } = RunDir::start_training(&command, run_dir, resume, force, &cfg, cfg.threads)?;
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
-    if mode != Mode::Resume || !run.join("run.json").exists() {
-        run.write_config(&cfg)?;
-        let mut info = RunInfo::new(&format!("{} --task {}", protocol.name(), task.name()));
-        let (method, parent) = super::detect::encoder_method(encoder, protocol, false);
-        info.method = Some(method);
-        info.protocol = Some(format!("{}-{}", task.name(), protocol.name()));
-        info.label_fraction = Some(cfg.label_fraction);
-        info.dataset = Some(train_src.describe());
-        info.parent_run = parent;
-        run.write_info(&info)?;
-    }
-    let subset = label_subset(train_src.len(), cfg.label_fraction, cfg.seed);
-    if !run.join("label_subset.json").exists() {
-        let ids: Vec<String> = subset.iter().map(|&i| train_src.id(i)).collect();
-        let rec = LabelSubset { fraction: cfg.label_fraction, seed: cfg.seed, of: train_src.len(), count: ids.len(), sample_tokens: ids };
-        crate::util::files::write_json_atomic(run.join("label_subset.json"), &rec)?;
-    }
+    let (method, parent) = super::detect::encoder_method(encoder, protocol, false);
+    let protocol_name = format!("{}-{}", task.name(), protocol.name());
+    let info = RunInfo { method: Some(method), protocol: Some(protocol_name), parent_run: parent, ..RunInfo::new(&format!("{} --task {}", protocol.name(), task.name())) };
+    let subset = super::detect::record_transfer(&run, new_run, info, train_src.as_ref(), cfg.label_fraction, cfg.seed)?;
     let (c2, augs, merge) = (cfg.clone(), cfg.augments.clone(), merge_table());
     let prep: Prepare<Option<SegSample>> = Arc::new(move |scan, rng: &mut Rng| {
         if scan.points.is_empty() {
@@ -313,19 +289,19 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
         resume_single(&run, r, &mut vs, &mut opt, &mut state, &cfg, &changed, device)?;
     }
     train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device)?;
-    save(&run, &vs, &opt, &state)?;
+    save_parts(&run.path, &vs, &opt, &state)?;
     if let Some(val) = &cfg.val {
         let preds = run.join("eval").join("predictions");
-        predict_split(&probe, &cfg, val, &preds, device)?;
-        score(val, &preds, &run.join("eval"), task)?;
+        let frames = Keyframes::open(val)?;
+        predict_split(&probe, &cfg, val, &frames, &preds, device)?;
+        score(val, &frames, &preds, &run.join("eval"), task)?;
     }
     Ok(run.path.clone())
 }
 
 /// `eval lidarseg` (and `eval panoptic`) of the predictions in `preds`, written into `out`.
-fn score(val: &DataSource, preds: &Path, out: &Path, task: SegTask) -> Result<()> {
+fn score(val: &DataSource, frames: &Keyframes, preds: &Path, out: &Path, task: SegTask) -> Result<()> {
     use crate::eval::seg::{files, output};
-    let frames = Keyframes::open(val)?;
     let DataSource::Nuscenes(v) = val else { unreachable!("Keyframes::open takes nuScenes only") };
     let (m, n) = files::evaluate_lidarseg(&frames.db, &frames.split, preds)?;
     output::write_lidarseg(out, &m, &output::SegMeta::new(&v.dataroot, &v.version, &v.split, n, None))?;

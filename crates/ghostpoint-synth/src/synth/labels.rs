@@ -52,26 +52,38 @@ pub fn refine_sweep(
 
 /// Whether road coordinates `(s, d)` on terrain lie in a forecourt of this scene.
 pub fn is_forecourt(cfg: &SynthConfig, road: &Road, scene: u64, s: f64, d: f64) -> bool {
+    forecourt_block(road, s, d).is_some_and(|(block, side)| forecourt_drawn(cfg, scene, block, side))
+}
+
+/// The (street block, side) whose forecourt strip holds `(s, d)` (terrain within
+/// `FORECOURT_DEPTH_M` beyond the sidewalk), or `None`.
+fn forecourt_block(road: &Road, s: f64, d: f64) -> Option<(i64, usize)> {
     if road.region_sd(s, d) != Region::Terrain {
-        return false;
+        return None;
     }
     let side = usize::from(d > 0.0);
     let outer = road.half_width() + road.sidewalk_w[side];
     if d.abs() > outer + FORECOURT_DEPTH_M {
-        return false;
+        return None;
     }
-    let block = (s / FORECOURT_BLOCK_M).floor() as i64;
-    let mut rng = Rng::derived(cfg.seed, &[scene, stream::FORECOURT, block as u64, side as u64]);
-    rng.uniform() < 0.4
+    Some(((s / FORECOURT_BLOCK_M).floor() as i64, side))
+}
+
+/// Whether the strip of (`block`, `side`) is paved in this scene (2 in 5).
+fn forecourt_drawn(cfg: &SynthConfig, scene: u64, block: i64, side: usize) -> bool {
+    Rng::derived(cfg.seed, &[scene, stream::FORECOURT, block as u64, side as u64]).uniform() < 0.4
 }
 
 fn forecourts(cfg: &SynthConfig, road: &Road, scene: u64, sensor_pose: &Pose, points: &mut [SimPoint]) {
     let (terrain, other) = (category_index("flat.terrain"), category_index("flat.other"));
     let (Some(terrain), Some(other)) = (terrain, other) else { return };
+    // One draw a strip, not a point (a sweep's terrain returns fall in a handful of strips).
+    let mut drawn = std::collections::HashMap::new();
     for p in points.iter_mut().filter(|p| p.category == terrain) {
         let g = sensor_pose.apply([p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64]);
         let (s, d) = road.to_road(g[0], g[1]);
-        if is_forecourt(cfg, road, scene, s, d) {
+        let Some(key) = forecourt_block(road, s, d) else { continue };
+        if *drawn.entry(key).or_insert_with(|| forecourt_drawn(cfg, scene, key.0, key.1)) {
             p.category = other;
         }
     }

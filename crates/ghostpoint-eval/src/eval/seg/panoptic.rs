@@ -21,7 +21,7 @@ use crate::eval::numpy;
 use ghostpoint_formats::data::classes::{lidarseg_is_thing, LIDARSEG_CLASSES, LIDARSEG_IGNORE};
 use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 /// The devkit's default `--min_inst_points`.
 pub const MIN_INST_POINTS: u64 = 15;
@@ -88,20 +88,20 @@ impl PanopticAccumulator {
         // The devkit sums the matched IoUs in (gt, pred) order.
         let mut pairs: Vec<(&(u32, u32), &u64)> = a.both.iter().collect();
         pairs.sort_unstable_by_key(|(k, _)| **k);
-        let (mut matched_gt, mut matched_pred) = (Vec::new(), Vec::new());
+        let (mut matched_gt, mut matched_pred) = (HashSet::new(), HashSet::new());
         let mut ious = Vec::new();
         for (&(gs, ps), &inter) in pairs {
             let union = a.gt[&gs] + a.pred[&ps] - inter;
             let iou = inter as f64 / union as f64;
             if iou > 0.5 {
                 ious.push(iou);
-                matched_gt.push(gs);
-                matched_pred.push(ps);
+                matched_gt.insert(gs);
+                matched_pred.insert(ps);
             }
         }
         self.tp[cl] += ious.len() as u64;
         self.iou_sum[cl] += numpy::sum(&ious);
-        let unmatched = |m: &HashMap<u32, u64>, matched: &[u32]| {
+        let unmatched = |m: &HashMap<u32, u64>, matched: &HashSet<u32>| {
             m.iter().filter(|(id, &n)| n >= self.min_points && !matched.contains(id)).count() as u64
         };
         self.fn_[cl] += unmatched(&a.gt, &matched_gt);
