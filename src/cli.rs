@@ -48,6 +48,27 @@ pub enum Command {
     Report(ReportArgs),
 }
 
+impl Command {
+    /// The subcommand's name, as typed.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Synth(_) => "synth",
+            Command::Inspect(_) => "inspect",
+            Command::Pretrain(_) => "pretrain",
+            Command::Distill(_) => "distill",
+            Command::Probe(_) => "probe",
+            Command::Finetune(_) => "finetune",
+            Command::Predict(_) => "predict",
+            Command::Model(_) => "model",
+            Command::Eval(_) => "eval",
+            Command::Bench(_) => "bench",
+            Command::Viz(_) => "viz",
+            Command::Export(_) => "export",
+            Command::Report(_) => "report",
+        }
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum VizCommand {
     /// Bird's-eye view of one scan: points coloured by height, ground-truth boxes (green) and

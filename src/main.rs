@@ -119,6 +119,11 @@ fn run(cli: Cli) -> Result<()> {
     if std::env::var_os("GHOSTPOINT_TEST_PANIC").is_some() {
         panic!("GHOSTPOINT_TEST_PANIC is set");
     }
+    // Launched as ranks (torchrun): only pretraining is data-parallel so far; the others would
+    // run WORLD_SIZE copies of the same job.
+    if !matches!(cli.command, Command::Pretrain(_)) {
+        ghostpoint::train::dist::refuse_launch(cli.command.name())?;
+    }
     match cli.command {
         Command::Synth(a) if a.format == SynthFormat::Waymo => {
             let sim = synth_config(&a)?;

@@ -41,6 +41,8 @@ pub struct PretrainConfig {
     pub measure_hallucination: bool,
     /// Write the internals of the first two views every N steps to `dumps/step_N.safetensors` (0 = off).
     pub dump_every: u64,
+    /// Data parallelism, when launched as ranks (`torchrun`; `train::dist`).
+    pub dist: crate::train::dist::DistConfig,
 }
 
 impl Default for PretrainConfig {
@@ -59,6 +61,7 @@ impl Default for PretrainConfig {
             threads: 0,
             measure_hallucination: true,
             dump_every: 0,
+            dist: Default::default(),
         }
     }
 }
@@ -74,6 +77,7 @@ impl Validate for PretrainConfig {
                 a.validate(&format!("augments[{i}]"))?;
             }
             self.optim.validate("optim")?;
+            self.dist.validate()?;
             if self.optim.encoder_lr_scale != 1.0 {
                 return Err(Error::config(
                     "optim.encoder_lr_scale",

@@ -12,7 +12,8 @@ use crate::ssl::views::{make_views, ViewSpec};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
 use crate::train::ema::{copy_into, ema_update};
-use crate::train::kit::{accumulate, after_step, check_finite, optimizer_step, write_checkpoint, TrainState};
+use crate::train::dist::{self, Shard, World};
+use crate::train::kit::{accumulate, after_step_on, check_finite, optimizer_step, write_checkpoint, BatchLayout, TrainState};
 use crate::train::schedule::ema_momentum;
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
@@ -22,7 +23,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::nn::VarStore;
 
+/// Write `ckpt/step_N` (rank 0 of a data-parallel run; the other ranks write nothing).
 fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, state: &TrainState) -> Result<()> {
+    if !run.writes() {
+        return Ok(());
+    }
     let stores = [("model.safetensors", vs_s), ("teacher.safetensors", vs_t)];
     write_checkpoint(&run.join("ckpt"), state.step, false, &stores, Some(opt), state).map(|_| ())
 }
@@ -34,7 +39,17 @@ fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, 
 /// for the run's duration. On resume nothing is rewritten before the checkpoint has loaded.
 pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     let device = crate::util::device::parse_device(&cfg.device)?;
-    let Started { run, changed, new_run } = RunDir::start_training("pretrain", run_dir, resume, force, &cfg, cfg.threads)?;
+    // Launched as ranks (torchrun): every rank must hold rank 0's config; rank 0 alone writes.
+    let world = dist::join(&cfg.dist)?;
+    dist::check_same_config(&world, &cfg)?;
+    let shard = Shard::plan(world.rank, world.size, cfg.loader.batch_size, cfg.optim.accum_steps)?;
+    let started = match world.is_main() {
+        true => RunDir::start_training("pretrain", run_dir, resume, force, &cfg, cfg.threads),
+        false => Ok(RunDir::follower(resume.or(run_dir), cfg.threads)),
+    };
+    // The other ranks wait until rank 0 has its directory (and learn when it could not).
+    world.barrier().map_err(|e| Error::runtime(format!("distributed: rank 0 did not start the run ({e}); see rank 0's error")))?;
+    let Started { run, changed, new_run } = started?;
     let source = cfg.data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new("pretrain");
@@ -42,6 +57,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
         let cnn = if cfg.cnn.is_some() { "-cnn" } else { "" };
         info.method = Some(format!("{:?}{cnn}", cfg.ssl.method).to_lowercase());
         info.dataset = Some(source.describe());
+        info.world_size = world.size;
         run.write_info(&info)?;
     }
     tracing::info!("pretraining {:?} on {}", cfg.ssl.method, source.describe());
@@ -51,8 +67,10 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     let c2 = cfg_arc.clone();
     let spec = ViewSpec::new(&c2.model, &c2.ssl, &c2.augments, c2.measure_hallucination)?;
     let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &spec, rng).map_err(Into::into));
-    let loader = Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare);
-    let total = cfg.optim.total_steps(loader.batches_per_epoch());
+    // The schedule spans the global batches of an epoch, whatever the world size.
+    let total = cfg.optim.total_steps(Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).batches_per_epoch());
+    let micro_cfg = crate::data::loader::LoaderConfig { batch_size: shard.micro_batch, ..cfg.loader.clone() };
+    let loader = Loader::new(source.clone(), micro_cfg, cfg.seed, prepare).with_shard(shard.rank, shard.world_size);
 
     // Student and teacher: identical trees in two stores; the teacher starts as a copy.
     tch::manual_seed(cfg.seed as i64);
@@ -77,16 +95,33 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
                 opt.load(&ck.join("optim.safetensors"), device)?;
                 let saved: TrainState = files::read_json(ck.join("state.json"))?;
                 state = TrainState { total_steps: state.total_steps, ..saved };
+                // Its place in the epoch at this run's world size (another one keeps the global batch).
+                let was = saved.layout.unwrap_or(BatchLayout { world_size: 1, micro_batch: cfg.loader.batch_size });
+                let scans = saved.batch_in_epoch * was.micro_batch * was.world_size;
+                state.batch_in_epoch = shard.batches_for(scans)?;
                 eprintln!("resuming from {} at step {}", ck.display(), state.step);
             }
             None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
         }
-        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
-        crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.step)?;
+        if run.writes() {
+            crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+            crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.step)?;
+        }
         run.write_config(&cfg)?;
         run.record_resume(state.step, &changed)?;
     }
-    train_loop(cfg, run, loader, vs_s, vs_t, student, teacher, opt, state)
+    state.layout = world.distributed().then_some(BatchLayout { world_size: world.size, micro_batch: shard.micro_batch });
+    // DDP's start: rank 0's weights everywhere (they already agree when seeded alike).
+    dist::broadcast_params(&world, &vs_s)?;
+    dist::broadcast_params(&world, &vs_t)?;
+    let ranks = Ranks { world, shard };
+    train_loop(cfg, run, loader, vs_s, vs_t, student, teacher, opt, state, ranks)
+}
+
+/// This process's place in a data-parallel run (a single process: rank 0 of 1).
+struct Ranks {
+    world: World,
+    shard: Shard,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -100,14 +135,18 @@ fn train_loop(
     teacher: SslNet,
     mut opt: AdamW,
     mut state: TrainState,
+    ranks: Ranks,
 ) -> Result<PathBuf> {
+    let Ranks { world, shard } = ranks;
     let total = state.total_steps;
-    let accum = cfg.optim.accum_steps;
+    let accum = shard.accum;
     let schedules = cfg.ssl.schedules();
-    let bar = progress::bar(total, "pretrain");
+    let bar = if run.writes() { progress::bar(total, "pretrain") } else { indicatif::ProgressBar::hidden() };
     bar.set_position(state.step);
-    // Micro-batch counter, continued across resumes: the step RNG is derived from (seed, step, micro).
+    // This rank's micro-batch counter, continued across resumes: the step RNG is derived from
+    // (seed, step, the micro-batch's number in the run at any world size: `Shard::micro_key`).
     let mut micro = state.step * accum;
+    let mut last: Option<crate::ssl::objective::StepStats> = None;
     // A resumed run's state is its loaded checkpoint: not written again at the same step.
     let mut saved_at = (state.step > 0).then_some(state.step);
     let mut sparse = 0usize;
@@ -128,32 +167,56 @@ fn train_loop(
             }
             let views: Vec<ViewInput> = batch.into_iter().flatten().collect();
             state.batch_in_epoch = it.position();
-            if views.is_empty() {
-                continue;
-            }
             let step = state.step;
             let branches = schedules.at(step, total);
             let lr = cfg.optim.lr_at(step, total);
             let m = ema_momentum(step, total, cfg.ssl.ema_base);
-            let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, micro]);
-            let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
-            let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, branches, &mut rng, want_dump)?;
-            if !st.dump.is_empty() {
-                crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
-            }
-            let l = &st.losses;
-            let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
-            check_finite(l.total, step, &terms, &run.join("ckpt"))?;
-            let t_bw = timed("backward");
-            let done = accumulate(&loss, accum, &mut micro);
-            st.timings.backward_ms = t_bw.ms();
-            st.timings.load_ms = load_ms;
+            let done = if views.is_empty() {
+                // Nothing to learn from; a rank still counts the micro-batch so that all ranks step together.
+                if !world.distributed() {
+                    continue;
+                }
+                micro += 1;
+                micro.is_multiple_of(accum)
+            } else {
+                let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, shard.micro_key(step, micro % accum)]);
+                let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
+                let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, branches, &mut rng, want_dump)?;
+                if !st.dump.is_empty() && run.writes() {
+                    crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
+                }
+                let l = &st.losses;
+                let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
+                check_finite(l.total, step, &terms, &run.join("ckpt"))?;
+                let t_bw = timed("backward");
+                let done = accumulate(&loss, accum, &mut micro);
+                st.timings.backward_ms = t_bw.ms();
+                st.timings.load_ms = load_ms;
+                last = Some(st);
+                done
+            };
             if !done {
                 continue;
             }
+            dist::average_grads(&world, &vs_s, cfg.dist.bucket_mb)?;
             let grad_norm = optimizer_step(&vs_s, &mut opt, lr, &[], cfg.optim.grad_clip);
             ema_update(&vs_t, &vs_s, m);
+            dist::broadcast_buffers(&world, &vs_s)?;
+            dist::broadcast_buffers(&world, &vs_t)?;
             state.step += 1;
+            if cfg.dist.check_every > 0 && state.step.is_multiple_of(cfg.dist.check_every) {
+                dist::check_in_step(&world, &vs_t, state.step, "EMA teacher")?;
+            }
+            let signal = dist::agreed_signal(&world, crate::util::signal::pending())?;
+            // This rank's statistics of its last micro-batch with views (rank 0's are logged).
+            let Some(st) = last.take() else {
+                after_step_on(signal, state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, &vs_s, &vs_t, &opt, &state))?;
+                bar.inc(1);
+                if state.step >= total {
+                    break 'outer;
+                }
+                continue;
+            };
             let c = &st.counts;
             bar.set_message(format!(
                 "loss {:.4} sem {:.3} geo {:.3} | Q {}/{}/{} inst {}",
@@ -172,7 +235,7 @@ fn train_loop(
             };
             run.log_metrics(&row)?;
             bar.inc(1);
-            after_step(state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, &vs_s, &vs_t, &opt, &state))?;
+            after_step_on(signal, state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, &vs_s, &vs_t, &opt, &state))?;
             if state.step >= total {
                 break 'outer;
             }
@@ -190,6 +253,10 @@ fn train_loop(
         state.batch_in_epoch = 0;
     }
     bar.finish_and_clear();
+    dist::check_in_step(&world, &vs_t, state.step, "EMA teacher")?;
+    if !run.writes() {
+        return Ok(run.path.clone());
+    }
     if saved_at != Some(state.step) {
         save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
     }

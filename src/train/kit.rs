@@ -154,11 +154,23 @@ pub struct TrainState {
     pub batch_in_epoch: usize,
     pub total_steps: u64,
     pub seed: u64,
+    /// How a data-parallel run split its batches (`batch_in_epoch` counts one rank's micro-batches),
+    /// so that a resume at another world size finds its place in the epoch; absent for one process.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<BatchLayout>,
+}
+
+/// The split recorded by a data-parallel run's checkpoint.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+pub struct BatchLayout {
+    pub world_size: usize,
+    /// Scans in one rank's micro-batch.
+    pub micro_batch: usize,
 }
 
 impl TrainState {
     pub fn new(total_steps: u64, seed: u64) -> TrainState {
-        TrainState { step: 0, epoch: 0, batch_in_epoch: 0, total_steps, seed }
+        TrainState { step: 0, epoch: 0, batch_in_epoch: 0, total_steps, seed, layout: None }
     }
 }
 
@@ -199,13 +211,27 @@ pub fn after_step(
     saved_at: &mut Option<u64>,
     run: &Path,
     bar: &indicatif::ProgressBar,
+    save: impl FnMut() -> Result<()>,
+) -> Result<()> {
+    after_step_on(crate::util::signal::pending(), step, checkpoint_every, saved_at, run, bar, save)
+}
+
+/// [`after_step`] with the signal decided by the caller (a data-parallel run agrees on it across
+/// ranks, so that every rank stops after the same step).
+pub fn after_step_on(
+    signal: Option<i32>,
+    step: u64,
+    checkpoint_every: u64,
+    saved_at: &mut Option<u64>,
+    run: &Path,
+    bar: &indicatif::ProgressBar,
     mut save: impl FnMut() -> Result<()>,
 ) -> Result<()> {
     if checkpoint_every > 0 && step.is_multiple_of(checkpoint_every) {
         save()?;
         *saved_at = Some(step);
     }
-    if let Some(sig) = crate::util::signal::pending() {
+    if let Some(sig) = signal {
         bar.finish_and_clear();
         if *saved_at != Some(step) {
             save()?;

@@ -14,6 +14,9 @@ pub struct RunDir {
     metrics: Option<std::fs::File>,
     /// The held exclusive lock on `.lock` (training runs), released when the run ends.
     _lock: Option<std::fs::File>,
+    /// A data-parallel rank other than 0: it reads the directory (a resume's checkpoint) but
+    /// writes nothing; rank 0 writes the run's files.
+    follower: bool,
 }
 
 /// How a training command was asked to use its run directory.
@@ -50,6 +53,9 @@ pub const RESUME_MAY_CHANGE: &[&str] = &[
     "checkpoint_every",
     "dump_every",
     "stop_after",
+    "dist.timeout_s",
+    "dist.check_every",
+    "dist.bucket_mb",
 ];
 
 pub use crate::util::clock::{utc_iso, utc_stamp};
@@ -71,7 +77,7 @@ impl RunDir {
             None => PathBuf::from("runs").join(format!("{command}-{}", utc_stamp())),
         };
         std::fs::create_dir_all(&path).at(&path)?;
-        Ok(RunDir { path, metrics: None, _lock: None })
+        Ok(RunDir { path, metrics: None, _lock: None, follower: false })
     }
 
     /// The common start of a training job (`pretrain`, `distill`, `probe`, `finetune`): the mode from
@@ -98,6 +104,18 @@ impl RunDir {
             run.write_config(cfg)?;
         }
         Ok(Started { run, changed, new_run })
+    }
+
+    /// The run directory as a data-parallel rank other than 0 sees it: `dir` (the `--resume` or
+    /// `--run-dir` path, if any) is read, nothing is written or locked, and the signal handler is
+    /// installed as [`RunDir::start_training`] does. Rank 0 opens the directory itself.
+    pub fn follower(dir: Option<&Path>, threads: i32) -> Started {
+        crate::util::signal::install();
+        if threads > 0 {
+            tch::set_num_threads(threads);
+        }
+        let path = dir.map(Path::to_path_buf).unwrap_or_default();
+        Started { run: RunDir { path, metrics: None, _lock: None, follower: true }, changed: vec![], new_run: false }
     }
 
     /// Open a training run directory under an exclusive lock (`.lock`; a second process on the same
@@ -153,7 +171,7 @@ impl RunDir {
             }
             _ => {}
         }
-        Ok(RunDir { path, metrics: None, _lock: Some(lock) })
+        Ok(RunDir { path, metrics: None, _lock: Some(lock), follower: false })
     }
 
     /// On resume: compare `cfg` with the run's `config.yaml` (before anything is written). Keys in
@@ -203,7 +221,7 @@ impl RunDir {
     /// the first is also logged as a warning.
     pub fn record_skipped(&self, step: u64, skipped: &[crate::data::loader::SkippedScan]) -> Result<()> {
         use std::io::Write as _;
-        if skipped.is_empty() {
+        if skipped.is_empty() || self.follower {
             return Ok(());
         }
         let p = self.join("skipped_scans.jsonl");
@@ -222,6 +240,9 @@ impl RunDir {
     /// Record a resume (and the settings it changed) in `resumes.jsonl`.
     pub fn record_resume(&self, step: u64, changed: &[(String, String, String)]) -> Result<()> {
         use std::io::Write as _;
+        if self.follower {
+            return Ok(());
+        }
         let p = self.join("resumes.jsonl");
         let row = serde_json::json!({
             "utc": utc_iso(), "step": step, "argv": std::env::args().collect::<Vec<_>>(),
@@ -232,22 +253,36 @@ impl RunDir {
         f.sync_all().at(&p)
     }
 
+    /// Whether this process writes the run's files (not a follower rank).
+    pub fn writes(&self) -> bool {
+        !self.follower
+    }
+
     pub fn join(&self, rel: impl AsRef<Path>) -> PathBuf {
         self.path.join(rel)
     }
 
     /// Write the resolved config as YAML.
     pub fn write_config<T: Serialize>(&self, cfg: &T) -> Result<()> {
+        if self.follower {
+            return Ok(());
+        }
         let text = serde_yaml::to_string(cfg).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
         Ok(files::write_atomic(self.join("config.yaml"), text.as_bytes())?)
     }
 
     pub fn write_info(&self, info: &RunInfo) -> Result<()> {
+        if self.follower {
+            return Ok(());
+        }
         Ok(files::write_json_atomic(self.join("run.json"), info)?)
     }
 
     /// Append one JSON object as a line to `metrics.jsonl` (flushed per line).
     pub fn log_metrics<T: serde::Serialize>(&mut self, row: &T) -> Result<()> {
+        if self.follower {
+            return Ok(());
+        }
         let p = self.join("metrics.jsonl");
         if self.metrics.is_none() {
             let f = std::fs::OpenOptions::new().create(true).append(true).open(&p).at(&p)?;

@@ -22,6 +22,13 @@ pub struct RunInfo {
     pub argv: Vec<String>,
     pub started_utc: String,
     pub ghostpoint_version: String,
+    /// Ranks of a data-parallel run (1 for a plain run; files of older builds read as 1).
+    #[serde(default = "one")]
+    pub world_size: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl RunInfo {
@@ -32,6 +39,7 @@ impl RunInfo {
             argv: std::env::args().collect(),
             started_utc: crate::util::clock::utc_iso(),
             ghostpoint_version: env!("CARGO_PKG_VERSION").to_string(),
+            world_size: 1,
             ..Default::default()
         }
     }

@@ -132,15 +132,26 @@ pub struct Loader<T> {
     subset: Option<Vec<usize>>,
     /// Scans skipped under `on_bad_scan: skip`, not yet taken by the consumer.
     skipped: Arc<Mutex<Vec<SkippedScan>>>,
+    /// (rank, world size) of a data-parallel run: this rank's share of each epoch's order.
+    shard: Option<(usize, usize)>,
 }
 
 impl<T: Send + 'static> Loader<T> {
     pub fn new(source: Arc<dyn ScanSource>, cfg: LoaderConfig, seed: u64, prepare: Prepare<T>) -> Loader<T> {
-        Loader { source, cfg, seed, prepare, subset: None, skipped: Arc::new(Mutex::new(Vec::new())) }
+        Loader { source, cfg, seed, prepare, subset: None, skipped: Arc::new(Mutex::new(Vec::new())), shard: None }
     }
 
     pub fn with_subset(mut self, subset: Vec<usize>) -> Loader<T> {
         self.subset = Some(subset);
+        self
+    }
+
+    /// Read only rank `rank`'s share of every epoch, as torch's `DistributedSampler` does: the epoch
+    /// order padded to a multiple of `world` by repeating its start, then every `world`-th scan
+    /// from position `rank`. Every rank has the same number of scans (and of batches).
+    pub fn with_shard(mut self, rank: usize, world: usize) -> Loader<T> {
+        assert!(world >= 1 && rank < world, "rank {rank} of {world}");
+        self.shard = (world > 1).then_some((rank, world));
         self
     }
 
@@ -158,7 +169,10 @@ impl<T: Send + 'static> Loader<T> {
     }
 
     pub fn batches_per_epoch(&self) -> usize {
-        let n = self.num_scans();
+        let n = match self.shard {
+            Some((_, w)) => self.num_scans().div_ceil(w),
+            None => self.num_scans(),
+        };
         if self.cfg.drop_last {
             n / self.cfg.batch_size
         } else {
@@ -166,13 +180,19 @@ impl<T: Send + 'static> Loader<T> {
         }
     }
 
-    /// The scan order of an epoch (indices into the source).
+    /// The scan order of an epoch (indices into the source); this rank's share of it with a shard.
     pub fn order(&self, epoch: u64) -> Vec<usize> {
         let mut base: Vec<usize> = self.subset.clone().unwrap_or_else(|| (0..self.source.len()).collect());
         if self.cfg.shuffle {
             Rng::derived(self.seed, &[0x5348_5546, epoch]).shuffle(&mut base);
         }
-        base
+        match self.shard {
+            Some((rank, world)) if !base.is_empty() => {
+                let padded = base.len().div_ceil(world) * world;
+                (rank..padded).step_by(world).map(|j| base[j % base.len()]).collect()
+            }
+            _ => base,
+        }
     }
 
     /// Iterate the batches of one epoch, starting at batch `skip` (for resuming mid-epoch).
@@ -445,6 +465,29 @@ mod tests {
         seen.sort();
         seen.dedup();
         assert_eq!(seen.len(), 20);
+    }
+
+    /// torch.utils.data.DistributedSampler(shuffle=False) on 7 items and 3 replicas gives, by hand
+    /// from its rule (pad with the start to 9, then `indices[rank::3]`): [0, 3, 6], [1, 4, 0], [2, 5, 1].
+    #[test]
+    fn shards_follow_distributed_sampler() {
+        let cfg = LoaderConfig { batch_size: 2, workers: 1, prefetch: 1, shuffle: false, drop_last: false, ..Default::default() };
+        let prep: Prepare<String> = Arc::new(|s: Scan, _: &mut Rng| Ok(s.id));
+        let shard = |rank| Loader::new(Arc::new(Fake(7)), cfg.clone(), 1, prep.clone()).with_shard(rank, 3);
+        let want = [[0, 3, 6], [1, 4, 0], [2, 5, 1]];
+        for (rank, w) in want.iter().enumerate() {
+            let l = shard(rank);
+            assert_eq!(l.order(0), w.to_vec());
+            assert_eq!(l.batches_per_epoch(), 2);
+            let got: Vec<String> = l.epoch(0, 0).flat_map(|b| b.unwrap()).collect();
+            assert_eq!(got, w.iter().map(|i| i.to_string()).collect::<Vec<_>>());
+        }
+        // Shuffled: the shards of one epoch are the single order, interleaved.
+        let shuffled = LoaderConfig { shuffle: true, ..cfg.clone() };
+        let one = Loader::new(Arc::new(Fake(6)), shuffled.clone(), 9, prep.clone()).order(3);
+        let two: Vec<Vec<usize>> = (0..2).map(|r| Loader::new(Arc::new(Fake(6)), shuffled.clone(), 9, prep.clone()).with_shard(r, 2).order(3)).collect();
+        let interleaved: Vec<usize> = (0..6).map(|j| two[j % 2][j / 2]).collect();
+        assert_eq!(interleaved, one);
     }
 
     #[test]

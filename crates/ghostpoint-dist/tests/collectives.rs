@@ -1,0 +1,96 @@
+//! c10d through the shim, proved across real processes: the test re-runs its own binary as the
+//! ranks (the `rank_worker` test, ignored unless `GP_DIST_ROLE` is set), over Gloo on loopback.
+//! Expected values are hand computations from each rank's inputs.
+use ghostpoint_dist::World;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+use tch::Tensor;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Start `world` ranks of `role`, wait for all (at most `limit`), return their outputs by rank.
+fn launch(world: usize, role: &str, limit: Duration) -> Vec<Output> {
+    let port = free_port();
+    let children: Vec<_> = (0..world)
+        .map(|rank| {
+            Command::new(std::env::current_exe().unwrap())
+                .args(["--exact", "rank_worker", "--ignored", "--nocapture", "--test-threads", "1"])
+                .env("GP_DIST_ROLE", role)
+                .env("WORLD_SIZE", world.to_string())
+                .env("RANK", rank.to_string())
+                .env("LOCAL_RANK", rank.to_string())
+                .env("MASTER_ADDR", "127.0.0.1")
+                .env("MASTER_PORT", port.to_string())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let start = Instant::now();
+    let outs: Vec<Output> = children.into_iter().map(|c| c.wait_with_output().unwrap()).collect();
+    assert!(start.elapsed() < limit, "the ranks took {:?} (limit {limit:?})", start.elapsed());
+    outs
+}
+
+fn line<'a>(out: &'a Output, key: &str) -> &'a str {
+    let text = std::str::from_utf8(&out.stdout).unwrap();
+    text.lines().find_map(|l| l.split_once(&format!("@{key}")).map(|(_, v)| v)).unwrap_or_else(|| panic!("no {key} in {text}\n{}", String::from_utf8_lossy(&out.stderr)))
+}
+
+/// What each rank does, by `GP_DIST_ROLE`.
+#[test]
+#[ignore = "a rank of the multi-process tests, started by them"]
+fn rank_worker() {
+    let Ok(role) = std::env::var("GP_DIST_ROLE") else { return };
+    let world = World::from_env(Duration::from_secs(8)).unwrap();
+    let r = world.rank as f32;
+    match role.as_str() {
+        "collectives" => {
+            let mut t = Tensor::from_slice(&[r + 1.0, 10.0 * (r + 1.0)]);
+            world.all_reduce_sum(&mut t).unwrap();
+            println!("@SUM {:?}", Vec::<f32>::try_from(&t).unwrap());
+            let mut b = Tensor::from_slice(&[r, r * r]);
+            world.broadcast(&mut b, 1).unwrap();
+            println!("@BCAST {:?}", Vec::<f32>::try_from(&b).unwrap());
+            let g = world.all_gather(&Tensor::from_slice(&[r, -r])).unwrap();
+            println!("@GATHER {:?} {:?}", g.size(), Vec::<f32>::try_from(&g.flatten(0, -1)).unwrap());
+            world.barrier().unwrap();
+            println!("@SUMF64 {}", world.sum_f64(0.5 + world.rank as f64).unwrap());
+        }
+        "killed" => {
+            if world.rank == 1 {
+                std::process::exit(0); // leaves without a word: rank 0's collective must fail, not hang
+            }
+            let mut t = Tensor::from_slice(&[1.0f32]);
+            let e = world.all_reduce_sum(&mut t).unwrap_err();
+            println!("@ERROR {e}");
+        }
+        other => panic!("unknown role {other}"),
+    }
+}
+
+#[test]
+fn gloo_collectives_across_three_processes() {
+    let outs = launch(3, "collectives", Duration::from_secs(60));
+    for (rank, out) in outs.iter().enumerate() {
+        assert!(out.status.success(), "rank {rank}: {}", String::from_utf8_lossy(&out.stderr));
+        // Σ (r+1) over r = 0, 1, 2 is 6; ×10 is 60.
+        assert_eq!(line(out, "SUM "), "[6.0, 60.0]");
+        // Rank 1's [r, r²].
+        assert_eq!(line(out, "BCAST "), "[1.0, 1.0]");
+        assert_eq!(line(out, "GATHER "), "[3, 2] [0.0, -0.0, 1.0, -1.0, 2.0, -2.0]");
+        // 0.5 + 1.5 + 2.5.
+        assert_eq!(line(out, "SUMF64 "), "4.5");
+    }
+}
+
+#[test]
+fn a_vanished_rank_fails_the_others_collective_within_the_timeout() {
+    let outs = launch(2, "killed", Duration::from_secs(45));
+    assert!(outs[1].status.success());
+    let e = line(&outs[0], "ERROR ");
+    assert!(e.starts_with("all_reduce: "), "{e}");
+}

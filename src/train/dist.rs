@@ -1,0 +1,330 @@
+//! Data parallelism for the training jobs on c10d (`ghostpoint-dist`): how a global batch is split
+//! over the ranks, the config check at start, the parameter broadcast, the bucketed gradient
+//! all-reduce after the backward, the EMA-teacher checksum and the agreed stop on a signal.
+//!
+//! The global batch is `loader.batch_size × optim.accum_steps` scans, whatever the world size:
+//! each of the `W` ranks runs `accum` micro-batches of `micro_batch` scans with
+//! `micro_batch × accum × W` = the global batch ([`Shard::plan`]), so a run can resume at another
+//! world size. Ranks read the epoch order as torch's `DistributedSampler` does (padded to a
+//! multiple of `W` by repeating its start, rank `r` taking every `W`-th scan from `r`), so the
+//! scans of one optimizer step are the same set at every world size. Gradients are averaged over
+//! ranks after the backward (DDP's semantics; no overlap with the backward: tch exposes no autograd
+//! hooks), in buckets of `dist.bucket_mb`. BatchNorm keeps per-rank statistics (DDP's default), so
+//! `W` ranks × 1 scan equal one process accumulating `W` micro-batches of 1 scan, not one batch of `W`.
+use crate::error::{Error, Result};
+pub use ghostpoint_dist::{Launch, World};
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+use tch::nn::VarStore;
+use tch::{Kind, Tensor};
+
+/// The `dist` section of a training config (only read when the process was launched as a rank).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistConfig {
+    /// Bound in seconds on joining the ranks and on every collective; a rank that has died or hangs
+    /// makes the others fail with an error after at most this long (torch's default: 30 min).
+    pub timeout_s: u64,
+    /// Compare a checksum of the EMA teacher across ranks every N optimizer steps (0 = never).
+    pub check_every: u64,
+    /// Gradient all-reduce bucket size in MiB (DDP's `bucket_cap_mb`).
+    pub bucket_mb: f64,
+}
+
+impl Default for DistConfig {
+    fn default() -> Self {
+        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0 }
+    }
+}
+
+impl DistConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.timeout_s == 0 {
+            return Err(Error::config("dist.timeout_s", "must be at least 1 second"));
+        }
+        if !(self.bucket_mb > 0.0 && self.bucket_mb.is_finite()) {
+            return Err(Error::config("dist.bucket_mb", format!("must be a positive size in MiB, got {}", self.bucket_mb)));
+        }
+        Ok(())
+    }
+}
+
+fn dist_err(e: ghostpoint_dist::DistError) -> Error {
+    Error::runtime(format!("distributed: {e}"))
+}
+
+/// Join the ranks described by the environment (a single process without `WORLD_SIZE`).
+pub fn join(cfg: &DistConfig) -> Result<World> {
+    let world = World::from_env(Duration::from_secs(cfg.timeout_s)).map_err(dist_err)?;
+    if world.distributed() {
+        tracing::info!("rank {} of {} (local rank {}), Gloo over c10d", world.rank, world.size, world.local_rank);
+    }
+    Ok(world)
+}
+
+/// Refuse a data-parallel launch of a command that runs only as one process.
+pub fn refuse_launch(command: &str) -> Result<()> {
+    match Launch::from_env().map_err(dist_err)? {
+        Some(l) if l.world_size > 1 => Err(Error::config(
+            "WORLD_SIZE",
+            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain` only so far", l.world_size),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// How one rank takes its part of a global batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub rank: usize,
+    pub world_size: usize,
+    /// Scans a micro-batch on this rank.
+    pub micro_batch: usize,
+    /// Micro-batches a rank accumulates into one optimizer step.
+    pub accum: u64,
+}
+
+impl Shard {
+    /// Split the global batch `batch_size × accum` over `world`: the micro-batch is divided when it
+    /// can be (keeping `accum`), else the accumulation.
+    pub fn plan(rank: usize, world_size: usize, batch_size: usize, accum: u64) -> Result<Shard> {
+        let w = world_size;
+        let (micro_batch, accum) = if batch_size.is_multiple_of(w) {
+            (batch_size / w, accum)
+        } else if accum.is_multiple_of(w as u64) {
+            (batch_size, accum / w as u64)
+        } else {
+            return Err(Error::config(
+                "loader.batch_size",
+                format!(
+                    "the global batch {batch_size} × optim.accum_steps {accum} cannot be split over {w} ranks: one of the two must be a multiple of WORLD_SIZE"
+                ),
+            ));
+        };
+        Ok(Shard { rank, world_size: w, micro_batch, accum })
+    }
+
+    /// The key of this rank's `k`-th micro-batch of optimizer step `step` in the run's micro-batch
+    /// numbering: `step · accum · W + k · W + rank`, which is the single process's counter
+    /// `step · accum + k` when W = 1, and names the same scan at every world size when micro-batches
+    /// hold one scan (the step RNG is derived from it).
+    pub fn micro_key(&self, step: u64, k: u64) -> u64 {
+        let w = self.world_size as u64;
+        step * self.accum * w + k * w + self.rank as u64
+    }
+
+    /// Scans of the epoch (padded order) consumed after `batches` micro-batches of every rank.
+    pub fn scans_after(&self, batches: usize) -> usize {
+        batches * self.micro_batch * self.world_size
+    }
+
+    /// This rank's micro-batch position for `scans` consumed scans of the epoch.
+    pub fn batches_for(&self, scans: usize) -> Result<usize> {
+        let per = self.micro_batch * self.world_size;
+        if !scans.is_multiple_of(per) {
+            return Err(Error::config(
+                "WORLD_SIZE",
+                format!("the checkpoint is {scans} scans into its epoch, not a whole number of this world size's micro-batches ({per} scans): resume with the world size it was saved with"),
+            ));
+        }
+        Ok(scans / per)
+    }
+}
+
+/// A 64-bit FNV-1a hash (for comparing configs across ranks).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// Every rank must run rank 0's config: refused at start, naming the ranks that differ.
+pub fn check_same_config<T: Serialize>(world: &World, cfg: &T) -> Result<()> {
+    if !world.distributed() {
+        return Ok(());
+    }
+    let text = serde_yaml::to_string(cfg).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
+    let h = fnv1a(text.as_bytes()) as i64;
+    let all = world.all_gather(&Tensor::from_slice(&[h])).map_err(dist_err)?;
+    let hashes = Vec::<i64>::try_from(all.flatten(0, -1)).map_err(|e| Error::runtime(e.to_string()))?;
+    let differ: Vec<usize> = (0..hashes.len()).filter(|&r| hashes[r] != hashes[0]).collect();
+    if !differ.is_empty() {
+        return Err(Error::config(
+            "config",
+            format!("rank(s) {differ:?} resolved a config different from rank 0's (every rank must get the same --config and --set)"),
+        ));
+    }
+    Ok(())
+}
+
+/// The trainable variables of `vs` in name order (the same order on every rank).
+fn named_trainable(vs: &VarStore) -> Vec<(String, Tensor)> {
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named
+}
+
+/// Rank 0's values of every variable of `vs` on every rank (DDP's start).
+pub fn broadcast_params(world: &World, vs: &VarStore) -> Result<()> {
+    if !world.distributed() {
+        return Ok(());
+    }
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    tch::no_grad(|| -> Result<()> {
+        for (_, mut v) in vars {
+            let mut host = v.to_device(tch::Device::Cpu).contiguous();
+            world.broadcast(&mut host, 0).map_err(dist_err)?;
+            v.copy_(&host);
+        }
+        Ok(())
+    })
+}
+
+/// BatchNorm's running statistics (buffers, not trained).
+fn is_buffer(name: &str) -> bool {
+    name.ends_with("running_mean") || name.ends_with("running_var") || name.ends_with("num_batches_tracked")
+}
+
+/// Rank 0's BatchNorm running statistics on every rank, as DDP's `broadcast_buffers` keeps them
+/// (each rank updated its own from its scans; only rank 0's are saved).
+pub fn broadcast_buffers(world: &World, vs: &VarStore) -> Result<()> {
+    if !world.distributed() {
+        return Ok(());
+    }
+    let mut bufs: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(n, _)| is_buffer(n)).collect();
+    if bufs.is_empty() {
+        return Ok(());
+    }
+    bufs.sort_by(|a, b| a.0.cmp(&b.0));
+    tch::no_grad(|| -> Result<()> {
+        let flat: Vec<Tensor> = bufs.iter().map(|(_, b)| b.to_device(tch::Device::Cpu).to_kind(Kind::Double).flatten(0, -1)).collect();
+        let mut all = Tensor::cat(&flat, 0);
+        world.broadcast(&mut all, 0).map_err(dist_err)?;
+        let mut off = 0i64;
+        for (_, b) in &bufs {
+            let n = b.numel() as i64;
+            b.shallow_clone().copy_(&all.narrow(0, off, n).view_(b.size()).to_device(b.device()).to_kind(b.kind()));
+            off += n;
+        }
+        Ok(())
+    })
+}
+
+/// Average the gradients of `vs` over the ranks, in buckets of `bucket_mb`. A parameter without a
+/// gradient on this rank takes part as zeros when another rank has one (a single process that
+/// accumulated those micro-batches would have it), and stays without one when no rank has.
+pub fn average_grads(world: &World, vs: &VarStore, bucket_mb: f64) -> Result<()> {
+    if !world.distributed() {
+        return Ok(());
+    }
+    let params = named_trainable(vs);
+    tch::no_grad(|| -> Result<()> {
+        let mut defined = Tensor::from_slice(&params.iter().map(|(_, p)| f32::from(u8::from(p.grad().defined()))).collect::<Vec<f32>>());
+        world.all_reduce_sum(&mut defined).map_err(dist_err)?;
+        let any = Vec::<f32>::try_from(&defined).map_err(|e| Error::runtime(e.to_string()))?;
+        let mut grads = Vec::new();
+        for ((_, p), &n) in params.iter().zip(&any) {
+            if n == 0.0 {
+                continue;
+            }
+            if !p.grad().defined() {
+                // Accumulates a zero gradient: the parameter now has one, as after a zero_grad.
+                tch::with_grad(|| (p.sum(Kind::Float) * 0.0).backward());
+            }
+            grads.push(p.grad());
+        }
+        let cap = (bucket_mb * 1024.0 * 1024.0 / 4.0).max(1.0) as i64;
+        let w = world.size as f64;
+        let mut start = 0;
+        while start < grads.len() {
+            let mut end = start;
+            let mut numel = 0i64;
+            while end < grads.len() && (end == start || numel + grads[end].numel() as i64 <= cap) {
+                numel += grads[end].numel() as i64;
+                end += 1;
+            }
+            let flat: Vec<Tensor> = grads[start..end].iter().map(|g| g.to_device(tch::Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).collect();
+            let mut bucket = Tensor::cat(&flat, 0);
+            world.all_reduce_sum(&mut bucket).map_err(dist_err)?;
+            let bucket = bucket / w;
+            let mut off = 0i64;
+            for g in &grads[start..end] {
+                let n = g.numel() as i64;
+                let part = bucket.narrow(0, off, n).view_(g.size()).to_device(g.device()).to_kind(g.kind());
+                g.shallow_clone().copy_(&part);
+                off += n;
+            }
+            start = end;
+        }
+        Ok(())
+    })
+}
+
+/// The EMA teacher (or any store) must be the same on every rank: the sum and the index-weighted
+/// sum of its values, compared with rank 0's at `step`.
+pub fn check_in_step(world: &World, vs: &VarStore, step: u64, what: &str) -> Result<()> {
+    if !world.distributed() {
+        return Ok(());
+    }
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let (mut s, mut ws) = (0.0f64, 0.0f64);
+    tch::no_grad(|| {
+        for (i, (_, v)) in vars.iter().enumerate() {
+            let x = v.sum(Kind::Double).double_value(&[]);
+            s += x;
+            ws += (i + 1) as f64 * x;
+        }
+    });
+    let all = world.all_gather(&Tensor::from_slice(&[s, ws])).map_err(dist_err)?;
+    let sums = Vec::<f64>::try_from(all.flatten(0, -1)).map_err(|e| Error::runtime(e.to_string()))?;
+    let differ: Vec<usize> = (0..world.size).filter(|&r| sums[2 * r] != sums[0] || sums[2 * r + 1] != sums[1]).collect();
+    if !differ.is_empty() {
+        return Err(Error::runtime(format!(
+            "distributed: after step {step} the {what} of rank(s) {differ:?} differs from rank 0's (checksums {sums:?}): the ranks have diverged"
+        )));
+    }
+    Ok(())
+}
+
+/// A signal received by any rank stops every rank after the same step: the lowest signal number
+/// pending anywhere, or none.
+pub fn agreed_signal(world: &World, local: Option<i32>) -> Result<Option<i32>> {
+    if !world.distributed() {
+        return Ok(local);
+    }
+    let all = world.all_gather(&Tensor::from_slice(&[local.unwrap_or(0) as i64])).map_err(dist_err)?;
+    let sigs = Vec::<i64>::try_from(all.flatten(0, -1)).map_err(|e| Error::runtime(e.to_string()))?;
+    Ok(sigs.into_iter().filter(|&s| s > 0).min().map(|s| s as i32))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shard_plans_keep_the_global_batch() {
+        let s = Shard::plan(0, 1, 2, 3).unwrap();
+        assert_eq!(s, Shard { rank: 0, world_size: 1, micro_batch: 2, accum: 3 });
+        // A single process's micro counter is step · accum + k.
+        assert_eq!(s.micro_key(5, 2), 17);
+        // The micro-batch is divided when it can be, else the accumulation; else refused.
+        assert_eq!(Shard::plan(1, 2, 4, 3).unwrap(), Shard { rank: 1, world_size: 2, micro_batch: 2, accum: 3 });
+        assert_eq!(Shard::plan(1, 2, 1, 2).unwrap(), Shard { rank: 1, world_size: 2, micro_batch: 1, accum: 1 });
+        let e = Shard::plan(0, 2, 3, 3).unwrap_err().to_string();
+        assert!(e.contains("cannot be split over 2 ranks"), "{e}");
+        // Two ranks of batch 1 × accum 2: rank r's k-th micro-batch at step s is the single
+        // process's micro-batch 2s + r (k = 0 only).
+        let r1 = Shard { rank: 1, world_size: 2, micro_batch: 1, accum: 1 };
+        assert_eq!(r1.micro_key(3, 0), 7);
+        assert_eq!(r1.scans_after(4), 8);
+        assert_eq!(r1.batches_for(8).unwrap(), 4);
+        assert!(r1.batches_for(7).unwrap_err().to_string().contains("resume with the world size"));
+    }
+
+    #[test]
+    fn fnv1a_matches_the_published_vectors() {
+        // From the FNV reference test vectors (draft-eastlake-fnv): "" and "a".
+        assert_eq!(fnv1a(b""), 0xcbf29ce484222325);
+        assert_eq!(fnv1a(b"a"), 0xaf63dc4c8601ec8c);
+    }
+}

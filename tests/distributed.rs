@@ -1,0 +1,209 @@
+//! Data-parallel pretraining over c10d (Gloo on loopback), ranks started as torchrun would start
+//! them (`RANK`, `WORLD_SIZE`, `MASTER_ADDR`, `MASTER_PORT`), and once through torchrun itself.
+//!
+//! The reference is arithmetic, not a stored value: with per-rank BatchNorm and the step RNG keyed
+//! by the micro-batch's number in the run, 2 ranks × 1 scan must give the parameters of 1 process
+//! accumulating 2 micro-batches of 1 scan (the same config: `loader.batch_size=1`,
+//! `optim.accum_steps=2`), up to float summation order.
+mod common;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn args(root: &Path, sets: &[&str], dir_flag: &str, dir: &Path) -> Vec<String> {
+    let mut base: Vec<String> = [
+        "ssl.neighbourhood.max_q=1024",
+        "threads=1",
+        "device=cpu",
+        "loader.batch_size=1",
+        "optim.accum_steps=2",
+        "loader.workers=1",
+        "dist.timeout_s=60",
+        "dist.check_every=1",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    base.extend(sets.iter().map(|s| s.to_string()));
+    let mut a = common::tiny_pretrain_args(root, &base);
+    a.push(dir_flag.into());
+    a.push(dir.display().to_string());
+    a
+}
+
+/// Start `world` ranks of `ghostpoint` with per-rank arguments.
+fn spawn_ranks(world: usize, args: impl Fn(usize) -> Vec<String>) -> Vec<Child> {
+    let port = free_port();
+    (0..world)
+        .map(|rank| {
+            common::gp()
+                .args(args(rank))
+                .env("WORLD_SIZE", world.to_string())
+                .env("RANK", rank.to_string())
+                .env("LOCAL_RANK", rank.to_string())
+                .env("MASTER_ADDR", "127.0.0.1")
+                .env("MASTER_PORT", port.to_string())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect()
+}
+
+fn wait_all(children: Vec<Child>) -> Vec<Output> {
+    children.into_iter().map(|c| c.wait_with_output().unwrap()).collect()
+}
+
+fn ok(outs: &[Output]) {
+    for (r, o) in outs.iter().enumerate() {
+        assert!(o.status.success(), "rank {r}:\n{}", String::from_utf8_lossy(&o.stderr));
+    }
+}
+
+fn single(a: &[String]) {
+    common::gp_ok(a);
+}
+
+/// The trainable tensors of a checkpoint file (BatchNorm's running statistics are buffers: with
+/// per-rank BatchNorm rank 0's are saved, a single process's saw both micro-batches).
+fn params(run: &Path, step: u64, file: &str) -> Vec<(String, tch::Tensor)> {
+    let mut t = tch::Tensor::read_safetensors(run.join(format!("ckpt/step_{step}/{file}"))).unwrap();
+    t.retain(|(n, _)| !n.ends_with("running_mean") && !n.ends_with("running_var") && !n.ends_with("num_batches_tracked"));
+    t.sort_by(|a, b| a.0.cmp(&b.0));
+    t
+}
+
+/// Largest |a − b| over all tensors (same names required).
+fn max_diff(a: &[(String, tch::Tensor)], b: &[(String, tch::Tensor)]) -> f64 {
+    assert_eq!(a.iter().map(|x| &x.0).collect::<Vec<_>>(), b.iter().map(|x| &x.0).collect::<Vec<_>>());
+    a.iter().zip(b).map(|((_, x), (_, y))| (x - y).abs().max().double_value(&[])).fold(0.0, f64::max)
+}
+
+/// Both the student and the EMA teacher of two runs at `step` agree to `tol`; returns the largest
+/// difference, and requires that training moved the weights by far more than that.
+fn same_weights(a: &Path, b: &Path, step: u64, tol: f64) -> f64 {
+    let mut worst = 0.0f64;
+    for file in ["model.safetensors", "teacher.safetensors"] {
+        let d = max_diff(&params(a, step, file), &params(b, step, file));
+        assert!(d <= tol, "{file} at step {step}: {} vs {}: max |Δ| = {d:e} > {tol:e}", a.display(), b.display());
+        worst = worst.max(d);
+    }
+    worst
+}
+
+/// How far the student moved from its initial weights over the run (so that equality is not trivial).
+fn moved(run: &Path, step: u64, other_step: u64) -> f64 {
+    max_diff(&params(run, step, "model.safetensors"), &params(run, other_step, "model.safetensors"))
+}
+
+#[test]
+fn two_ranks_equal_one_process_accumulating_for_every_method() {
+    let root = common::small_world();
+    let base = common::scratch("dist-equal");
+    for method in ["dos", "pointins", "ghostpoint"] {
+        let m = format!("ssl.method={method}");
+        let sets = [m.as_str(), "optim.max_steps=3", "checkpoint_every=1"];
+        let (one, two): (PathBuf, PathBuf) = (base.join(format!("{method}-1")), base.join(format!("{method}-2")));
+        single(&args(&root, &sets, "--run-dir", &one));
+        ok(&wait_all(spawn_ranks(2, |_| args(&root, &sets, "--run-dir", &two))));
+        let d = same_weights(&one, &two, 3, 1e-6);
+        let mv = moved(&one, 3, 1);
+        eprintln!("{method}: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the student by {mv:e}");
+        assert!(mv > 1e-5 && mv > 100.0 * d, "{method}: the weights moved only {mv:e} between steps 1 and 3");
+        // Rank 0 wrote the run; run.json records the world size.
+        let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
+        assert_eq!(info["world_size"], 2, "{info}");
+        let info1: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(one.join("run.json")).unwrap()).unwrap();
+        assert_eq!(info1["world_size"], 1);
+        assert_eq!(std::fs::read_to_string(two.join("metrics.jsonl")).unwrap().lines().count(), 3);
+        assert!(two.join("encoder.safetensors").exists());
+    }
+}
+
+#[test]
+fn a_run_resumes_at_another_world_size() {
+    let root = common::small_world();
+    let base = common::scratch("dist-resume");
+    let sets = ["ssl.method=ghostpoint", "optim.max_steps=4", "checkpoint_every=2"];
+    // References: one process and two ranks, straight through 4 steps.
+    let (one, two) = (base.join("one"), base.join("two"));
+    single(&args(&root, &sets, "--run-dir", &one));
+    ok(&wait_all(spawn_ranks(2, |_| args(&root, &sets, "--run-dir", &two))));
+    same_weights(&one, &two, 4, 1e-6);
+    // 2 ranks → 1: the two-rank run's step-2 checkpoint, continued by one process.
+    let down = base.join("down");
+    common::copy_checkpoint(&two.join("ckpt/step_2"), &down.join("ckpt/step_2"));
+    std::fs::write(down.join("ckpt/LATEST"), "step_2\n").unwrap();
+    single(&args(&root, &sets, "--resume", &down));
+    same_weights(&one, &down, 4, 1e-6);
+    // 1 → 2 ranks.
+    let up = base.join("up");
+    common::copy_checkpoint(&one.join("ckpt/step_2"), &up.join("ckpt/step_2"));
+    std::fs::write(up.join("ckpt/LATEST"), "step_2\n").unwrap();
+    ok(&wait_all(spawn_ranks(2, |_| args(&root, &sets, "--resume", &up))));
+    same_weights(&one, &up, 4, 1e-6);
+    let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(up.join("ckpt/step_4/state.json")).unwrap()).unwrap();
+    assert_eq!(state["layout"]["world_size"], 2, "{state}");
+}
+
+#[test]
+fn a_rank_with_another_config_is_refused_at_start() {
+    let root = common::small_world();
+    let base = common::scratch("dist-config");
+    let run = base.join("run");
+    let outs = wait_all(spawn_ranks(2, |rank| {
+        let seed = format!("seed={rank}");
+        args(&root, &["optim.max_steps=1", seed.as_str()], "--run-dir", &run)
+    }));
+    for (r, o) in outs.iter().enumerate() {
+        assert_eq!(o.status.code(), Some(2), "rank {r}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains("rank(s) [1] resolved a config different from rank 0's"), "rank {r}: {e}");
+    }
+    // Nothing was started.
+    assert!(!run.join("config.yaml").exists());
+}
+
+#[test]
+fn a_killed_rank_stops_the_others_with_an_error_not_a_hang() {
+    let root = common::small_world();
+    let base = common::scratch("dist-killed");
+    let run = base.join("run");
+    let mut ranks = spawn_ranks(2, |_| args(&root, &["optim.max_steps=200", "dist.timeout_s=30"], "--run-dir", &run));
+    // Wait for the first logged step, then kill rank 1 outright.
+    let start = Instant::now();
+    while !run.join("metrics.jsonl").exists() {
+        assert!(start.elapsed() < Duration::from_secs(120), "no step logged");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    ranks[1].kill().unwrap();
+    let t = Instant::now();
+    let outs = wait_all(ranks);
+    assert!(t.elapsed() < Duration::from_secs(40), "rank 0 took {:?} to notice", t.elapsed());
+    assert!(!outs[0].status.success());
+    let e = String::from_utf8_lossy(&outs[0].stderr);
+    assert!(e.contains("distributed:"), "{e}");
+}
+
+#[test]
+fn torchrun_launches_the_binary_as_its_workers() {
+    let root = common::small_world();
+    let base = common::scratch("dist-torchrun");
+    let run = base.join("run");
+    let torchrun = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/torchrun");
+    assert!(torchrun.exists(), "{} (scripts/setup installs it)", torchrun.display());
+    let port = free_port().to_string();
+    let mut cmd = Command::new(&torchrun);
+    cmd.args(["--no-python", "--nproc-per-node", "2", "--master-port", port.as_str(), env!("CARGO_BIN_EXE_ghostpoint")]);
+    cmd.args(args(&root, &["optim.max_steps=1"], "--run-dir", &run));
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    assert_eq!(info["world_size"], 2);
+    assert!(run.join("encoder.safetensors").exists());
+}
