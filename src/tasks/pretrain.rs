@@ -38,9 +38,9 @@ fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, 
 /// continues one (see [`RunDir::check_resume_config`] for what may change); the directory is locked
 /// for the run's duration. On resume nothing is rewritten before the checkpoint has loaded.
 pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
-    let device = crate::util::device::parse_device(&cfg.device)?;
     // Launched as ranks (torchrun): every rank must hold rank 0's config; rank 0 alone writes.
     let world = dist::join(&cfg.dist)?;
+    let device = dist::rank_device(&cfg.device, &world)?;
     dist::check_same_config(&world, &cfg)?;
     let shard = Shard::plan(world.rank, world.size, cfg.loader.batch_size, cfg.optim.accum_steps)?;
     let started = match world.is_main() {

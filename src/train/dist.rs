@@ -62,6 +62,16 @@ pub fn join(cfg: &DistConfig) -> Result<World> {
     Ok(world)
 }
 
+/// The device of this rank: `auto` and `cuda` mean the GPU of its local rank (one process a GPU, as
+/// torch's recipe); `cpu` and an explicit `cuda:N` are kept.
+pub fn rank_device(setting: &str, world: &World) -> Result<tch::Device> {
+    let device = crate::util::device::parse_device(setting)?;
+    if !world.distributed() || !matches!(setting, "auto" | "cuda") || device == tch::Device::Cpu {
+        return Ok(device);
+    }
+    crate::util::device::parse_device(&format!("cuda:{}", world.local_rank))
+}
+
 /// Refuse a data-parallel launch of a command that runs only as one process.
 pub fn refuse_launch(command: &str) -> Result<()> {
     match Launch::from_env().map_err(dist_err)? {
