@@ -346,6 +346,18 @@ pub enum TransferTask {
     Panoptic,
 }
 
+impl TransferTask {
+    /// The value of `--task`.
+    pub fn name(self) -> &'static str {
+        match self {
+            TransferTask::Detect => "detect",
+            TransferTask::Extent => "extent",
+            TransferTask::Semseg => "semseg",
+            TransferTask::Panoptic => "panoptic",
+        }
+    }
+}
+
 #[derive(Args, Debug)]
 pub struct DetectArgs {
     #[command(flatten)]

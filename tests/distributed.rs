@@ -207,3 +207,63 @@ fn torchrun_launches_the_binary_as_its_workers() {
     assert_eq!(info["world_size"], 2);
     assert!(run.join("encoder.safetensors").exists());
 }
+
+fn finetune_args(root: &Path, sets: &[&str], dir: &Path) -> Vec<String> {
+    let mut a: Vec<String> = vec!["finetune".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml").into()];
+    let base = [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=1".into(),
+        "optim.accum_steps=2".into(),
+        "loader.workers=1".into(),
+        "dist.check_every=1".into(),
+        "val_every=0".into(),
+    ];
+    for s in base.iter().cloned().chain(sets.iter().map(|s| s.to_string())) {
+        a.push("--set".into());
+        a.push(s);
+    }
+    a.push("--run-dir".into());
+    a.push(dir.display().to_string());
+    a
+}
+
+#[test]
+fn finetune_on_two_ranks_equals_one_process_accumulating() {
+    let root = common::small_world();
+    let base = common::scratch("dist-finetune");
+    let (one, two) = (base.join("one"), base.join("two"));
+    let sets = ["optim.max_steps=3", "checkpoint_every=1"];
+    single(&finetune_args(&root, &sets, &one));
+    ok(&wait_all(spawn_ranks(2, |_| finetune_args(&root, &sets, &two))));
+    let d = max_diff(&params(&one, 3, "model.safetensors"), &params(&two, 3, "model.safetensors"));
+    let mv = moved(&one, 3, 1);
+    eprintln!("finetune: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the detector by {mv:e}");
+    assert!(d <= 1e-6, "max |Δ| = {d:e}");
+    assert!(mv > 1e-5 && mv > 100.0 * d, "the weights moved only {mv:e}");
+    // Rank 0 validated and wrote the official files.
+    assert!(two.join("eval/metrics_summary.json").exists());
+    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
+    assert_eq!(info["world_size"], 2);
+}
+
+#[test]
+fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
+    let out = common::gp()
+        .args(["probe", "--task", "extent", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml")])
+        .env("WORLD_SIZE", "2")
+        .env("RANK", "0")
+        .env("MASTER_ADDR", "127.0.0.1")
+        .env("MASTER_PORT", "1")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("`probe --task extent` runs as one process (WORLD_SIZE=2)"), "{e}");
+}

@@ -70,6 +70,8 @@ pub struct DetectConfig {
     pub stop_after: Option<u64>,
     /// The extent probe's head (`probe --task extent` only).
     pub extent: crate::det::extent::ExtentConfig,
+    /// Data parallelism, when launched as ranks (`torchrun`; `train::dist`; detection only).
+    pub dist: crate::train::dist::DistConfig,
 }
 
 impl Default for DetectConfig {
@@ -98,7 +100,23 @@ impl Default for DetectConfig {
             nuscenes_eval: None,
             stop_after: None,
             extent: Default::default(),
+            dist: Default::default(),
         }
+    }
+}
+
+impl crate::train::dist::DataParallel for DetectConfig {
+    fn dist(&self) -> &crate::train::dist::DistConfig {
+        &self.dist
+    }
+    fn device(&self) -> &str {
+        &self.device
+    }
+    fn threads(&self) -> i32 {
+        self.threads
+    }
+    fn global_batch(&self) -> (usize, u64) {
+        (self.loader.batch_size, self.optim.accum_steps)
     }
 }
 
@@ -112,6 +130,7 @@ impl Validate for DetectConfig {
                 a.validate(&format!("augments[{i}]"))?;
             }
             self.optim.validate("optim")?;
+            self.dist.validate()?;
             check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
             for (key, src) in [("train", Some(&self.train)), ("val", self.val.as_ref())] {
                 if let Some(DataSource::Mcap { .. }) = src {

@@ -66,6 +66,21 @@ impl Default for PretrainConfig {
     }
 }
 
+impl crate::train::dist::DataParallel for PretrainConfig {
+    fn dist(&self) -> &crate::train::dist::DistConfig {
+        &self.dist
+    }
+    fn device(&self) -> &str {
+        &self.device
+    }
+    fn threads(&self) -> i32 {
+        self.threads
+    }
+    fn global_batch(&self) -> (usize, u64) {
+        (self.loader.batch_size, self.optim.accum_steps)
+    }
+}
+
 impl Validate for PretrainConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {
         // The checks return this crate's error; the trait takes the core one.

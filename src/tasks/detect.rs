@@ -29,6 +29,7 @@ use crate::data::source::DataSource;
 pub use crate::det::infer::{nuscenes_box, ScanMeta};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
+use crate::train::dist::{self, Ranks};
 use crate::train::kit::{check_finite, optimizer_step, write_checkpoint, TrainState};
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
@@ -224,6 +225,9 @@ pub(crate) fn record_transfer(run: &RunDir, new_run: bool, info: RunInfo, train_
 
 /// Write `ckpt/step_N` for the current step (LATEST points at it; BEST too when `best`).
 fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &DetState, best: bool) -> Result<()> {
+    if !run.writes() {
+        return Ok(());
+    }
     write_checkpoint(&run.join("ckpt"), state.train.step, best, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
@@ -233,12 +237,18 @@ fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &DetState, b
 /// settings of `RESUME_MAY_CHANGE` may differ and nothing is rewritten before the checkpoint loads).
 pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     cfg.validate()?;
-    let device = crate::util::device::parse_device(&cfg.device)?;
-    let Started { run, changed, new_run } = RunDir::start_training(args.protocol.name(), run_dir, resume, force, &cfg, cfg.threads)?;
+    // Launched as ranks (torchrun): rank 0 writes the run and validates; every rank trains its shard.
+    let (ranks, Started { run, changed, new_run }, device) = dist::start(args.protocol.name(), &cfg, run_dir, resume, force)?;
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
     let cnn = matches!(cfg.model.encoder, crate::det::config::EncoderConfig::Spunet(_));
     let (method, parent) = encoder_method(args.encoder.as_deref(), args.protocol, cnn);
-    let info = RunInfo { method: Some(method.clone()), protocol: Some(args.protocol.name().into()), parent_run: parent, ..RunInfo::new(args.protocol.name()) };
+    let info = RunInfo {
+        method: Some(method.clone()),
+        protocol: Some(args.protocol.name().into()),
+        parent_run: parent,
+        world_size: ranks.world.size,
+        ..RunInfo::new(args.protocol.name())
+    };
     let subset = record_transfer(&run, new_run, info, train_src.as_ref(), cfg.label_fraction, cfg.seed)?;
     tracing::info!("{} on {} labelled scans of {} ({method} encoder)", args.protocol.name(), subset.len(), train_src.describe());
 
@@ -248,7 +258,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     if cfg.gt_sampling.is_some() || cfg.cbgs {
         let all: Vec<Label> = cfg.model.head.groups.iter().flat_map(|g| g.classes.iter().copied()).collect();
         let mut classes = Vec::with_capacity(subset.len());
-        let bar = progress::bar(subset.len() as u64, "gt database");
+        let bar = if run.writes() { progress::bar(subset.len() as u64, "gt database") } else { indicatif::ProgressBar::hidden() };
         for &i in &subset {
             let scan = train_src.load(i)?;
             if let Some(g) = &cfg.gt_sampling {
@@ -279,8 +289,11 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         }
         prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng).map_err(Into::into)
     });
-    let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare).with_subset(order);
-    let total = cfg.optim.total_steps(loader.batches_per_epoch());
+    // The schedule spans the global batches of an epoch, whatever the world size.
+    let total = cfg.optim.total_steps(Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).with_subset(order.clone()).batches_per_epoch());
+    let loader = Loader::new(train_src.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prepare)
+        .with_subset(order)
+        .with_shard(ranks.world.rank, ranks.world.size);
     let val = cfg.val.as_ref().map(ValSet::open).transpose()?;
 
     tch::manual_seed(cfg.seed as i64);
@@ -301,30 +314,42 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
                 ckpt::load_exact(&mut vs, &ck.join("model.safetensors"))?;
                 opt.load(&ck.join("optim.safetensors"), device)?;
                 state = files::read_json(ck.join("state.json"))?;
+                // Its place in the epoch at this run's world size (another one keeps the global batch).
+                state.train.batch_in_epoch = dist::resume_position(&state.train, cfg.loader.batch_size, &ranks.shard)?;
                 eprintln!("resuming from {} at step {}", ck.display(), state.train.step);
             }
             None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
         }
-        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.train.step)?;
-        crate::util::rundir::trim_jsonl(&run.join("val.jsonl"), state.train.step)?;
-        crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.train.step)?;
+        if run.writes() {
+            crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.train.step)?;
+            crate::util::rundir::trim_jsonl(&run.join("val.jsonl"), state.train.step)?;
+            crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.train.step)?;
+        }
         run.write_config(&cfg)?;
         run.record_resume(state.train.step, &changed)?;
     }
+    state.train.layout = ranks.layout();
+    // DDP's start: rank 0's weights everywhere (they already agree when seeded alike).
+    dist::broadcast_params(&ranks.world, &vs)?;
+    let Ranks { world, shard } = ranks;
     let frozen = args.protocol == Protocol::Probe;
     let lr_scale: Vec<(&str, f64)> = if frozen { vec![] } else { vec![("encoder.", cfg.optim.encoder_lr_scale)] };
-    let (grid, accum) = (cfg.model.grid(), cfg.optim.accum_steps);
+    let (grid, accum) = (cfg.model.grid(), shard.accum);
     let mut run = run;
-    let bar = progress::bar(total, args.protocol.name());
+    let bar = if run.writes() { progress::bar(total, args.protocol.name()) } else { indicatif::ProgressBar::hidden() };
     bar.set_position(state.train.step);
     let mut micro = state.train.step * accum;
     let mut skipped = 0usize;
     let start_step = state.train.step;
     let mut saved_at = None;
     // Validate; returns the validation and whether it is the best so far (the caller's checkpoint
-    // then becomes BEST).
+    // then becomes BEST). Rank 0 validates alone; the other ranks wait for it at a barrier.
     let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir| -> Result<(Option<Validation>, bool)> {
         let Some(val) = &val else { return Ok((None, false)) };
+        if !run.writes() {
+            world.barrier().map_err(|e| Error::runtime(format!("distributed: waiting for rank 0's validation: {e}")))?;
+            return Ok((None, false));
+        }
         let v = {
             let _span = tracing::info_span!("validate", step = state.train.step).entered();
             validate(det, val, &cfg, device)?
@@ -337,6 +362,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             state.best_step = Some(state.train.step);
         }
         tracing::info!("validation at step {}: {:?}", state.train.step, row.headline());
+        world.barrier().map_err(|e| Error::runtime(format!("distributed: after validation: {e}")))?;
         Ok((Some(v), best))
     };
     'outer: while state.train.step < total {
@@ -353,7 +379,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             skipped += batch.len() - samples.len();
             let step = state.train.step;
             let lr = cfg.optim.lr_at(step, total);
-            let mut rng = Rng::derived(cfg.seed, &[0x4445_5443, step, micro]);
+            let mut rng = Rng::derived(cfg.seed, &[0x4445_5443, step, shard.micro_key(step, micro % accum)]);
             let t_fw = Instant::now();
             let (mut t_enc, mut t_head, mut t_bw) = (0.0, 0.0, 0.0);
             let (lv, hm, bx) = if samples.is_empty() {
@@ -378,8 +404,13 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             if micro % accum != 0 {
                 continue;
             }
+            dist::average_grads(&world, &vs, cfg.dist.bucket_mb)?;
             let grad_norm = optimizer_step(&vs, &mut opt, lr, &lr_scale, cfg.optim.grad_clip);
+            dist::broadcast_buffers(&world, &vs)?;
             state.train.step += 1;
+            if cfg.dist.check_every > 0 && state.train.step.is_multiple_of(cfg.dist.check_every) {
+                dist::check_in_step(&world, &vs, state.train.step, "detector")?;
+            }
             let pasted: usize = samples.iter().map(|s| s.pasted).sum();
             run.log_metrics(&DetectRow {
                 step: state.train.step,
@@ -406,7 +437,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
                 save_checkpoint(&run, &vs, &opt, &state, best)?;
                 saved_at = Some(state.train.step);
             }
-            if let Some(sig) = crate::util::signal::pending() {
+            if let Some(sig) = dist::agreed_signal(&world, crate::util::signal::pending())? {
                 bar.finish_and_clear();
                 if saved_at != Some(state.train.step) {
                     save_checkpoint(&run, &vs, &opt, &state, false)?;
@@ -437,6 +468,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     if skipped > 0 {
         tracing::warn!("{skipped} training scan(s) had fewer than 16 voxels in range and were skipped");
     }
+    dist::check_in_step(&world, &vs, state.train.step, "detector")?;
     let (final_val, best) = do_validate(&det, &mut state, &run)?;
     save_checkpoint(&run, &vs, &opt, &state, best)?;
     if let Some(v) = &final_val {

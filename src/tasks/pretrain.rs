@@ -12,8 +12,8 @@ use crate::ssl::views::{make_views, ViewSpec};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
 use crate::train::ema::{copy_into, ema_update};
-use crate::train::dist::{self, Shard, World};
-use crate::train::kit::{accumulate, after_step_on, check_finite, optimizer_step, write_checkpoint, BatchLayout, TrainState};
+use crate::train::dist::{self, Ranks};
+use crate::train::kit::{accumulate, after_step_on, check_finite, optimizer_step, write_checkpoint, TrainState};
 use crate::train::schedule::ema_momentum;
 use crate::util::progress::timed;
 use crate::util::rng::Rng;
@@ -39,17 +39,7 @@ fn save_checkpoint(run: &RunDir, vs_s: &VarStore, vs_t: &VarStore, opt: &AdamW, 
 /// for the run's duration. On resume nothing is rewritten before the checkpoint has loaded.
 pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     // Launched as ranks (torchrun): every rank must hold rank 0's config; rank 0 alone writes.
-    let world = dist::join(&cfg.dist)?;
-    let device = dist::rank_device(&cfg.device, &world)?;
-    dist::check_same_config(&world, &cfg)?;
-    let shard = Shard::plan(world.rank, world.size, cfg.loader.batch_size, cfg.optim.accum_steps)?;
-    let started = match world.is_main() {
-        true => RunDir::start_training("pretrain", run_dir, resume, force, &cfg, cfg.threads),
-        false => Ok(RunDir::follower(resume.or(run_dir), cfg.threads)),
-    };
-    // The other ranks wait until rank 0 has its directory (and learn when it could not).
-    world.barrier().map_err(|e| Error::runtime(format!("distributed: rank 0 did not start the run ({e}); see rank 0's error")))?;
-    let Started { run, changed, new_run } = started?;
+    let (ranks, Started { run, changed, new_run }, device) = dist::start("pretrain", &cfg, run_dir, resume, force)?;
     let source = cfg.data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
         let mut info = RunInfo::new("pretrain");
@@ -57,7 +47,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
         let cnn = if cfg.cnn.is_some() { "-cnn" } else { "" };
         info.method = Some(format!("{:?}{cnn}", cfg.ssl.method).to_lowercase());
         info.dataset = Some(source.describe());
-        info.world_size = world.size;
+        info.world_size = ranks.world.size;
         run.write_info(&info)?;
     }
     tracing::info!("pretraining {:?} on {}", cfg.ssl.method, source.describe());
@@ -69,8 +59,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &spec, rng).map_err(Into::into));
     // The schedule spans the global batches of an epoch, whatever the world size.
     let total = cfg.optim.total_steps(Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).batches_per_epoch());
-    let micro_cfg = crate::data::loader::LoaderConfig { batch_size: shard.micro_batch, ..cfg.loader.clone() };
-    let loader = Loader::new(source.clone(), micro_cfg, cfg.seed, prepare).with_shard(shard.rank, shard.world_size);
+    let loader = Loader::new(source.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prepare).with_shard(ranks.world.rank, ranks.world.size);
 
     // Student and teacher: identical trees in two stores; the teacher starts as a copy.
     tch::manual_seed(cfg.seed as i64);
@@ -96,9 +85,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
                 let saved: TrainState = files::read_json(ck.join("state.json"))?;
                 state = TrainState { total_steps: state.total_steps, ..saved };
                 // Its place in the epoch at this run's world size (another one keeps the global batch).
-                let was = saved.layout.unwrap_or(BatchLayout { world_size: 1, micro_batch: cfg.loader.batch_size });
-                let scans = saved.batch_in_epoch * was.micro_batch * was.world_size;
-                state.batch_in_epoch = shard.batches_for(scans)?;
+                state.batch_in_epoch = dist::resume_position(&saved, cfg.loader.batch_size, &ranks.shard)?;
                 eprintln!("resuming from {} at step {}", ck.display(), state.step);
             }
             None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
@@ -110,19 +97,13 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
         run.write_config(&cfg)?;
         run.record_resume(state.step, &changed)?;
     }
-    state.layout = world.distributed().then_some(BatchLayout { world_size: world.size, micro_batch: shard.micro_batch });
+    state.layout = ranks.layout();
     // DDP's start: rank 0's weights everywhere (they already agree when seeded alike).
-    dist::broadcast_params(&world, &vs_s)?;
-    dist::broadcast_params(&world, &vs_t)?;
-    let ranks = Ranks { world, shard };
+    dist::broadcast_params(&ranks.world, &vs_s)?;
+    dist::broadcast_params(&ranks.world, &vs_t)?;
     train_loop(cfg, run, loader, vs_s, vs_t, student, teacher, opt, state, ranks)
 }
 
-/// This process's place in a data-parallel run (a single process: rank 0 of 1).
-struct Ranks {
-    world: World,
-    shard: Shard,
-}
 
 #[allow(clippy::too_many_arguments)]
 fn train_loop(

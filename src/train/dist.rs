@@ -72,12 +72,72 @@ pub fn rank_device(setting: &str, world: &World) -> Result<tch::Device> {
     crate::util::device::parse_device(&format!("cuda:{}", world.local_rank))
 }
 
+/// A training config that can run data-parallel.
+pub trait DataParallel: Serialize {
+    fn dist(&self) -> &DistConfig;
+    fn device(&self) -> &str;
+    fn threads(&self) -> i32;
+    /// (`loader.batch_size`, `optim.accum_steps`): the global batch.
+    fn global_batch(&self) -> (usize, u64);
+}
+
+/// This process's place in a (possibly data-parallel) training run: rank 0 of 1 for a plain one.
+pub struct Ranks {
+    pub world: World,
+    pub shard: Shard,
+}
+
+/// The common start of a training job that may run as ranks: join them, check that every rank has
+/// rank 0's config, split the global batch, pick this rank's device, and open the run directory —
+/// rank 0 as [`RunDir::start_training`] does, the others as followers once rank 0 has it.
+pub fn start<C: DataParallel>(
+    command: &str,
+    cfg: &C,
+    run_dir: Option<&std::path::Path>,
+    resume: Option<&std::path::Path>,
+    force: bool,
+) -> Result<(Ranks, crate::util::rundir::Started, tch::Device)> {
+    use crate::util::rundir::RunDir;
+    let world = join(cfg.dist())?;
+    check_same_config(&world, cfg)?;
+    let (batch, accum) = cfg.global_batch();
+    let shard = Shard::plan(world.rank, world.size, batch, accum)?;
+    let device = rank_device(cfg.device(), &world)?;
+    let started = match world.is_main() {
+        true => RunDir::start_training(command, run_dir, resume, force, cfg, cfg.threads()),
+        false => Ok(RunDir::follower(resume.or(run_dir), cfg.threads())),
+    };
+    // The other ranks wait until rank 0 has its directory (and learn when it could not).
+    world.barrier().map_err(|e| Error::runtime(format!("distributed: rank 0 did not start the run ({e}); see rank 0's error")))?;
+    Ok((Ranks { world, shard }, started?, device))
+}
+
+/// Where a resumed run is in its epoch at this world size: the saved micro-batch position (of the
+/// layout it was saved with; none recorded: one process with `batch_size`) as scans, then as this
+/// rank's micro-batches. Refused when it does not fall on one.
+pub fn resume_position(saved: &crate::train::kit::TrainState, batch_size: usize, shard: &Shard) -> Result<usize> {
+    let was = saved.layout.unwrap_or(crate::train::kit::BatchLayout { world_size: 1, micro_batch: batch_size });
+    shard.batches_for(saved.batch_in_epoch * was.micro_batch * was.world_size)
+}
+
+impl Ranks {
+    /// The split a checkpoint records (none for one process).
+    pub fn layout(&self) -> Option<crate::train::kit::BatchLayout> {
+        self.world.distributed().then_some(crate::train::kit::BatchLayout { world_size: self.world.size, micro_batch: self.shard.micro_batch })
+    }
+
+    /// The loader settings of one rank's micro-batches.
+    pub fn micro_loader(&self, cfg: &crate::data::loader::LoaderConfig) -> crate::data::loader::LoaderConfig {
+        crate::data::loader::LoaderConfig { batch_size: self.shard.micro_batch, ..cfg.clone() }
+    }
+}
+
 /// Refuse a data-parallel launch of a command that runs only as one process.
 pub fn refuse_launch(command: &str) -> Result<()> {
     match Launch::from_env().map_err(dist_err)? {
         Some(l) if l.world_size > 1 => Err(Error::config(
             "WORLD_SIZE",
-            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain` only so far", l.world_size),
+            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain`, `probe` and `finetune` (detection) so far", l.world_size),
         )),
         _ => Ok(()),
     }
