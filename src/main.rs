@@ -122,9 +122,9 @@ fn run(cli: Cli) -> Result<()> {
     if std::env::var_os("GHOSTPOINT_TEST_PANIC").is_some() {
         panic!("GHOSTPOINT_TEST_PANIC is set");
     }
-    // Launched as ranks (torchrun): pretraining and detection (`probe`, `finetune`) are
+    // Launched as ranks (torchrun): pretraining, distillation and detection (`probe`, `finetune`) are
     // data-parallel; the others would run WORLD_SIZE copies of the same job.
-    if !matches!(cli.command, Command::Pretrain(_) | Command::Probe(_) | Command::Finetune(_)) {
+    if !matches!(cli.command, Command::Pretrain(_) | Command::Distill(_) | Command::Probe(_) | Command::Finetune(_)) {
         ghostpoint::train::dist::refuse_launch(cli.command.name())?;
     }
     match cli.command {

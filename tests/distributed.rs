@@ -267,3 +267,34 @@ fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(e.contains("`probe --task extent` runs as one process (WORLD_SIZE=2)"), "{e}");
 }
+
+#[test]
+fn distill_on_two_ranks_equals_one_process_accumulating() {
+    let root = common::small_world();
+    let base = common::scratch("dist-distill");
+    let teacher = base.join("teacher");
+    single(&args(&root, &["optim.max_steps=2"], "--run-dir", &teacher));
+    let distill = |dir: &Path| -> Vec<String> {
+        let mut a: Vec<String> = vec![
+            "distill".into(),
+            "--teacher".into(),
+            teacher.display().to_string(),
+            "--config".into(),
+            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/distill/tiny.yaml").into(),
+        ];
+        for s in ["threads=1", "device=cpu", "loader.workers=1", "loader.batch_size=1", "optim.accum_steps=2", "optim.max_steps=3", "checkpoint_every=1", "dist.check_every=1"] {
+            a.extend(["--set".to_string(), s.to_string()]);
+        }
+        a.extend(["--run-dir".to_string(), dir.display().to_string()]);
+        a
+    };
+    let (one, two) = (base.join("one"), base.join("two"));
+    single(&distill(&one));
+    ok(&wait_all(spawn_ranks(2, |_| distill(&two))));
+    let d = max_diff(&params(&one, 3, "model.safetensors"), &params(&two, 3, "model.safetensors"));
+    let mv = moved(&one, 3, 1);
+    eprintln!("distill: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the CNN by {mv:e}");
+    assert!(d <= 1e-6, "max |Δ| = {d:e}");
+    assert!(mv > 1e-5 && mv > 100.0 * d, "the weights moved only {mv:e}");
+    assert!(two.join("encoder.safetensors").exists());
+}

@@ -34,6 +34,8 @@ pub struct DistillConfig {
     /// Write the step's internals every N steps to `dumps/step_N.safetensors` (`ghostpoint viz dump`
     /// reads them; 0 = off).
     pub dump_every: u64,
+    /// Data parallelism, when launched as ranks (`torchrun`; `train::dist`).
+    pub dist: crate::train::dist::DistConfig,
 }
 
 impl Default for DistillConfig {
@@ -49,7 +51,23 @@ impl Default for DistillConfig {
             checkpoint_every: 1000,
             predictor: false,
             dump_every: 0,
+            dist: Default::default(),
         }
+    }
+}
+
+impl crate::train::dist::DataParallel for DistillConfig {
+    fn dist(&self) -> &crate::train::dist::DistConfig {
+        &self.dist
+    }
+    fn device(&self) -> &str {
+        &self.device
+    }
+    fn threads(&self) -> i32 {
+        self.threads
+    }
+    fn global_batch(&self) -> (usize, u64) {
+        (self.loader.batch_size, self.optim.accum_steps)
     }
 }
 
@@ -59,6 +77,7 @@ impl Validate for DistillConfig {
             self.student.validate().map_err(|e| Error::config("student", e.to_string()))?;
             self.loader.validate("loader")?;
             self.optim.validate("optim")?;
+            self.dist.validate()?;
             if self.optim.encoder_lr_scale != 1.0 {
                 return Err(Error::config("optim.encoder_lr_scale", "distillation trains every part at one lr"));
             }

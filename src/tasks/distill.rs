@@ -7,18 +7,19 @@ use crate::data::loader::{Loader, Prepare};
 use crate::error::{Error, Result};
 pub use crate::jobs::distill::DistillConfig;
 use crate::jobs::pretrain::PretrainConfig;
-use crate::records::pretrain::PretrainRow;
+use crate::records::pretrain::Phase;
 use crate::ssl::distill::{branches, check_predictor, distill_loss, student as cnn_student};
 use crate::ssl::model::SslNet;
-use crate::ssl::objective::ViewInput;
+use crate::ssl::objective::{StepStats, ViewInput};
 use crate::ssl::views::{make_views, ViewSpec};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
-use crate::train::kit::{accumulate, after_step, check_finite, optimizer_step, write_checkpoint, TrainState};
-use crate::util::progress::timed;
+use crate::train::dist::{self, Ranks};
+use crate::train::kit::{write_checkpoint, TrainState};
+use crate::train::view_loop::{self, LoopSettings, ViewJob};
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo, Started};
-use crate::util::{files, progress};
+use crate::util::files;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::nn::VarStore;
@@ -71,9 +72,10 @@ fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &TrainState)
 
 /// Run distillation; returns the run directory. Run-directory rules as `pretrain`.
 pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
-    let device = crate::util::device::parse_device(&cfg.device)?;
+    // Launched as ranks (torchrun): every rank must hold rank 0's config; rank 0 alone writes.
+    let (ranks, device) = dist::join_ranks(&cfg)?;
     let teacher = load_teacher(teacher, device)?;
-    let Started { run, changed, new_run } = RunDir::start_training("distill", run_dir, resume, force, &cfg, cfg.threads)?;
+    let Started { run, changed, new_run } = dist::open_run(&ranks, "distill", &cfg, run_dir, resume, force)?;
     let data = cfg.data.clone().unwrap_or_else(|| teacher.cfg.data.clone());
     let source = data.open(cfg.loader.on_bad_scan)?;
     if new_run || !run.join("run.json").exists() {
@@ -83,6 +85,7 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
         info.method = Some(format!("distill-{:?}{cnn}", teacher.cfg.ssl.method).to_lowercase());
         info.dataset = Some(source.describe());
         info.parent_run = Some(teacher.run.display().to_string());
+        info.world_size = ranks.world.size;
         run.write_info(&info)?;
     }
     tracing::info!("distilling the {:?} teacher of {} on {}", teacher.cfg.ssl.method, teacher.run.display(), source.describe());
@@ -91,8 +94,9 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
     let t = &teacher.cfg;
     let spec = ViewSpec::new(&t.model, &t.ssl, &t.augments, false)?;
     let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &spec, rng).map_err(Into::into));
-    let loader = Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare);
-    let total = cfg.optim.total_steps(loader.batches_per_epoch());
+    // The schedule spans the global batches of an epoch, whatever the world size.
+    let total = cfg.optim.total_steps(Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).batches_per_epoch());
+    let loader = Loader::new(source.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prepare).with_shard(ranks.world.rank, ranks.world.size);
 
     tch::manual_seed(cfg.seed as i64);
     let mut vs = VarStore::new(device);
@@ -107,104 +111,59 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
                 opt.load(&found.dir.join("optim.safetensors"), device)?;
                 let saved: TrainState = files::read_json(found.dir.join("state.json"))?;
                 state = TrainState { total_steps: state.total_steps, ..saved };
+                // Its place in the epoch at this run's world size (another one keeps the global batch).
+                state.batch_in_epoch = dist::resume_position(&saved, cfg.loader.batch_size, &ranks.shard)?;
                 eprintln!("resuming from {} at step {}", found.dir.display(), state.step);
             }
             None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
         }
-        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
-        crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.step)?;
+        if run.writes() {
+            crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+            crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.step)?;
+        }
         run.write_config(&cfg)?;
         run.record_resume(state.step, &changed)?;
     }
-    let run = train_loop(&cfg, run, &loader, &vs, &student, &teacher, opt, state)?;
-    student.encoder.save(&vs, &run.join("encoder.safetensors"))?;
+    state.layout = ranks.layout();
+    // DDP's start: rank 0's weights everywhere (they already agree when seeded alike).
+    dist::broadcast_params(&ranks.world, &vs)?;
+    let job = Distillation { cfg: &cfg, student: &student, teacher: &teacher, vs: &vs };
+    let settings = LoopSettings { seed: cfg.seed, optim: &cfg.optim, checkpoint_every: cfg.checkpoint_every, dump_every: cfg.dump_every, dist: &cfg.dist };
+    let mut run = run;
+    view_loop::run(&job, &settings, &mut run, &loader, &vs, &mut opt, &mut state, &ranks)?;
+    if run.writes() {
+        student.encoder.save(&vs, &run.join("encoder.safetensors"))?;
+    }
     Ok(run.path.clone())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn train_loop(
-    cfg: &DistillConfig,
-    mut run: RunDir,
-    loader: &Loader<Vec<ViewInput>>,
-    vs: &VarStore,
-    student: &SslNet,
-    teacher: &Teacher,
-    mut opt: AdamW,
-    mut state: TrainState,
-) -> Result<RunDir> {
-    let total = state.total_steps;
-    let accum = cfg.optim.accum_steps;
-    let bar = progress::bar(total, "distill");
-    bar.set_position(state.step);
-    let mut micro = state.step * accum;
-    let mut saved_at = (state.step > 0).then_some(state.step);
-    'outer: while state.step < total {
-        let (step0, micro0, full_epoch) = (state.step, micro, state.batch_in_epoch == 0);
-        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
-        loop {
-            let t_load = timed("load");
-            let Some(batch) = it.next() else { break };
-            let load_ms = t_load.ms();
-            let batch = batch?;
-            run.record_skipped(state.step + 1, &loader.take_skipped())?;
-            let views: Vec<ViewInput> = batch.into_iter().flatten().collect();
-            state.batch_in_epoch = it.position();
-            if views.is_empty() {
-                continue;
-            }
-            let step = state.step;
-            let lr = cfg.optim.lr_at(step, total);
-            let mut rng = Rng::derived(cfg.seed, &[0x4449_5354, step, micro]);
-            let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
-            let (loss, mut st) =
-                distill_loss(student, &teacher.net, &teacher.cfg.ssl, &views, cfg.predictor, &mut rng, want_dump)?;
-            if !st.dump.is_empty() {
-                crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
-            }
-            let l = &st.losses;
-            let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
-            check_finite(l.total, step, &terms, &run.join("ckpt"))?;
-            let t_bw = timed("backward");
-            let done = accumulate(&loss, accum, &mut micro);
-            (st.timings.backward_ms, st.timings.load_ms) = (t_bw.ms(), load_ms);
-            if !done {
-                continue;
-            }
-            let grad_norm = optimizer_step(vs, &mut opt, lr, &[], cfg.optim.grad_clip);
-            state.step += 1;
-            bar.set_message(format!("loss {:.4} sem {:.3} geo {:.3}", st.losses.total, st.losses.sem_vis, st.losses.geo_vis));
-            // Pretraining's row; `momentum` is 0: the teacher is frozen, not an EMA.
-            let phase = branches(&teacher.cfg.ssl, cfg.predictor).phase();
-            let row = PretrainRow {
-                step: state.step,
-                phase,
-                lr,
-                momentum: 0.0,
-                grad_norm,
-                losses: st.losses,
-                counts: st.counts,
-                quality: st.quality,
-                timings: st.timings,
-            };
-            run.log_metrics(&row)?;
-            bar.inc(1);
-            after_step(state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, vs, &opt, &state))?;
-            if state.step >= total {
-                break 'outer;
-            }
-        }
-        if full_epoch && state.step == step0 && micro == micro0 {
-            return Err(Error::data(
-                loader.source().describe(),
-                format!("epoch {}: no usable scan; nothing to distil on", state.epoch),
-            ));
-        }
-        state.epoch += 1;
-        state.batch_in_epoch = 0;
+/// Distillation as the shared view loop sees it: the CNN student on the frozen teacher's targets.
+struct Distillation<'a> {
+    cfg: &'a DistillConfig,
+    student: &'a SslNet,
+    teacher: &'a Teacher,
+    vs: &'a VarStore,
+}
+
+impl ViewJob for Distillation<'_> {
+    fn name(&self) -> &'static str {
+        "distill"
     }
-    bar.finish_and_clear();
-    if saved_at != Some(state.step) {
-        save_checkpoint(&run, vs, &opt, &state)?;
+
+    fn rng_stream(&self) -> u64 {
+        0x4449_5354
     }
-    Ok(run)
+
+    fn loss(&self, views: &[ViewInput], _step: u64, _total: u64, rng: &mut Rng, dump: bool) -> Result<(tch::Tensor, StepStats)> {
+        distill_loss(self.student, &self.teacher.net, &self.teacher.cfg.ssl, views, self.cfg.predictor, rng, dump)
+    }
+
+    /// The teacher is frozen, not an EMA: `momentum` is 0.
+    fn stepped(&self, _ranks: &Ranks, _step: u64, _total: u64) -> Result<(Phase, f64)> {
+        Ok((branches(&self.teacher.cfg.ssl, self.cfg.predictor).phase(), 0.0))
+    }
+
+    fn save(&self, run: &RunDir, opt: &AdamW, state: &TrainState) -> Result<()> {
+        save_checkpoint(run, self.vs, opt, state)
+    }
 }

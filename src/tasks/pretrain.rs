@@ -3,22 +3,22 @@
 //! loss, backward, clip, AdamW, EMA, log, checkpoint} → export the encoder.
 use crate::data::loader::{Loader, Prepare};
 pub use crate::data::source::DataSource;
-use crate::error::{Error, Result};
+use crate::error::Result;
 pub use crate::jobs::pretrain::PretrainConfig;
-use crate::records::pretrain::PretrainRow;
+use crate::records::pretrain::Phase;
 use crate::ssl::model::SslNet;
-use crate::ssl::objective::{ssl_loss, ViewInput};
+use crate::ssl::objective::{ssl_loss, StepStats, ViewInput};
 use crate::ssl::views::{make_views, ViewSpec};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
 use crate::train::ema::{copy_into, ema_update};
 use crate::train::dist::{self, Ranks};
-use crate::train::kit::{accumulate, after_step_on, check_finite, optimizer_step, write_checkpoint, TrainState};
+use crate::train::kit::{write_checkpoint, TrainState};
+use crate::train::view_loop::{self, LoopSettings, ViewJob};
 use crate::train::schedule::ema_momentum;
-use crate::util::progress::timed;
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo, Started};
-use crate::util::{files, progress};
+use crate::util::files;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::nn::VarStore;
@@ -105,6 +105,45 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
 }
 
 
+/// Pretraining as the shared view loop sees it: the student's SSL loss, the EMA teacher after each step.
+struct Pretraining<'a> {
+    cfg: &'a PretrainConfig,
+    schedules: crate::ssl::schedules::Schedules,
+    student: &'a SslNet,
+    teacher: &'a SslNet,
+    vs_s: &'a VarStore,
+    vs_t: &'a VarStore,
+}
+
+impl ViewJob for Pretraining<'_> {
+    fn name(&self) -> &'static str {
+        "pretrain"
+    }
+
+    fn rng_stream(&self) -> u64 {
+        0x5354_4550
+    }
+
+    fn loss(&self, views: &[ViewInput], step: u64, total: u64, rng: &mut Rng, dump: bool) -> Result<(tch::Tensor, StepStats)> {
+        ssl_loss(self.student, self.teacher, &self.cfg.ssl, views, self.schedules.at(step, total), rng, dump)
+    }
+
+    fn stepped(&self, ranks: &Ranks, step: u64, total: u64) -> Result<(Phase, f64)> {
+        let m = ema_momentum(step, total, self.cfg.ssl.ema_base);
+        ema_update(self.vs_t, self.vs_s, m);
+        dist::broadcast_buffers(&ranks.world, self.vs_t)?;
+        let every = self.cfg.dist.check_every;
+        if every > 0 && (step + 1).is_multiple_of(every) {
+            dist::check_in_step(&ranks.world, self.vs_t, step + 1, "EMA teacher")?;
+        }
+        Ok((self.schedules.at(step, total).phase(), m))
+    }
+
+    fn save(&self, run: &RunDir, opt: &AdamW, state: &TrainState) -> Result<()> {
+        save_checkpoint(run, self.vs_s, self.vs_t, opt, state)
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn train_loop(
     cfg: PretrainConfig,
@@ -118,131 +157,13 @@ fn train_loop(
     mut state: TrainState,
     ranks: Ranks,
 ) -> Result<PathBuf> {
-    let Ranks { world, shard } = ranks;
-    let total = state.total_steps;
-    let accum = shard.accum;
-    let schedules = cfg.ssl.schedules();
-    let bar = if run.writes() { progress::bar(total, "pretrain") } else { indicatif::ProgressBar::hidden() };
-    bar.set_position(state.step);
-    // This rank's micro-batch counter, continued across resumes: the step RNG is derived from
-    // (seed, step, the micro-batch's number in the run at any world size: `Shard::micro_key`).
-    let mut micro = state.step * accum;
-    let mut last: Option<crate::ssl::objective::StepStats> = None;
-    // A resumed run's state is its loaded checkpoint: not written again at the same step.
-    let mut saved_at = (state.step > 0).then_some(state.step);
-    let mut sparse = 0usize;
-    'outer: while state.step < total {
-        let (step0, micro0, full_epoch) = (state.step, micro, state.batch_in_epoch == 0);
-        let mut it = loader.epoch(state.epoch, state.batch_in_epoch);
-        loop {
-            let _step = tracing::info_span!("step", n = state.step + 1).entered();
-            let t_load = timed("load");
-            let Some(batch) = it.next() else { break };
-            let load_ms = t_load.ms();
-            let batch = batch?;
-            run.record_skipped(state.step + 1, &loader.take_skipped())?;
-            let sparse_now = batch.iter().filter(|v| v.is_empty()).count();
-            if sparse_now > 0 {
-                sparse += sparse_now;
-                tracing::warn!("{sparse} sparse scan(s) so far (< 64 occupied voxels in a view) left out of their batches");
-            }
-            let views: Vec<ViewInput> = batch.into_iter().flatten().collect();
-            state.batch_in_epoch = it.position();
-            let step = state.step;
-            let branches = schedules.at(step, total);
-            let lr = cfg.optim.lr_at(step, total);
-            let m = ema_momentum(step, total, cfg.ssl.ema_base);
-            let done = if views.is_empty() {
-                // Nothing to learn from; a rank still counts the micro-batch so that all ranks step together.
-                if !world.distributed() {
-                    continue;
-                }
-                micro += 1;
-                micro.is_multiple_of(accum)
-            } else {
-                let mut rng = Rng::derived(cfg.seed, &[0x5354_4550, step, shard.micro_key(step, micro % accum)]);
-                let want_dump = cfg.dump_every > 0 && (step + 1).is_multiple_of(cfg.dump_every) && micro.is_multiple_of(accum);
-                let (loss, mut st) = ssl_loss(&student, &teacher, &cfg.ssl, &views, branches, &mut rng, want_dump)?;
-                if !st.dump.is_empty() && run.writes() {
-                    crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
-                }
-                let l = &st.losses;
-                let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
-                check_finite(l.total, step, &terms, &run.join("ckpt"))?;
-                let t_bw = timed("backward");
-                let done = accumulate(&loss, accum, &mut micro);
-                st.timings.backward_ms = t_bw.ms();
-                st.timings.load_ms = load_ms;
-                last = Some(st);
-                done
-            };
-            if !done {
-                continue;
-            }
-            dist::average_grads(&world, &vs_s, cfg.dist.bucket_mb)?;
-            let grad_norm = optimizer_step(&vs_s, &mut opt, lr, &[], cfg.optim.grad_clip);
-            ema_update(&vs_t, &vs_s, m);
-            dist::broadcast_buffers(&world, &vs_s)?;
-            dist::broadcast_buffers(&world, &vs_t)?;
-            state.step += 1;
-            if cfg.dist.check_every > 0 && state.step.is_multiple_of(cfg.dist.check_every) {
-                dist::check_in_step(&world, &vs_t, state.step, "EMA teacher")?;
-            }
-            let signal = dist::agreed_signal(&world, crate::util::signal::pending())?;
-            // This rank's statistics of its last micro-batch with views (rank 0's are logged).
-            let Some(st) = last.take() else {
-                after_step_on(signal, state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, &vs_s, &vs_t, &opt, &state))?;
-                bar.inc(1);
-                if state.step >= total {
-                    break 'outer;
-                }
-                continue;
-            };
-            let c = &st.counts;
-            bar.set_message(format!(
-                "loss {:.4} sem {:.3} geo {:.3} | Q {}/{}/{} inst {}",
-                st.losses.total, st.losses.sem_vis, st.losses.geo_vis, c.q_vis, c.q_mask, c.q_unobs, c.n_instances
-            ));
-            let row = PretrainRow {
-                step: state.step,
-                phase: branches.phase(),
-                lr,
-                momentum: m,
-                grad_norm,
-                losses: st.losses,
-                counts: st.counts,
-                quality: st.quality,
-                timings: st.timings,
-            };
-            run.log_metrics(&row)?;
-            bar.inc(1);
-            after_step_on(signal, state.step, cfg.checkpoint_every, &mut saved_at, &run.path, &bar, || save_checkpoint(&run, &vs_s, &vs_t, &opt, &state))?;
-            if state.step >= total {
-                break 'outer;
-            }
-        }
-        if full_epoch && state.step == step0 && micro == micro0 {
-            return Err(Error::data(
-                loader.source().describe(),
-                format!(
-                    "epoch {}: no usable scan ({sparse} sparse, the others skipped as bad); nothing to train on",
-                    state.epoch
-                ),
-            ));
-        }
-        state.epoch += 1;
-        state.batch_in_epoch = 0;
+    let job = Pretraining { cfg: &cfg, schedules: cfg.ssl.schedules(), student: &student, teacher: &teacher, vs_s: &vs_s, vs_t: &vs_t };
+    let settings = LoopSettings { seed: cfg.seed, optim: &cfg.optim, checkpoint_every: cfg.checkpoint_every, dump_every: cfg.dump_every, dist: &cfg.dist };
+    view_loop::run(&job, &settings, &mut run, &loader, &vs_s, &mut opt, &mut state, &ranks)?;
+    dist::check_in_step(&ranks.world, &vs_t, state.step, "EMA teacher")?;
+    if run.writes() {
+        // The EMA teacher's encoder is the pretrained backbone (Pointcept names and layouts).
+        teacher.encoder.save(&vs_t, &run.join("encoder.safetensors"))?;
     }
-    bar.finish_and_clear();
-    dist::check_in_step(&world, &vs_t, state.step, "EMA teacher")?;
-    if !run.writes() {
-        return Ok(run.path.clone());
-    }
-    if saved_at != Some(state.step) {
-        save_checkpoint(&run, &vs_s, &vs_t, &opt, &state)?;
-    }
-    // The EMA teacher's encoder is the pretrained backbone (Pointcept names and layouts).
-    teacher.encoder.save(&vs_t, &run.join("encoder.safetensors"))?;
-    let _ = &student;
     Ok(run.path.clone())
 }

@@ -88,8 +88,36 @@ pub struct Ranks {
 }
 
 /// The common start of a training job that may run as ranks: join them, check that every rank has
-/// rank 0's config, split the global batch, pick this rank's device, and open the run directory —
-/// rank 0 as [`RunDir::start_training`] does, the others as followers once rank 0 has it.
+/// rank 0's config, split the global batch and pick this rank's device.
+pub fn join_ranks<C: DataParallel>(cfg: &C) -> Result<(Ranks, tch::Device)> {
+    let world = join(cfg.dist())?;
+    check_same_config(&world, cfg)?;
+    let (batch, accum) = cfg.global_batch();
+    let shard = Shard::plan(world.rank, world.size, batch, accum)?;
+    let device = rank_device(cfg.device(), &world)?;
+    Ok((Ranks { world, shard }, device))
+}
+
+/// Open the run directory: rank 0 as [`RunDir::start_training`] does, the others as followers once
+/// rank 0 has it (they learn at a barrier when it could not).
+pub fn open_run<C: DataParallel>(
+    ranks: &Ranks,
+    command: &str,
+    cfg: &C,
+    run_dir: Option<&std::path::Path>,
+    resume: Option<&std::path::Path>,
+    force: bool,
+) -> Result<crate::util::rundir::Started> {
+    use crate::util::rundir::RunDir;
+    let started = match ranks.world.is_main() {
+        true => RunDir::start_training(command, run_dir, resume, force, cfg, cfg.threads()),
+        false => Ok(RunDir::follower(resume.or(run_dir), cfg.threads())),
+    };
+    ranks.world.barrier().map_err(|e| Error::runtime(format!("distributed: rank 0 did not start the run ({e}); see rank 0's error")))?;
+    started
+}
+
+/// [`join_ranks`] then [`open_run`].
 pub fn start<C: DataParallel>(
     command: &str,
     cfg: &C,
@@ -97,19 +125,9 @@ pub fn start<C: DataParallel>(
     resume: Option<&std::path::Path>,
     force: bool,
 ) -> Result<(Ranks, crate::util::rundir::Started, tch::Device)> {
-    use crate::util::rundir::RunDir;
-    let world = join(cfg.dist())?;
-    check_same_config(&world, cfg)?;
-    let (batch, accum) = cfg.global_batch();
-    let shard = Shard::plan(world.rank, world.size, batch, accum)?;
-    let device = rank_device(cfg.device(), &world)?;
-    let started = match world.is_main() {
-        true => RunDir::start_training(command, run_dir, resume, force, cfg, cfg.threads()),
-        false => Ok(RunDir::follower(resume.or(run_dir), cfg.threads())),
-    };
-    // The other ranks wait until rank 0 has its directory (and learn when it could not).
-    world.barrier().map_err(|e| Error::runtime(format!("distributed: rank 0 did not start the run ({e}); see rank 0's error")))?;
-    Ok((Ranks { world, shard }, started?, device))
+    let (ranks, device) = join_ranks(cfg)?;
+    let started = open_run(&ranks, command, cfg, run_dir, resume, force)?;
+    Ok((ranks, started, device))
 }
 
 /// Where a resumed run is in its epoch at this world size: the saved micro-batch position (of the
@@ -137,7 +155,7 @@ pub fn refuse_launch(command: &str) -> Result<()> {
     match Launch::from_env().map_err(dist_err)? {
         Some(l) if l.world_size > 1 => Err(Error::config(
             "WORLD_SIZE",
-            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain`, `probe` and `finetune` (detection) so far", l.world_size),
+            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain`, `distill`, and `probe` / `finetune` of detection so far", l.world_size),
         )),
         _ => Ok(()),
     }
