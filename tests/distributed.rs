@@ -298,3 +298,103 @@ fn distill_on_two_ranks_equals_one_process_accumulating() {
     assert!(mv > 1e-5 && mv > 100.0 * d, "the weights moved only {mv:e}");
     assert!(two.join("encoder.safetensors").exists());
 }
+
+/// One rank of the SyncBatchNorm test (started by it; ignored otherwise).
+#[test]
+#[ignore = "a rank of sync_batch_norm_over_two_ranks_is_torch_batch_norm_over_all_rows, started by it"]
+fn sync_bn_rank() {
+    if std::env::var("GP_SYNC_BN_RANK").is_err() {
+        return;
+    }
+    let world = std::rc::Rc::new(ghostpoint::train::dist::World::from_env(Duration::from_secs(30)).unwrap());
+    ghostpoint::train::dist::install_sync_bn(world.clone());
+    let (bn, _vs) = sync_bn_layer();
+    let (x, c) = sync_bn_inputs();
+    let rows = x.size()[0] / 2;
+    let mine = x.narrow(0, rows * world.rank as i64, rows).detach().set_requires_grad(true);
+    let y = bn.forward(&mine, true).unwrap();
+    (&y * c.narrow(0, rows * world.rank as i64, rows)).sum(tch::Kind::Double).backward();
+    let mut wg = bn.weight.grad().contiguous();
+    world.all_reduce_sum(&mut wg).unwrap();
+    let show = |t: &tch::Tensor| format!("{:?}", Vec::<f64>::try_from(t.flatten(0, -1)).unwrap());
+    println!("@Y {}", show(&y.detach()));
+    println!("@XGRAD {}", show(&mine.grad()));
+    println!("@WGRAD {}", show(&wg));
+    println!("@RUNNING {} {}", show(&bn.running_mean), show(&bn.running_var));
+}
+
+fn sync_bn_layer() -> (ghostpoint::nn::layers::BatchNorm1d, tch::nn::VarStore) {
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let bn = ghostpoint::nn::layers::BatchNorm1d::new(&vs.root(), 3).unwrap();
+    vs.double();
+    tch::no_grad(|| {
+        bn.weight.shallow_clone().copy_(&tch::Tensor::from_slice(&[0.5f64, 1.5, -2.0]));
+        bn.bias.shallow_clone().copy_(&tch::Tensor::from_slice(&[0.1f64, -0.2, 0.3]));
+    });
+    (bn, vs)
+}
+
+/// 8 rows × 3 channels and the loss weights, fixed numbers (no RNG).
+fn sync_bn_inputs() -> (tch::Tensor, tch::Tensor) {
+    let x: Vec<f64> = (0..24).map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.3 + (i / 3) as f64 * 0.05).collect();
+    let c: Vec<f64> = (0..24).map(|i| ((i * 5 % 7) as f64) - 3.0).collect();
+    (tch::Tensor::from_slice(&x).view([8, 3]), tch::Tensor::from_slice(&c).view([8, 3]))
+}
+
+/// SyncBatchNorm (two ranks with 4 rows each) against libtorch's own batch_norm over all 8 rows in
+/// one process: the output rows, the input gradient rows, the weight gradient summed over ranks and
+/// the running statistics agree to float64 rounding.
+#[test]
+fn sync_batch_norm_over_two_ranks_is_torch_batch_norm_over_all_rows() {
+    let port = free_port();
+    let children: Vec<Child> = (0..2)
+        .map(|rank| {
+            Command::new(std::env::current_exe().unwrap())
+                .args(["--exact", "sync_bn_rank", "--ignored", "--nocapture", "--test-threads", "1"])
+                .env("GP_SYNC_BN_RANK", "1")
+                .env("WORLD_SIZE", "2")
+                .env("RANK", rank.to_string())
+                .env("MASTER_ADDR", "127.0.0.1")
+                .env("MASTER_PORT", port.to_string())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let outs = wait_all(children);
+    // The reference: libtorch's batch_norm over every row, no ranks.
+    let (bn, _vs) = sync_bn_layer();
+    let (x, c) = sync_bn_inputs();
+    let x = x.set_requires_grad(true);
+    let y = bn.forward(&x, true).unwrap();
+    (&y * &c).sum(tch::Kind::Double).backward();
+    let parse = |out: &Output, key: &str| -> Vec<f64> {
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        let line = text.lines().find_map(|l| l.split_once(&format!("@{key} ")).map(|(_, v)| v.to_string()));
+        let line = line.unwrap_or_else(|| panic!("no {key}: {text}\n{}", String::from_utf8_lossy(&out.stderr)));
+        line.trim_matches(|ch| ch == '[' || ch == ']').split(", ").map(|v| v.parse().unwrap()).collect()
+    };
+    let close = |a: &[f64], b: &[f64], what: &str| {
+        assert_eq!(a.len(), b.len(), "{what}");
+        let d = a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-12, "{what}: max |Δ| {d:e}\n{a:?}\n{b:?}");
+    };
+    let all = |t: &tch::Tensor| Vec::<f64>::try_from(t.flatten(0, -1)).unwrap();
+    let (y_ref, g_ref) = (all(&y.detach()), all(&x.grad()));
+    for (rank, out) in outs.iter().enumerate() {
+        assert!(out.status.success(), "rank {rank}: {}", String::from_utf8_lossy(&out.stderr));
+        close(&parse(out, "Y"), &y_ref[rank * 12..(rank + 1) * 12], "output rows");
+        close(&parse(out, "XGRAD"), &g_ref[rank * 12..(rank + 1) * 12], "input gradient rows");
+        close(&parse(out, "WGRAD"), &all(&bn.weight.grad()), "weight gradient");
+    }
+    // Running statistics: the line holds both (mean then var), three values each.
+    let text = String::from_utf8_lossy(&outs[0].stdout).into_owned();
+    let running = text.lines().find_map(|l| l.split_once("@RUNNING ").map(|(_, v)| v.to_string())).unwrap();
+    let want = format!("{:?} {:?}", all(&bn.running_mean), all(&bn.running_var));
+    let (got_m, got_v) = running.split_once("] [").unwrap();
+    let (want_m, want_v) = want.split_once("] [").unwrap();
+    let nums = |s: &str| -> Vec<f64> { s.trim_matches(|ch| ch == '[' || ch == ']').split(", ").map(|v| v.parse().unwrap()).collect() };
+    close(&nums(got_m), &nums(want_m), "running mean");
+    close(&nums(got_v), &nums(want_v), "running var");
+}

@@ -83,7 +83,7 @@ impl BevProjection {
     /// Voxels outside the BEV range are dropped; several voxels (different z) of one BEV cell are
     /// max-pooled, which is why the projection ends in a ReLU (the canvas is zero elsewhere).
     pub fn forward(&self, feat: &Tensor, grid: &Tensor, batch: &Tensor, batch_size: i64, train: bool) -> Result<Tensor> {
-        let x = self.norm.forward(&self.proj.forward(feat), train).relu();
+        let x = self.norm.forward(&self.proj.forward(feat), train)?.relu();
         let canvas = self.scatter(&x, grid, batch, batch_size)?;
         Ok(self.post.forward(&canvas, train))
     }

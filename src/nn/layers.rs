@@ -106,9 +106,16 @@ impl BatchNorm1d {
             momentum: 0.01,
         })
     }
-    /// Training mode uses batch statistics and updates the running ones in place.
-    pub fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        x.batch_norm(
+    /// Training mode uses batch statistics and updates the running ones in place; with a
+    /// cross-rank sum installed ([`set_batch_sum`], SyncBatchNorm) the statistics are those of
+    /// every rank's rows together.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if train {
+            if let Some(y) = BATCH_SUM.with(|s| s.borrow().as_ref().map(|sum| self.forward_synced(x, sum.as_ref()))) {
+                return y;
+            }
+        }
+        Ok(x.batch_norm(
             Some(&self.weight),
             Some(&self.bias),
             Some(&self.running_mean),
@@ -117,8 +124,45 @@ impl BatchNorm1d {
             self.momentum,
             self.eps,
             true,
-        )
+        ))
     }
+
+    /// torch.nn.SyncBatchNorm's training forward with two differentiable sums over ranks: the mean
+    /// from (Σx, n), then the biased variance from Σ(x − mean)² (two passes, as stable as a local
+    /// batch norm); the running variance takes the unbiased one, n / (n − 1).
+    fn forward_synced(&self, x: &Tensor, sum: &dyn Fn(&Tensor) -> Result<Tensor>) -> Result<Tensor> {
+        let c = self.weight.size()[0];
+        let kind = x.kind();
+        let n_local = Tensor::from_slice(&[x.size()[0] as f64]).to_kind(kind).to_device(x.device());
+        let first = sum(&Tensor::cat(&[x.sum_dim_intlist(0, false, kind), n_local], 0))?; // [C + 1]
+        let n = first.narrow(0, c, 1);
+        let mean = first.narrow(0, 0, c) / &n;
+        let centred = x - &mean;
+        let var = sum(&centred.square().sum_dim_intlist(0, false, kind))? / &n; // biased, [C]
+        let y = centred * (&var + self.eps).rsqrt() * &self.weight + &self.bias;
+        tch::no_grad(|| {
+            let count = n.double_value(&[0]);
+            let unbiased = var.detach() * (count / (count - 1.0).max(1.0));
+            let m = self.momentum;
+            self.running_mean.shallow_clone().copy_(&(&self.running_mean * (1.0 - m) + mean.detach() * m));
+            self.running_var.shallow_clone().copy_(&(&self.running_var * (1.0 - m) + unbiased * m));
+        });
+        Ok(y)
+    }
+}
+
+/// A differentiable sum of a tensor over data-parallel ranks (`train::dist` installs one for
+/// SyncBatchNorm; none: per-rank statistics).
+pub type BatchSum = Box<dyn Fn(&Tensor) -> Result<Tensor>>;
+
+thread_local! {
+    static BATCH_SUM: std::cell::RefCell<Option<BatchSum>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Make every [`BatchNorm1d`] in training mode on this thread use statistics summed by `sum`
+/// (`None`: each process's own).
+pub fn set_batch_sum(sum: Option<BatchSum>) {
+    BATCH_SUM.with(|s| *s.borrow_mut() = sum);
 }
 
 /// Exact (erf) GELU, PyTorch's default.

@@ -29,11 +29,14 @@ pub struct DistConfig {
     pub check_every: u64,
     /// Gradient all-reduce bucket size in MiB (DDP's `bucket_cap_mb`).
     pub bucket_mb: f64,
+    /// SyncBatchNorm: every BatchNorm1d (PTv3, the sparse CNN, the detector's projection) in
+    /// training takes its statistics over all ranks' rows (default: per rank, as DDP).
+    pub sync_bn: bool,
 }
 
 impl Default for DistConfig {
     fn default() -> Self {
-        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0 }
+        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0, sync_bn: false }
     }
 }
 
@@ -83,7 +86,8 @@ pub trait DataParallel: Serialize {
 
 /// This process's place in a (possibly data-parallel) training run: rank 0 of 1 for a plain one.
 pub struct Ranks {
-    pub world: World,
+    /// Shared with the SyncBatchNorm sum when that is on.
+    pub world: std::rc::Rc<World>,
     pub shard: Shard,
 }
 
@@ -95,6 +99,10 @@ pub fn join_ranks<C: DataParallel>(cfg: &C) -> Result<(Ranks, tch::Device)> {
     let (batch, accum) = cfg.global_batch();
     let shard = Shard::plan(world.rank, world.size, batch, accum)?;
     let device = rank_device(cfg.device(), &world)?;
+    let world = std::rc::Rc::new(world);
+    if cfg.dist().sync_bn && world.distributed() {
+        install_sync_bn(world.clone());
+    }
     Ok((Ranks { world, shard }, device))
 }
 
@@ -128,6 +136,17 @@ pub fn start<C: DataParallel>(
     let (ranks, device) = join_ranks(cfg)?;
     let started = open_run(&ranks, command, cfg, run_dir, resume, force)?;
     Ok((ranks, started, device))
+}
+
+/// SyncBatchNorm on this thread: BatchNorm1d's statistics summed over the ranks of `world` with the
+/// differentiable all-reduce (on the CPU: Gloo; a CUDA tensor goes through host memory).
+pub fn install_sync_bn(world: std::rc::Rc<World>) {
+    let sum = move |t: &Tensor| -> Result<Tensor> {
+        let device = t.device();
+        let host = if device == tch::Device::Cpu { t.contiguous() } else { t.to_device(tch::Device::Cpu).contiguous() };
+        Ok(world.all_reduce_sum_autograd(&host).map_err(dist_err)?.to_device(device))
+    };
+    crate::nn::layers::set_batch_sum(Some(Box::new(sum)));
 }
 
 /// Where a resumed run is in its epoch at this world size: the saved micro-batch position (of the

@@ -6,6 +6,8 @@
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 
+#include <torch/csrc/autograd/custom_function.h>
+
 #include <chrono>
 #include <string>
 #include <vector>
@@ -34,6 +36,32 @@ struct gp_group {
   c10::intrusive_ptr<c10d::ProcessGroupGloo> pg;
   std::chrono::milliseconds timeout;
 };
+
+namespace {
+// The sum over ranks as an autograd function (torch.distributed.nn's all_reduce): the gradient of
+// every rank's input is the sum over ranks of the gradients of the output, another all-reduce, so
+// the backward must reach it on every rank in the same order (as the forward did).
+struct AllReduceSum : public torch::autograd::Function<AllReduceSum> {
+  static at::Tensor forward(torch::autograd::AutogradContext* ctx, const at::Tensor& x, int64_t group) {
+    ctx->saved_data["group"] = group;
+    auto* g = reinterpret_cast<gp_group*>(group);
+    std::vector<at::Tensor> ts{x.detach().contiguous().clone()};
+    c10d::AllreduceOptions o;
+    o.reduceOp = c10d::ReduceOp::SUM;
+    g->pg->allreduce(ts, o)->wait(g->timeout);
+    return ts[0];
+  }
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    auto* g = reinterpret_cast<gp_group*>(ctx->saved_data["group"].toInt());
+    std::vector<at::Tensor> ts{grads[0].contiguous().clone()};
+    c10d::AllreduceOptions o;
+    o.reduceOp = c10d::ReduceOp::SUM;
+    g->pg->allreduce(ts, o)->wait(g->timeout);
+    return {ts[0], at::Tensor()};
+  }
+};
+}  // namespace
 
 extern "C" {
 
@@ -86,6 +114,12 @@ int gp_all_reduce_sum(gp_group* g, at::Tensor* t) {
     o.reduceOp = c10d::ReduceOp::SUM;
     g->pg->allreduce(ts, o)->wait(g->timeout);
   });
+}
+
+// `*out` (a new tensor, owned by the caller as tch owns its tensors) is the sum over ranks of `in`,
+// differentiable: its backward all-reduces the incoming gradient.
+int gp_all_reduce_sum_autograd(gp_group* g, at::Tensor* in, at::Tensor** out) {
+  return guarded([&] { *out = new at::Tensor(AllReduceSum::apply(*in, reinterpret_cast<int64_t>(g))); });
 }
 
 // In place: rank `root`'s values on every rank.

@@ -44,6 +44,7 @@ mod ffi {
         pub fn gp_broadcast(g: *mut Opaque, t: *mut c_void, root: i32) -> i32;
         pub fn gp_all_gather(g: *mut Opaque, input: *mut c_void, out: *mut c_void) -> i32;
         pub fn gp_barrier(g: *mut Opaque) -> i32;
+        pub fn gp_all_reduce_sum_autograd(g: *mut Opaque, input: *mut c_void, out: *mut *mut c_void) -> i32;
     }
 }
 
@@ -75,6 +76,9 @@ mod ffi {
         1
     }
     pub unsafe fn gp_barrier(_: *mut Opaque) -> i32 {
+        1
+    }
+    pub unsafe fn gp_all_reduce_sum_autograd(_: *mut Opaque, _: *mut c_void, _: *mut *mut c_void) -> i32 {
         1
     }
 }
@@ -271,6 +275,22 @@ impl World {
         let code = unsafe { ffi::gp_all_gather(g.group, input.as_mut_ptr() as *mut c_void, out.as_mut_ptr() as *mut c_void) };
         check(code, "all_gather")?;
         Ok(out)
+    }
+
+    /// The sum over ranks of `t` as a new tensor that autograd differentiates: the gradient reaching
+    /// each rank's `t` is the sum over ranks of the gradients of the result (torch.distributed.nn's
+    /// `all_reduce`). Every rank must run the backward through it, in the same order. On a single
+    /// process, `t` itself.
+    pub fn all_reduce_sum_autograd(&self, t: &Tensor) -> Result<Tensor> {
+        let Some(g) = &self.group else { return Ok(t.shallow_clone()) };
+        contiguous_cpu(t, "all_reduce (autograd)")?;
+        let mut input = t.shallow_clone();
+        let mut out: *mut c_void = std::ptr::null_mut();
+        // SAFETY: `input` is a live handle; on success the shim returns a new `at::Tensor*` that
+        // the returned Tensor owns (and frees), as tch's own constructors do.
+        let code = unsafe { ffi::gp_all_reduce_sum_autograd(g.group, input.as_mut_ptr() as *mut c_void, &mut out) };
+        check(code, "all_reduce (autograd)")?;
+        Ok(unsafe { Tensor::from_ptr(out as *mut torch_sys::C_tensor) })
     }
 
     /// Every rank waits until all have arrived.

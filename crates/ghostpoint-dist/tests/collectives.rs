@@ -60,6 +60,13 @@ fn rank_worker() {
             world.barrier().unwrap();
             println!("@SUMF64 {}", world.sum_f64(0.5 + world.rank as f64).unwrap());
         }
+        "autograd" => {
+            let x = Tensor::from_slice(&[r, 10.0 + r]).set_requires_grad(true);
+            let y = world.all_reduce_sum_autograd(&x).unwrap();
+            println!("@Y {:?}", Vec::<f32>::try_from(&y.detach()).unwrap());
+            (y * (r as f64 + 1.0)).sum(tch::Kind::Float).backward();
+            println!("@GRAD {:?}", Vec::<f32>::try_from(&x.grad()).unwrap());
+        }
         "killed" => {
             if world.rank == 1 {
                 std::process::exit(0); // leaves without a word: rank 0's collective must fail, not hang
@@ -93,4 +100,17 @@ fn a_vanished_rank_fails_the_others_collective_within_the_timeout() {
     assert!(outs[1].status.success());
     let e = line(&outs[0], "ERROR ");
     assert!(e.starts_with("all_reduce: "), "{e}");
+}
+
+/// The differentiable sum: with y = Σ_r x_r on every rank and rank r's loss L_r = Σ (r + 1) · y,
+/// the total Σ_r L_r has ∂/∂x_r = Σ_s (s + 1) = 1 + 2 = 3 for every element on 2 ranks (by hand).
+#[test]
+fn the_differentiable_sum_sends_every_ranks_gradient_back() {
+    let outs = launch(2, "autograd", Duration::from_secs(60));
+    for (rank, out) in outs.iter().enumerate() {
+        assert!(out.status.success(), "rank {rank}: {}", String::from_utf8_lossy(&out.stderr));
+        // y = [0 + 1, 10 + 11] = [1, 21] (x_r = [r, 10 + r]).
+        assert_eq!(line(out, "Y "), "[1.0, 21.0]");
+        assert_eq!(line(out, "GRAD "), "[3.0, 3.0]");
+    }
 }

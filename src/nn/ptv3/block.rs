@@ -30,7 +30,7 @@ impl Embedding {
         let t = timing::start();
         let y = self.conv.forward(x, &map)?;
         timing::stop(Part::SparseConv, t);
-        Ok(gelu(&self.norm.forward(&y, train)))
+        Ok(gelu(&self.norm.forward(&y, train)?))
     }
 }
 

@@ -24,7 +24,7 @@ impl SerializedPooling {
     /// `x [N_s, C_in] → [N_{s+1}, C_out]` (Linear before the max).
     pub fn forward(&self, x: &Tensor, clusters: &Clusters, train: bool) -> Result<Tensor> {
         let pooled = clusters.reduce(&self.proj.forward(x), Reduce::Max)?; // [M, C_out]
-        Ok(gelu(&self.norm.forward(&pooled, train)))
+        Ok(gelu(&self.norm.forward(&pooled, train)?))
     }
 }
 
@@ -57,8 +57,8 @@ impl SerializedUnpooling {
 
     /// `coarse [N_{s+1}, C_in]`, `skip [N_s, C_skip]`, `inverse [N_s]` → `[N_s, C_out]`.
     pub fn forward(&self, coarse: &Tensor, skip: &Tensor, inverse: &Tensor, train: bool) -> Result<Unpooled> {
-        let up = gelu(&self.proj_norm.forward(&self.proj.forward(coarse), train)); // [N_{s+1}, C_out]
-        let skip = gelu(&self.proj_skip_norm.forward(&self.proj_skip.forward(skip), train)); // [N_s, C_out]
+        let up = gelu(&self.proj_norm.forward(&self.proj.forward(coarse), train)?); // [N_{s+1}, C_out]
+        let skip = gelu(&self.proj_skip_norm.forward(&self.proj_skip.forward(skip), train)?); // [N_s, C_out]
         let feat = &skip + up.f_index_select(0, inverse)?;
         let cpe_in = match self.cpe_input {
             UnpoolCpeInput::Summed => feat.shallow_clone(),

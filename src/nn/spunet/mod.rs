@@ -194,7 +194,7 @@ impl ConvBnRelu {
         Ok(ConvBnRelu { conv: Conv::new(&(p / "0"), c_in, c_out, k, false)?, bn: BatchNorm1d::new(&(p / "1"), c_out)? })
     }
     fn forward(&self, x: &Tensor, map: &KernelMap, train: bool) -> Result<Tensor> {
-        Ok(self.bn.forward(&self.conv.forward(x, map)?, train).f_relu()?)
+        Ok(self.bn.forward(&self.conv.forward(x, map)?, train)?.f_relu()?)
     }
 }
 
@@ -217,8 +217,8 @@ impl BasicBlock {
         })
     }
     fn forward(&self, x: &Tensor, map: &KernelMap, train: bool) -> Result<Tensor> {
-        let y = self.bn1.forward(&self.conv1.forward(x, map)?, train).f_relu()?;
-        let y = self.bn2.forward(&self.conv2.forward(&y, map)?, train);
+        let y = self.bn1.forward(&self.conv1.forward(x, map)?, train)?.f_relu()?;
+        let y = self.bn2.forward(&self.conv2.forward(&y, map)?, train)?;
         Ok((y + x).f_relu()?)
     }
 }
