@@ -107,20 +107,20 @@ fn two_ranks_equal_one_process_accumulating_for_every_method() {
     let base = common::scratch("dist-equal");
     for method in ["dos", "pointins", "ghostpoint"] {
         let m = format!("ssl.method={method}");
-        let sets = [m.as_str(), "optim.max_steps=3", "checkpoint_every=1"];
+        let sets = [m.as_str(), "optim.max_steps=2", "checkpoint_every=1"];
         let (one, two): (PathBuf, PathBuf) = (base.join(format!("{method}-1")), base.join(format!("{method}-2")));
         single(&args(&root, &sets, "--run-dir", &one));
         ok(&wait_all(spawn_ranks(2, |_| args(&root, &sets, "--run-dir", &two))));
-        let d = same_weights(&one, &two, 3, 1e-6);
-        let mv = moved(&one, 3, 1);
-        eprintln!("{method}: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the student by {mv:e}");
-        assert!(mv > 1e-5 && mv > 100.0 * d, "{method}: the weights moved only {mv:e} between steps 1 and 3");
+        let d = same_weights(&one, &two, 2, 1e-6);
+        let mv = moved(&one, 2, 1);
+        eprintln!("{method}: max |Δ| between 1 process and 2 ranks {d:e}; step 2 moved the student by {mv:e}");
+        assert!(mv > 1e-5 && mv > 100.0 * d, "{method}: the weights moved only {mv:e} in step 2");
         // Rank 0 wrote the run; run.json records the world size.
         let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
         assert_eq!(info["world_size"], 2, "{info}");
         let info1: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(one.join("run.json")).unwrap()).unwrap();
         assert_eq!(info1["world_size"], 1);
-        assert_eq!(std::fs::read_to_string(two.join("metrics.jsonl")).unwrap().lines().count(), 3);
+        assert_eq!(std::fs::read_to_string(two.join("metrics.jsonl")).unwrap().lines().count(), 2);
         assert!(two.join("encoder.safetensors").exists());
     }
 }

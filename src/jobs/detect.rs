@@ -105,20 +105,7 @@ impl Default for DetectConfig {
     }
 }
 
-impl crate::train::dist::DataParallel for DetectConfig {
-    fn dist(&self) -> &crate::train::dist::DistConfig {
-        &self.dist
-    }
-    fn device(&self) -> &str {
-        &self.device
-    }
-    fn threads(&self) -> i32 {
-        self.threads
-    }
-    fn global_batch(&self) -> (usize, u64) {
-        (self.loader.batch_size, self.optim.accum_steps)
-    }
-}
+crate::train::dist::data_parallel_config!(DetectConfig);
 
 impl Validate for DetectConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {

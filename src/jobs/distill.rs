@@ -56,20 +56,7 @@ impl Default for DistillConfig {
     }
 }
 
-impl crate::train::dist::DataParallel for DistillConfig {
-    fn dist(&self) -> &crate::train::dist::DistConfig {
-        &self.dist
-    }
-    fn device(&self) -> &str {
-        &self.device
-    }
-    fn threads(&self) -> i32 {
-        self.threads
-    }
-    fn global_batch(&self) -> (usize, u64) {
-        (self.loader.batch_size, self.optim.accum_steps)
-    }
-}
+crate::train::dist::data_parallel_config!(DistillConfig);
 
 impl Validate for DistillConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {

@@ -66,20 +66,7 @@ impl Default for PretrainConfig {
     }
 }
 
-impl crate::train::dist::DataParallel for PretrainConfig {
-    fn dist(&self) -> &crate::train::dist::DistConfig {
-        &self.dist
-    }
-    fn device(&self) -> &str {
-        &self.device
-    }
-    fn threads(&self) -> i32 {
-        self.threads
-    }
-    fn global_batch(&self) -> (usize, u64) {
-        (self.loader.batch_size, self.optim.accum_steps)
-    }
-}
+crate::train::dist::data_parallel_config!(PretrainConfig);
 
 impl Validate for PretrainConfig {
     fn validate(&self) -> ghostpoint_core::Result<()> {

@@ -84,6 +84,28 @@ pub trait DataParallel: Serialize {
     fn global_batch(&self) -> (usize, u64);
 }
 
+/// `DataParallel` for a job config with the usual `dist`, `device`, `threads`, `loader.batch_size`
+/// and `optim.accum_steps` fields.
+macro_rules! data_parallel_config {
+    ($config:ty) => {
+        impl $crate::train::dist::DataParallel for $config {
+            fn dist(&self) -> &$crate::train::dist::DistConfig {
+                &self.dist
+            }
+            fn device(&self) -> &str {
+                &self.device
+            }
+            fn threads(&self) -> i32 {
+                self.threads
+            }
+            fn global_batch(&self) -> (usize, u64) {
+                (self.loader.batch_size, self.optim.accum_steps)
+            }
+        }
+    };
+}
+pub(crate) use data_parallel_config;
+
 /// This process's place in a (possibly data-parallel) training run: rank 0 of 1 for a plain one.
 pub struct Ranks {
     /// Shared with the SyncBatchNorm sum when that is on.
