@@ -76,7 +76,7 @@ pub fn rank_device(setting: &str, world: &World) -> Result<tch::Device> {
 }
 
 /// A training config that can run data-parallel.
-pub trait DataParallel: Serialize {
+pub trait DataParallel: Serialize + Default {
     fn dist(&self) -> &DistConfig;
     fn device(&self) -> &str;
     fn threads(&self) -> i32;

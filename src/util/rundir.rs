@@ -84,7 +84,7 @@ impl RunDir {
     /// the flags, the directory opened under its lock, the signal handler installed, a resumed
     /// config compared with the saved one, libtorch's threads set (`threads` > 0), and `config.yaml`
     /// written for a new run (a resume writes it only after its checkpoint has loaded).
-    pub fn start_training<T: Serialize>(
+    pub fn start_training<T: Serialize + Default>(
         command: &str,
         run_dir: Option<&Path>,
         resume: Option<&Path>,
@@ -178,22 +178,26 @@ impl RunDir {
     /// [`RESUME_MAY_CHANGE`] may differ (`optim.max_steps` only grow) and are returned as
     /// `(key, old, new)`; any other difference is a config error naming the key. A run directory
     /// without `config.yaml` (killed before writing it) has nothing to compare.
-    pub fn check_resume_config<T: Serialize>(&self, cfg: &T) -> Result<Vec<(String, String, String)>> {
+    pub fn check_resume_config<T: Serialize + Default>(&self, cfg: &T) -> Result<Vec<(String, String, String)>> {
         let p = self.join("config.yaml");
         let Ok(text) = std::fs::read_to_string(&p) else { return Ok(vec![]) };
         let old: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| Error::data(&p, format!("invalid YAML: {e}")))?;
         // Through YAML text, as config.yaml was written (an f32 0.05 is `0.05` there, 0.0500000007 as a value).
         let new_text = serde_yaml::to_string(cfg).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
         let new: serde_yaml::Value = serde_yaml::from_str(&new_text).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
-        let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
+        let (mut a, mut b, mut defaults) = (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
         flatten("", &old, &mut a);
         flatten("", &new, &mut b);
+        // A setting newer than the saved config (absent there) is unchanged at its default.
+        let default_text = serde_yaml::to_string(&T::default()).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
+        let default: serde_yaml::Value = serde_yaml::from_str(&default_text).map_err(|e| Error::runtime(format!("yaml: {e}")))?;
+        flatten("", &default, &mut defaults);
         let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
         let mut changed = Vec::new();
         for k in keys {
             let (x, y) =
                 (a.get(k).cloned().unwrap_or_else(|| "absent".into()), b.get(k).cloned().unwrap_or_else(|| "absent".into()));
-            if x == y {
+            if x == y || (!a.contains_key(k) && b.get(k) == defaults.get(k)) {
                 continue;
             }
             let allowed = RESUME_MAY_CHANGE.contains(&k.as_str());
@@ -377,16 +381,24 @@ mod tests {
         // The same directory from a second open while the first holds the lock.
         let e = RunDir::open_training("t", Some(&d), Mode::Resume).err().unwrap().to_string();
         assert!(e.contains("another ghostpoint process"), "{e}");
-        #[derive(serde::Serialize)]
+        #[derive(serde::Serialize, Default)]
         struct O {
             max_steps: Option<u64>,
             lr: f32,
         }
-        #[derive(serde::Serialize)]
+        #[derive(serde::Serialize, Default)]
         struct C {
             seed: u64,
             threads: i32,
             optim: O,
+        }
+        /// A newer build's config: one more setting, `extra` (default 0).
+        #[derive(serde::Serialize, Default)]
+        struct Newer {
+            seed: u64,
+            threads: i32,
+            optim: O,
+            extra: u8,
         }
         run.write_config(&C { seed: 1, threads: 1, optim: O { max_steps: Some(4), lr: 0.1 } }).unwrap();
         drop(run);
@@ -402,6 +414,11 @@ mod tests {
         assert!(run.check_resume_config(&C { seed: 1, threads: 1, optim: O { max_steps: None, lr: 0.1 } }).is_ok());
         let e = run.check_resume_config(&C { seed: 1, threads: 1, optim: O { max_steps: Some(4), lr: 0.2 } }).unwrap_err();
         assert!(e.to_string().contains("optim.lr"), "{e}");
+        // A setting the saved config predates: unchanged at its default, refused at another value.
+        let o = || O { max_steps: Some(4), lr: 0.1 };
+        assert_eq!(run.check_resume_config(&Newer { seed: 1, threads: 1, optim: o(), extra: 0 }).unwrap(), vec![]);
+        let e = run.check_resume_config(&Newer { seed: 1, threads: 1, optim: o(), extra: 3 }).unwrap_err().to_string();
+        assert!(e.contains("extra") && e.contains("absent"), "{e}");
         drop(run);
         // --force empties it.
         drop(RunDir::open_training("t", Some(&d), Mode::Force).unwrap());
