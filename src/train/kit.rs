@@ -213,13 +213,14 @@ pub fn after_step(
     bar: &indicatif::ProgressBar,
     save: impl FnMut() -> Result<()>,
 ) -> Result<()> {
-    after_step_on(crate::util::signal::pending(), step, checkpoint_every, saved_at, run, bar, save)
+    after_step_on(|| Ok(crate::util::signal::pending()), step, checkpoint_every, saved_at, run, bar, save)
 }
 
-/// [`after_step`] with the signal decided by the caller (a data-parallel run agrees on it across
+/// [`after_step`] with the signal decided by the caller, asked after the periodic checkpoint (so a
+/// signal that arrives while it is written stops this step; a data-parallel run agrees on it across
 /// ranks, so that every rank stops after the same step).
 pub fn after_step_on(
-    signal: Option<i32>,
+    signal: impl FnOnce() -> Result<Option<i32>>,
     step: u64,
     checkpoint_every: u64,
     saved_at: &mut Option<u64>,
@@ -231,7 +232,7 @@ pub fn after_step_on(
         save()?;
         *saved_at = Some(step);
     }
-    if let Some(sig) = signal {
+    if let Some(sig) = signal()? {
         bar.finish_and_clear();
         if *saved_at != Some(step) {
             save()?;

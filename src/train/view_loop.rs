@@ -138,7 +138,7 @@ pub fn run(
                 run.log_metrics(&row)?;
             }
             bar.inc(1);
-            let signal = dist::agreed_signal(world, crate::util::signal::pending())?;
+            let signal = || dist::agreed_signal(world, crate::util::signal::pending());
             let st: &TrainState = state;
             after_step_on(signal, st.step, s.checkpoint_every, &mut saved_at, &run.path, &bar, || save(run, opt, st))?;
             if state.step >= total {
