@@ -101,6 +101,15 @@ fn moved(run: &Path, step: u64, other_step: u64) -> f64 {
     max_diff(&params(run, step, "model.safetensors"), &params(run, other_step, "model.safetensors"))
 }
 
+/// `model.safetensors` of two runs at step 3 agree to 1e-6, and steps 1 → 3 moved it far more.
+fn equal_after_three_steps(one: &Path, two: &Path, what: &str) {
+    let d = max_diff(&params(one, 3, "model.safetensors"), &params(two, 3, "model.safetensors"));
+    let mv = moved(one, 3, 1);
+    eprintln!("{what}: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the weights by {mv:e}");
+    assert!(d <= 1e-6, "{what}: max |Δ| = {d:e}");
+    assert!(mv > 1e-5 && mv > 100.0 * d, "{what}: the weights moved only {mv:e}");
+}
+
 #[test]
 fn two_ranks_equal_one_process_accumulating_for_every_method() {
     let root = common::small_world();
@@ -242,11 +251,7 @@ fn finetune_on_two_ranks_equals_one_process_accumulating() {
     let sets = ["optim.max_steps=3", "checkpoint_every=1"];
     single(&finetune_args(&root, &sets, &one));
     ok(&wait_all(spawn_ranks(2, |_| finetune_args(&root, &sets, &two))));
-    let d = max_diff(&params(&one, 3, "model.safetensors"), &params(&two, 3, "model.safetensors"));
-    let mv = moved(&one, 3, 1);
-    eprintln!("finetune: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the detector by {mv:e}");
-    assert!(d <= 1e-6, "max |Δ| = {d:e}");
-    assert!(mv > 1e-5 && mv > 100.0 * d, "the weights moved only {mv:e}");
+    equal_after_three_steps(&one, &two, "finetune");
     // Rank 0 validated and wrote the official files.
     assert!(two.join("eval/metrics_summary.json").exists());
     let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
@@ -291,11 +296,7 @@ fn distill_on_two_ranks_equals_one_process_accumulating() {
     let (one, two) = (base.join("one"), base.join("two"));
     single(&distill(&one));
     ok(&wait_all(spawn_ranks(2, |_| distill(&two))));
-    let d = max_diff(&params(&one, 3, "model.safetensors"), &params(&two, 3, "model.safetensors"));
-    let mv = moved(&one, 3, 1);
-    eprintln!("distill: max |Δ| between 1 process and 2 ranks {d:e}; steps 1→3 moved the CNN by {mv:e}");
-    assert!(d <= 1e-6, "max |Δ| = {d:e}");
-    assert!(mv > 1e-5 && mv > 100.0 * d, "the weights moved only {mv:e}");
+    equal_after_three_steps(&one, &two, "distill");
     assert!(two.join("encoder.safetensors").exists());
 }
 
