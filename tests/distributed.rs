@@ -1,10 +1,12 @@
 //! Data-parallel pretraining over c10d (Gloo on loopback), ranks started as torchrun would start
 //! them (`RANK`, `WORLD_SIZE`, `MASTER_ADDR`, `MASTER_PORT`), and once through torchrun itself.
 //!
-//! The reference is arithmetic, not a stored value: with per-rank BatchNorm and the step RNG keyed
-//! by the micro-batch's number in the run, 2 ranks × 1 scan must give the parameters of 1 process
-//! accumulating 2 micro-batches of 1 scan (the same config: `loader.batch_size=1`,
-//! `optim.accum_steps=2`), up to float summation order.
+//! The reference is arithmetic, not a stored value. Pretraining and distillation: with SyncBatchNorm
+//! (`dist.sync_bn`), the objective's marginals over all ranks (`dist.sync_marginals`, the default)
+//! and the per-view step RNG, 2 ranks × 1 scan must give the parameters of 1 process with batches
+//! of 2 scans (the same config: `loader.batch_size=2`), up to float summation order; with per-rank
+//! BatchNorm or per-rank marginals they must not. Fine-tuning (per-rank BatchNorm, the detection
+//! loss normalised per rank): 2 ranks × 1 scan equal 1 process accumulating 2 micro-batches of 1.
 mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -19,8 +21,15 @@ fn args(root: &Path, sets: &[&str], dir_flag: &str, dir: &Path) -> Vec<String> {
         "ssl.neighbourhood.max_q=1024",
         "threads=1",
         "device=cpu",
-        "loader.batch_size=1",
-        "optim.accum_steps=2",
+        "loader.batch_size=2",
+        "optim.accum_steps=1",
+        "dist.sync_bn=true",
+        // ε = 1 makes AdamW's update about lr·g for these gradients, so that equal parameters mean
+        // equal gradients: at ε = 1e-8 the first update is lr·sign(g), and float rounding in a
+        // gradient of ~0 can flip it by 2·lr.
+        "optim.adamw.eps=1.0",
+        // 10× the default rate, so that two steps move the weights far above float rounding.
+        "optim.lr=2e-3",
         "loader.workers=1",
         "dist.timeout_s=60",
         "dist.check_every=1",
@@ -111,7 +120,7 @@ fn equal_after_three_steps(one: &Path, two: &Path, what: &str) {
 }
 
 #[test]
-fn two_ranks_equal_one_process_accumulating_for_every_method() {
+fn two_ranks_of_one_scan_equal_one_process_of_two_scans_for_every_method() {
     let root = common::small_world();
     let base = common::scratch("dist-equal");
     for method in ["dos", "pointins", "ghostpoint"] {
@@ -124,13 +133,31 @@ fn two_ranks_equal_one_process_accumulating_for_every_method() {
         let mv = moved(&one, 2, 1);
         eprintln!("{method}: max |Δ| between 1 process and 2 ranks {d:e}; step 2 moved the student by {mv:e}");
         assert!(mv > 1e-5 && mv > 100.0 * d, "{method}: the weights moved only {mv:e} in step 2");
-        // Rank 0 wrote the run; run.json records the world size.
+        // Rank 0 wrote the run; run.json records the world size; the logged loss is the batch's.
         let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
         assert_eq!(info["world_size"], 2, "{info}");
         let info1: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(one.join("run.json")).unwrap()).unwrap();
         assert_eq!(info1["world_size"], 1);
-        assert_eq!(std::fs::read_to_string(two.join("metrics.jsonl")).unwrap().lines().count(), 2);
+        let loss = |run: &Path| -> Vec<f64> {
+            let m = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+            m.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["loss.total"].as_f64().unwrap()).collect()
+        };
+        let (l1, l2) = (loss(&one), loss(&two));
+        assert_eq!(l2.len(), 2);
+        assert!(l1.iter().zip(&l2).all(|(a, b)| (a - b).abs() <= 1e-5 * (1.0 + a.abs())), "{method}: logged losses {l1:?} vs {l2:?}");
         assert!(two.join("encoder.safetensors").exists());
+        if method == "dos" {
+            // Controls: per-rank BatchNorm statistics, or per-rank Softmap marginals, train another model.
+            for (name, off) in [("per-rank BatchNorm", "dist.sync_bn=false"), ("per-rank marginals", "dist.sync_marginals=false")] {
+                let other = base.join(format!("dos-{}", &off[5..12]));
+                let sets_off = [sets[0], sets[1], sets[2], off];
+                ok(&wait_all(spawn_ranks(2, |_| args(&root, &sets_off, "--run-dir", &other))));
+                let d_off = max_diff(&params(&one, 2, "model.safetensors"), &params(&other, 2, "model.safetensors"));
+                eprintln!("dos with {name}: max |Δ| from 1 process of 2 scans {d_off:e}");
+                // At least 20× the equality's tolerance (and so 20× its measured difference).
+                assert!(d_off > 20.0 * 1e-6f64.max(d), "{name}: only {d_off:e} from the batch of 2");
+            }
+        }
     }
 }
 
@@ -274,7 +301,7 @@ fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
 }
 
 #[test]
-fn distill_on_two_ranks_equals_one_process_accumulating() {
+fn distill_on_two_ranks_of_one_scan_equals_one_process_of_two() {
     let root = common::small_world();
     let base = common::scratch("dist-distill");
     let teacher = base.join("teacher");
@@ -287,7 +314,7 @@ fn distill_on_two_ranks_equals_one_process_accumulating() {
             "--config".into(),
             concat!(env!("CARGO_MANIFEST_DIR"), "/configs/distill/tiny.yaml").into(),
         ];
-        for s in ["threads=1", "device=cpu", "loader.workers=1", "loader.batch_size=1", "optim.accum_steps=2", "optim.max_steps=3", "checkpoint_every=1", "dist.check_every=1"] {
+        for s in ["threads=1", "device=cpu", "loader.workers=1", "loader.batch_size=2", "dist.sync_bn=true", "optim.adamw.eps=1.0", "optim.max_steps=3", "checkpoint_every=1", "dist.check_every=1"] {
             a.extend(["--set".to_string(), s.to_string()]);
         }
         a.extend(["--run-dir".to_string(), dir.display().to_string()]);

@@ -161,7 +161,7 @@ fn ptv3_m1_loads_pointcept_weights_and_reproduces_its_forward() {
     // Geometry: the same codes, orders and inverses at level 0 (rows follow config.order), the same
     // pooled grids and pooling inverses at levels 1–4.
     let h = Hierarchy::build(&batch, 5, &cfg.orders, cfg.shuffle_plan(), cfg.kmap, &mut Rng::new(0), Some(&perms)).unwrap();
-    assert_eq!(h.origin, [0, 0, 0], "Pointcept's grid starts at 0 on every axis");
+    assert_eq!(h.origins, vec![[0, 0, 0]], "Pointcept's grid starts at 0 on every axis");
     assert_eq!(h.levels[0].ser.depth, 10, "meta.json levels[0].serialized_depth");
     assert!(h.levels[0].ser.code.equal(&out["code"]), "level-0 codes");
     assert!(h.levels[0].ser.order.equal(&out["order"]), "level-0 orders");

@@ -1,6 +1,6 @@
 //! Small layers with PyTorch's parameter names and initialisations: Linear, LayerNorm, BatchNorm1d,
 //! DropPath (per row), GELU. Each stores its tensors under the names the Pointcept checkpoint uses.
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::util::rng::Rng;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
@@ -191,10 +191,47 @@ impl DropPath {
     }
 }
 
-/// Apply an optional drop-path in training; identity otherwise.
-pub fn drop_path(dp: &Option<DropPath>, x: Tensor, train: bool, rng: &mut Rng) -> Result<Tensor> {
-    match (dp, train) {
-        (Some(d), true) => d.forward(&x, rng),
+/// Rows grouped by sample with one random key each ([`crate::nn::ptv3::PointBatch::keys`]).
+#[derive(Debug, Clone, Copy)]
+pub struct SampleKeys<'a> {
+    /// Rows per sample, in row order.
+    pub counts: &'a [i64],
+    pub keys: &'a [u64],
+}
+
+impl DropPath {
+    /// The mask of each sample from its own stream `(u, key)`, where `u` is one draw of `rng` for the
+    /// whole call: a sample's mask is the same whatever it is batched with, and `rng` advances by
+    /// one draw a call however many rows there are.
+    pub fn forward_per_sample(&self, x: &Tensor, samples: SampleKeys, rng: &mut Rng) -> Result<Tensor> {
+        let n = x.size()[0];
+        if samples.counts.iter().sum::<i64>() != n || samples.counts.len() != samples.keys.len() {
+            return Err(Error::runtime(format!(
+                "drop path: {} rows but {} rows in {} samples with {} keys",
+                n,
+                samples.counts.iter().sum::<i64>(),
+                samples.counts.len(),
+                samples.keys.len()
+            )));
+        }
+        let u = rng.next_u64();
+        let keep = 1.0 - self.p;
+        let mut mask: Vec<f32> = Vec::with_capacity(n as usize);
+        for (&c, &key) in samples.counts.iter().zip(samples.keys) {
+            let mut r = Rng::derived(u, &[key]);
+            mask.extend((0..c).map(|_| if r.uniform() < keep { (1.0 / keep) as f32 } else { 0.0 }));
+        }
+        let m = Tensor::f_from_slice(&mask)?.f_to_device(x.device())?.f_to_kind(x.kind())?.f_unsqueeze(1)?;
+        Ok(x.f_mul(&m)?)
+    }
+}
+
+/// Apply an optional drop-path in training (per sample where the rows carry sample keys); identity
+/// otherwise.
+pub fn drop_path(dp: &Option<DropPath>, x: Tensor, train: bool, rng: &mut Rng, samples: Option<SampleKeys>) -> Result<Tensor> {
+    match (dp, train, samples) {
+        (Some(d), true, Some(s)) => d.forward_per_sample(&x, s, rng),
+        (Some(d), true, None) => d.forward(&x, rng),
         _ => Ok(x),
     }
 }
@@ -205,5 +242,31 @@ pub fn numel(t: &Tensor) -> i64 {
         0
     } else {
         t.numel() as i64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Keyed drop path: sample "7"'s mask is the same alone and after another sample (same generator
+    /// state), each call takes one draw of the generator, and about p of the rows are dropped, the
+    /// kept ones scaled by 1/(1 − p).
+    #[test]
+    fn per_sample_drop_path_masks_do_not_depend_on_batch_mates() {
+        let d = DropPath { p: 0.25 };
+        let ones = |n: i64| Tensor::ones([n, 2], (Kind::Float, tch::Device::Cpu));
+        let mut r1 = Rng::new(3);
+        let alone = d.forward_per_sample(&ones(400), SampleKeys { counts: &[400], keys: &[7] }, &mut r1).unwrap();
+        let mut r2 = Rng::new(3);
+        let both = d.forward_per_sample(&ones(700), SampleKeys { counts: &[300, 400], keys: &[9, 7] }, &mut r2).unwrap();
+        assert!(alone.equal(&both.narrow(0, 300, 400)));
+        assert_eq!(r1.next_u64(), r2.next_u64(), "one draw a call, whatever the rows");
+        let v: Vec<f32> = Vec::try_from(&alone.select(1, 0)).unwrap();
+        assert!(v.iter().all(|&x| x == 0.0 || (x - 1.0 / 0.75).abs() < 1e-6));
+        let dropped = v.iter().filter(|&&x| x == 0.0).count();
+        // Binomial(400, 0.25): mean 100, sd 8.7.
+        assert!((60..140).contains(&dropped), "{dropped} of 400 dropped");
+        assert!(d.forward_per_sample(&ones(5), SampleKeys { counts: &[4], keys: &[1] }, &mut r1).is_err());
     }
 }

@@ -91,17 +91,21 @@ pub fn bit_length(v: u64) -> u32 {
     64 - v.leading_zeros()
 }
 
-/// Serialization depth as Pointcept computes it: `bit_length(max(grid) + 1)` over all axes and samples.
+/// Serialization depth as Pointcept computes it: `bit_length(max(grid) + 1)` over all axes (Pointcept
+/// takes the maximum over the whole batch; [`Serialization::encode`] takes it per sample).
 pub fn depth_for(max_coord: u64) -> u32 {
     bit_length(max_coord + 1)
 }
 
-/// Batched codes for one curve: `(batch << 3·depth) | curve(grid)`. Grid coordinates must be
-/// non-negative and below `2^depth`; `3·depth + bit_length(B) ≤ 63` (checked by the caller).
-pub fn encode_batch(curve: Curve, grid: &[[i64; 3]], batch: &[i64], depth: u32) -> Vec<i64> {
+/// Batched codes for one curve: `(batch << 3·depth) | curve(grid, depths[batch])`. Grid coordinates
+/// must be non-negative and below `2^depths[batch]`, every sample depth at most `depth`, and
+/// `3·depth + bit_length(B) ≤ 63` (checked by the caller).
+pub fn encode_batch(curve: Curve, grid: &[[i64; 3]], batch: &[i64], depths: &[u32], depth: u32) -> Vec<i64> {
     grid.par_iter()
         .zip(batch.par_iter())
-        .map(|(g, &b)| (((b as u64) << (3 * depth)) | curve.encode(g[0] as u64, g[1] as u64, g[2] as u64, depth)) as i64)
+        .map(|(g, &b)| {
+            (((b as u64) << (3 * depth)) | curve.encode(g[0] as u64, g[1] as u64, g[2] as u64, depths[b as usize])) as i64
+        })
         .collect()
 }
 
@@ -137,19 +141,26 @@ impl Serialization {
         if curves.is_empty() {
             return Err(Error::config("model.orders", "at least one serialization order is needed"));
         }
-        let mut max = 0i64;
-        for g in grid {
+        // Each sample's depth from its own extent, so that a sample's codes (and so its patches) do not
+        // depend on the samples it is batched with; the batch prefix sits above the deepest sample.
+        let mut max = vec![0i64; num_samples.max(1)];
+        for (g, &b) in grid.iter().zip(batch) {
+            let m = max.get_mut(b as usize).ok_or_else(|| {
+                Error::runtime(format!("serialization: sample index {b} with {num_samples} samples"))
+            })?;
             for &v in g {
                 if v < 0 {
                     return Err(Error::runtime(format!("serialization: negative grid coordinate {g:?}")));
                 }
-                max = max.max(v);
+                *m = (*m).max(v);
             }
         }
-        let depth = depth_for(max as u64);
+        let depths: Vec<u32> = max.iter().map(|&m| depth_for(m as u64)).collect();
+        let depth = depths.iter().copied().max().unwrap_or(1);
         if depth > 16 || 3 * depth + bit_length(num_samples as u64) > 63 {
+            let m = max.iter().max().copied().unwrap_or(0);
             return Err(Error::runtime(format!(
-                "serialization: depth {depth} with {num_samples} samples does not fit 63 bits (max grid coordinate {max})"
+                "serialization: depth {depth} with {num_samples} samples does not fit 63 bits (max grid coordinate {m})"
             )));
         }
         let mut curves = curves.to_vec();
@@ -159,7 +170,7 @@ impl Serialization {
         let n = grid.len() as i64;
         let mut all = Vec::with_capacity(curves.len() * grid.len());
         for &c in &curves {
-            all.extend(encode_batch(c, grid, batch, depth));
+            all.extend(encode_batch(c, grid, batch, &depths, depth));
         }
         let code = Tensor::f_from_slice(&all)?.f_view([curves.len() as i64, n])?.f_to_device(device)?;
         Self::from_codes(code, depth, curves)
@@ -267,13 +278,33 @@ mod tests {
         }
     }
 
+    /// A sample's order does not depend on what it is batched with: sample 1 alone (its own depth
+    /// 3) and beside a larger sample 0 (depth 4) sorts its cells the same way on every curve.
+    #[test]
+    fn a_sample_orders_its_cells_alike_alone_and_in_a_batch() {
+        let small = vec![[3i64, 1, 0], [1, 2, 3], [0, 0, 0], [5, 0, 2], [2, 5, 1]];
+        let alone = Serialization::encode(&small, &[0; 5], 1, &Curve::ALL, None, Device::Cpu).unwrap();
+        let mut grid = vec![[7i64, 7, 7], [0, 0, 0]];
+        grid.extend(&small);
+        let batch = [0i64, 0, 1, 1, 1, 1, 1];
+        let both = Serialization::encode(&grid, &batch, 2, &Curve::ALL, None, Device::Cpu).unwrap();
+        for r in 0..4 {
+            let a: Vec<i64> = Vec::try_from(alone.order.get(r)).unwrap();
+            let b: Vec<i64> = Vec::try_from(both.order.get(r)).unwrap();
+            let b1: Vec<i64> = b.iter().filter(|&&i| i >= 2).map(|&i| i - 2).collect();
+            assert_eq!(a, b1, "curve {:?}", alone.curves[r as usize]);
+        }
+    }
+
     #[test]
     fn batch_prefix_orders_samples_contiguously_and_inverse_inverts() {
         let grid = vec![[3i64, 1, 0], [0, 0, 0], [7, 7, 7], [1, 2, 3], [0, 0, 0], [5, 0, 2]];
         let batch = vec![1i64, 0, 0, 1, 1, 0];
         let mut rng = Rng::new(9);
         let s = Serialization::encode(&grid, &batch, 2, &Curve::ALL, Some(&mut rng), Device::Cpu).unwrap();
-        assert_eq!(s.depth, 4); // bit_length(7 + 1)
+        // Sample 0 reaches 7: bit_length(7 + 1) = 4; sample 1 reaches 5: bit_length(6) = 3.
+        assert_eq!(s.depth, 4);
+        let depth_of = [4u32, 3];
         let mut sorted_curves = s.curves.clone();
         sorted_curves.sort_by_key(|c| Curve::ALL.iter().position(|x| x == c));
         assert_eq!(sorted_curves, Curve::ALL.to_vec());
@@ -288,7 +319,9 @@ mod tests {
                 let g = grid[j];
                 assert_eq!(
                     code[j],
-                    ((batch[j] as u64) << 12 | s.curves[r as usize].encode(g[0] as u64, g[1] as u64, g[2] as u64, 4)) as i64
+                    ((batch[j] as u64) << 12
+                        | s.curves[r as usize].encode(g[0] as u64, g[1] as u64, g[2] as u64, depth_of[batch[j] as usize]))
+                        as i64
                 );
             }
         }

@@ -233,7 +233,7 @@ pub(crate) mod testing {
             }
         }
         let visible = (0..n).map(|i| i % 3 != 0).collect();
-        ViewInput { points, grid, origin: [-1200, -1200, -200], visible, transform: Default::default(), boxes: vec![] }
+        ViewInput { points, grid, origin: [-1200, -1200, -200], visible, transform: Default::default(), boxes: vec![], key: seed }
     }
 }
 

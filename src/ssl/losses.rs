@@ -1,24 +1,20 @@
 //! The geometric (offset) loss of GhostPoint's Eq. geo, averaged over the loss set:
 //! ℓ(i) = | ‖o_i‖ − ‖δ̃_i‖ | + 1 − o_i·δ̃_i / (‖o_i‖ ‖δ̃_i‖ + ε); and the "+Box regression"
 //! variant's smooth-L1 box loss and per-voxel box targets.
+use crate::error::Result;
+use crate::ssl::span;
 use tch::{Kind, Tensor};
 
-pub fn offset_loss(pred: &Tensor, target: &Tensor) -> Tensor {
-    if pred.size()[0] == 0 {
-        return Tensor::zeros([], (Kind::Float, pred.device()));
-    }
+pub fn offset_loss(pred: &Tensor, target: &Tensor) -> Result<Tensor> {
     let pn = pred.norm_scalaropt_dim(2.0, [1].as_slice(), false);
     let tn = target.norm_scalaropt_dim(2.0, [1].as_slice(), false);
     let cos = (pred * target).sum_dim_intlist([1].as_slice(), false, Kind::Float) / (&pn * &tn + 1e-6);
-    ((&pn - &tn).abs() + 1.0 - cos).mean(Kind::Float)
+    span::mean(&((&pn - &tn).abs() + 1.0 - cos))
 }
 
 /// Box regression: smooth-L1 with `beta`, summed over the 8 box parameters, averaged over voxels.
-pub fn box_loss(pred: &Tensor, target: &Tensor, beta: f64) -> Tensor {
-    if pred.size()[0] == 0 {
-        return Tensor::zeros([], (Kind::Float, pred.device()));
-    }
-    pred.smooth_l1_loss(target, tch::Reduction::None, beta).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float)
+pub fn box_loss(pred: &Tensor, target: &Tensor, beta: f64) -> Result<Tensor> {
+    span::mean(&pred.smooth_l1_loss(target, tch::Reduction::None, beta).sum_dim_intlist([1].as_slice(), false, Kind::Float))
 }
 
 /// The box target of a voxel at `x` in the fitted box `b`: (Δcentre, log size, sin 2ψ, cos 2ψ).
@@ -43,11 +39,11 @@ mod tests {
     #[test]
     fn box_loss_values() {
         let t = Tensor::zeros([2, 8], (Kind::Float, tch::Device::Cpu));
-        assert!(box_loss(&t, &t, 1.0).double_value(&[]).abs() < 1e-7);
+        assert!(box_loss(&t, &t, 1.0).unwrap().double_value(&[]).abs() < 1e-7);
         // |d| = 2 ≥ β = 1 on one parameter of one row: 2 − β/2 = 1.5, averaged over 2 rows.
         let p = t.copy();
         let _ = p.get(0).get(3).fill_(2.0);
-        assert!((box_loss(&p, &t, 1.0).double_value(&[]) - 0.75).abs() < 1e-6);
+        assert!((box_loss(&p, &t, 1.0).unwrap().double_value(&[]) - 0.75).abs() < 1e-6);
         let b = crate::geom::boxes::Box3d::new([1.0, 2.0, 0.5], [4.0, 2.0, 1.0], std::f64::consts::FRAC_PI_4);
         let g = box_target(&b, [0.0, 0.0, 0.0]);
         assert_eq!(&g[..3], &[1.0, 2.0, 0.5]);
@@ -57,10 +53,10 @@ mod tests {
     #[test]
     fn offset_loss_values() {
         let t = Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0, 2.0, 0.0]).view([2, 3]);
-        assert!(offset_loss(&t, &t).double_value(&[]).abs() < 1e-5);
+        assert!(offset_loss(&t, &t).unwrap().double_value(&[]).abs() < 1e-5);
         // Opposite direction, same length: 1 − (−1) = 2.
-        assert!((offset_loss(&(-&t), &t).double_value(&[]) - 2.0).abs() < 1e-5);
+        assert!((offset_loss(&(-&t), &t).unwrap().double_value(&[]) - 2.0).abs() < 1e-5);
         // Same direction, double length: | 2 − 1 | and | 4 − 2 | → mean 1.5.
-        assert!((offset_loss(&(&t * 2.0), &t).double_value(&[]) - 1.5).abs() < 1e-5);
+        assert!((offset_loss(&(&t * 2.0), &t).unwrap().double_value(&[]) - 1.5).abs() < 1e-5);
     }
 }

@@ -70,31 +70,40 @@ impl Predictor {
     }
 
     /// G(tokens) on Q. `tokens [M, C]`, `cells` the 0.2 m cells of Q, `centres` their metric centres,
-    /// `offsets` cumulative Q sizes per view (strictly increasing).
+    /// `offsets` cumulative Q sizes per view (strictly increasing), `keys` the views' random keys
+    /// (drop path per view; `None`: one stream).
+    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
         tokens: &Tensor,
         cells: &[[i32; 3]],
         centres: &[[f32; 3]],
         offsets: &[usize],
+        keys: Option<&[u64]>,
         rng: &mut Rng,
         train: bool,
     ) -> Result<Tensor> {
-        self.forward_embedded(&self.proj_in.forward(tokens), cells, centres, offsets, rng, train)
+        self.forward_embedded(&self.proj_in.forward(tokens), cells, centres, offsets, keys, rng, train)
     }
 
     /// G on tokens already projected to the predictor width (`x0 [M, C_G]` = `proj_in(tokens)`).
+    #[allow(clippy::too_many_arguments)]
     pub fn forward_embedded(
         &self,
         x0: &Tensor,
         cells: &[[i32; 3]],
         centres: &[[f32; 3]],
         offsets: &[usize],
+        keys: Option<&[u64]>,
         rng: &mut Rng,
         train: bool,
     ) -> Result<Tensor> {
         let dummy = vec![0f32; cells.len()];
         let pb = PointBatch::from_rows(&dummy, 1, centres, cells, offsets, x0.device())?;
+        let pb = match keys {
+            Some(k) => pb.with_keys(k)?,
+            None => pb,
+        };
         let h = Hierarchy::build(&pb, 1, &self.orders, ShufflePlan::ALWAYS, KmapBackend::Auto, rng, None)?;
         let level = &h.levels[0];
         let mut x = x0.shallow_clone();

@@ -5,6 +5,8 @@
 //! each, columns to the Zipf prior w_k = k^−α / Σ k'^−α (prototype rank = index); finally each column
 //! is normalised into a distribution over points. Student: log-softmax over points of Z_S/τ_S.
 //! Loss: (1/K) Σ_k KL(S_T(:,k) ‖ S_S(:,k)).
+use crate::error::Result;
+use crate::ssl::span;
 use tch::{Kind, Tensor};
 
 /// The Zipf prior over K prototypes, as a [K] tensor on `device`.
@@ -21,31 +23,40 @@ pub struct SinkhornOut {
     pub row_err: f64,
 }
 
-/// Zipf-Sinkhorn on teacher cosine similarities `z` [N, K] (no gradient).
-pub fn zipf_sinkhorn(z: &Tensor, tau_t: f64, alpha: f64, iters: usize) -> SinkhornOut {
+/// Zipf-Sinkhorn on teacher cosine similarities `z` [N, K] (no gradient). The column marginals and
+/// N are those of the whole batch, over every rank's rows ([`span`]).
+pub fn zipf_sinkhorn(z: &Tensor, tau_t: f64, alpha: f64, iters: usize) -> Result<SinkhornOut> {
     tch::no_grad(|| {
         let z = z.to_kind(Kind::Float);
-        let (n, k) = z.size2().expect("similarities are [N, K]");
+        let (n, k) = z.size2()?;
+        let n = span::count(n as usize)?;
         let log_w = zipf_prior(k, alpha, z.device()).log(); // [K]
         let mut lp = &z / tau_t;
-        lp = &lp - lp.logsumexp([0, 1], false); // total mass 1
+        lp = &lp - span::lse_all(&lp)?; // total mass 1
         let log_n = (n as f64).ln();
         for _ in 0..iters {
             lp = &lp - lp.logsumexp([1], true) - log_n; // rows: mass 1/N
-            lp = &lp - lp.logsumexp([0], true) + log_w.unsqueeze(0); // columns: mass w_k
+            lp = &lp - span::lse_rows(&lp)? + log_w.unsqueeze(0); // columns: mass w_k
         }
-        let row_err = (lp.logsumexp([1], false) + log_n).exp().g_sub_scalar(1.0).abs().mean(Kind::Float).double_value(&[]);
-        let log_target = &lp - lp.logsumexp([0], true);
-        SinkhornOut { log_target, row_err }
+        let row_dev = (lp.logsumexp([1], false) + log_n).exp().g_sub_scalar(1.0).abs();
+        let row_err = span::mean(&row_dev)?.double_value(&[]);
+        let log_target = &lp - span::lse_rows(&lp)?;
+        Ok(SinkhornOut { log_target, row_err })
     })
 }
 
-/// Student log-softmap: log-softmax over points (dim 0) of `z`/τ_S.
-pub fn log_softmap(z: &Tensor, tau_s: f64) -> Tensor {
-    (z.to_kind(Kind::Float) / tau_s).log_softmax(0, Kind::Float)
+/// Student log-softmap: log-softmax over points (dim 0) of `z`/τ_S, over every rank's points.
+pub fn log_softmap(z: &Tensor, tau_s: f64) -> Result<Tensor> {
+    let x = z.to_kind(Kind::Float) / tau_s;
+    if span::size() == 1 {
+        return Ok(x.log_softmax(0, Kind::Float));
+    }
+    let lse = span::lse_rows(&x)?;
+    Ok(x - lse)
 }
 
-/// (1/K) Σ_k KL(target(:,k) ‖ student(:,k)) with both given as log-probabilities [N, K].
+/// (1/K) Σ_k KL(target(:,k) ‖ student(:,k)) with both given as log-probabilities [N, K] (a sum over
+/// rows: with a span, this rank's share).
 pub fn softmap_kl(log_target: &Tensor, log_student: &Tensor) -> Tensor {
     let k = log_target.size()[1] as f64;
     (log_target.exp() * (log_target - log_student)).sum(Kind::Float) / k
@@ -53,10 +64,10 @@ pub fn softmap_kl(log_target: &Tensor, log_student: &Tensor) -> Tensor {
 
 /// The per-voxel ("row") alternative for the predictor loss (spec §7.3 switch): KL between the
 /// row-normalised Sinkhorn target and the student's softmax over prototypes, averaged over voxels.
-pub fn row_kl(log_target_cols: &Tensor, z_student: &Tensor, tau_s: f64) -> Tensor {
+pub fn row_kl(log_target_cols: &Tensor, z_student: &Tensor, tau_s: f64) -> Result<Tensor> {
     let lt = log_target_cols - log_target_cols.logsumexp([1], true);
     let ls = (z_student.to_kind(Kind::Float) / tau_s).log_softmax(1, Kind::Float);
-    (lt.exp() * (&lt - ls)).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float)
+    span::mean(&(lt.exp() * (&lt - ls)).sum_dim_intlist([1].as_slice(), false, Kind::Float))
 }
 
 #[cfg(test)]
@@ -68,7 +79,7 @@ mod tests {
         tch::manual_seed(0);
         let (n, k) = (400, 32);
         let z = Tensor::rand([n, k], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
-        let out = zipf_sinkhorn(&z, 0.035, 1.3, 200);
+        let out = zipf_sinkhorn(&z, 0.035, 1.3, 200).unwrap();
         assert!(out.row_err < 1e-3, "row marginals not met: {}", out.row_err);
         // Columns of the target are distributions over points.
         let cs = out.log_target.exp().sum_dim_intlist([0].as_slice(), false, Kind::Float);
@@ -98,10 +109,10 @@ mod tests {
     fn kl_is_zero_for_equal_maps_and_positive_otherwise() {
         tch::manual_seed(1);
         let z = Tensor::randn([50, 8], (Kind::Float, tch::Device::Cpu));
-        let a = log_softmap(&z, 0.05);
+        let a = log_softmap(&z, 0.05).unwrap();
         assert!(softmap_kl(&a, &a).double_value(&[]).abs() < 1e-6);
-        let b = log_softmap(&(z.shallow_clone() * 0.5), 0.05);
+        let b = log_softmap(&(z.shallow_clone() * 0.5), 0.05).unwrap();
         assert!(softmap_kl(&a, &b).double_value(&[]) > 1e-3);
-        assert!(row_kl(&a, &z, 0.05).double_value(&[]).is_finite());
+        assert!(row_kl(&a, &z, 0.05).unwrap().double_value(&[]).is_finite());
     }
 }

@@ -41,7 +41,13 @@ pub fn make_views(scan: &Scan, spec: &ViewSpec, rng: &mut Rng) -> Result<Vec<Vie
         return Err(crate::data::loader::empty_scan_error(scan).into());
     }
     let views: Vec<Option<ViewInput>> = (0..2).map(|_| one_view(scan, spec, rng)).collect::<Result<_>>()?;
-    Ok(views.into_iter().collect::<Option<Vec<_>>>().unwrap_or_default())
+    // The scan's own key, from its loader stream (seed, epoch, scan): what the step draws per view.
+    let scan_key = rng.next_u64();
+    let mut views = views.into_iter().collect::<Option<Vec<_>>>().unwrap_or_default();
+    for (v, view) in views.iter_mut().enumerate() {
+        view.key = Rng::derived(scan_key, &[v as u64]).next_u64();
+    }
+    Ok(views)
 }
 
 fn one_view(scan: &Scan, spec: &ViewSpec, rng: &mut Rng) -> Result<Option<ViewInput>> {
@@ -61,5 +67,6 @@ fn one_view(scan: &Scan, spec: &ViewSpec, rng: &mut Rng) -> Result<Option<ViewIn
         visible: mask.visible,
         transform,
         boxes,
+        key: 0,
     }))
 }

@@ -9,8 +9,11 @@
 //! multiple of `W` by repeating its start, rank `r` taking every `W`-th scan from `r`), so the
 //! scans of one optimizer step are the same set at every world size. Gradients are averaged over
 //! ranks after the backward (DDP's semantics; no overlap with the backward: tch exposes no autograd
-//! hooks), in buckets of `dist.bucket_mb`. BatchNorm keeps per-rank statistics (DDP's default), so
-//! `W` ranks × 1 scan equal one process accumulating `W` micro-batches of 1 scan, not one batch of `W`.
+//! hooks), in buckets of `dist.bucket_mb`. BatchNorm keeps per-rank statistics (DDP's default)
+//! unless `dist.sync_bn`; the pretraining objective's batch-wide normalisations run over all ranks
+//! (`dist.sync_marginals`, `ssl::span`), and the step's random draws are per view
+//! (`ssl::objective::StepRng`): with both on, `W` ranks × `b` scans give the parameters of one
+//! process with batches of `W·b` scans.
 use crate::error::{Error, Result};
 pub use ghostpoint_dist::{Launch, World};
 use serde::{Deserialize, Serialize};
@@ -32,11 +35,16 @@ pub struct DistConfig {
     /// SyncBatchNorm: every BatchNorm1d (PTv3, the sparse CNN, the detector's projection) in
     /// training takes its statistics over all ranks' rows (default: per rank, as DDP).
     pub sync_bn: bool,
+    /// Pretraining and distillation: the Zipf-Sinkhorn and Softmap column marginals and the row
+    /// counts of the loss means run over every rank's rows (`ssl::span`, as Sonata all-reduces its
+    /// Sinkhorn marginals), so W ranks of b scans compute the loss of one batch of W·b scans.
+    /// `false`: each rank normalises over its own micro-batch (one process accumulating W micro-batches).
+    pub sync_marginals: bool,
 }
 
 impl Default for DistConfig {
     fn default() -> Self {
-        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0, sync_bn: false }
+        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0, sync_bn: false, sync_marginals: true }
     }
 }
 
@@ -124,6 +132,9 @@ pub fn join_ranks<C: DataParallel>(cfg: &C) -> Result<(Ranks, tch::Device)> {
     let world = std::rc::Rc::new(world);
     if cfg.dist().sync_bn && world.distributed() {
         install_sync_bn(world.clone());
+    }
+    if cfg.dist().sync_marginals && world.distributed() {
+        crate::ssl::span::install(Some(world.clone()));
     }
     Ok((Ranks { world, shard }, device))
 }

@@ -3,12 +3,17 @@
 //! the gradient average over ranks, clip → AdamW, the job's own after-step (the EMA teacher), a
 //! `PretrainRow` a step (rank 0), checkpoints and the agreed stop on a signal.
 //!
-//! The step RNG is derived from (seed, the job's stream, step, the micro-batch's number in the run at
-//! any world size: [`Shard::micro_key`]), which for one process is its micro-batch counter.
+//! The step RNG is derived from (seed, the job's stream, step) alone: every micro-batch and rank of a
+//! step shares it, and what is drawn per scan comes from the view's own key
+//! ([`crate::ssl::objective::StepRng`]). With the batch spread over ranks ([`crate::ssl::span`]) a
+//! rank's loss is its share of the batch loss, scaled by the world size before the backward (the
+//! gradient average divides by it), and the logged terms are the batch's (summed over ranks).
 use crate::data::loader::Loader;
 use crate::error::{Error, Result};
 use crate::records::pretrain::{PretrainRow, Phase};
+use crate::records::pretrain::LossValues;
 use crate::ssl::objective::{StepStats, ViewInput};
+use crate::ssl::span;
 use crate::train::adamw::AdamW;
 use crate::train::dist::{self, Ranks};
 use crate::train::kit::{accumulate, after_step_on, check_finite, optimizer_step, OptimConfig, TrainState};
@@ -64,6 +69,7 @@ pub fn run(
     // A resumed run's state is its loaded checkpoint: not written again at the same step.
     let mut saved_at = (state.step > 0).then_some(state.step);
     let mut sparse = 0usize;
+    let collective_loss = world.distributed() && (s.dist.sync_bn || s.dist.sync_marginals);
     let save = |run: &RunDir, opt: &AdamW, state: &TrainState| if run.writes() { job.save(run, opt, state) } else { Ok(()) };
     'outer: while state.step < total {
         let (step0, micro0, full_epoch) = (state.step, micro, state.batch_in_epoch == 0);
@@ -83,7 +89,14 @@ pub fn run(
             let views: Vec<ViewInput> = batch.into_iter().flatten().collect();
             state.batch_in_epoch = it.position();
             let step = state.step;
-            let done = if views.is_empty() {
+            // With collectives inside the loss every rank must run it: all skip a micro-batch that
+            // left any rank without a view.
+            let skip = match collective_loss {
+                true => world.sum_f64(if views.is_empty() { 0.0 } else { 1.0 }).map_err(|e| Error::runtime(format!("distributed: {e}")))?
+                    < world.size as f64,
+                false => views.is_empty(),
+            };
+            let done = if skip {
                 // Nothing to learn from; a rank still counts the micro-batch so that all ranks step together.
                 if !world.distributed() {
                     continue;
@@ -91,17 +104,18 @@ pub fn run(
                 micro += 1;
                 micro.is_multiple_of(accum)
             } else {
-                let mut rng = Rng::derived(s.seed, &[job.rng_stream(), step, shard.micro_key(step, micro % accum)]);
+                let mut rng = Rng::derived(s.seed, &[job.rng_stream(), step]);
                 let want_dump = s.dump_every > 0 && (step + 1).is_multiple_of(s.dump_every) && micro.is_multiple_of(accum);
                 let (loss, mut st) = job.loss(&views, step, total, &mut rng, want_dump)?;
                 if !st.dump.is_empty() && run.writes() {
                     crate::train::kit::write_dump(&run.path, step + 1, std::mem::take(&mut st.dump))?;
                 }
+                batch_values(&mut st.losses)?;
                 let l = &st.losses;
                 let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
                 check_finite(l.total, step, &terms, &run.join("ckpt"))?;
                 let t_bw = timed("backward");
-                let done = accumulate(&loss, accum, &mut micro);
+                let done = accumulate(&(loss * span::size() as f64), accum, &mut micro);
                 (st.timings.backward_ms, st.timings.load_ms) = (t_bw.ms(), load_ms);
                 last = Some(st);
                 done
@@ -163,5 +177,16 @@ pub fn run(
     if saved_at != Some(state.step) {
         save(run, opt, state)?;
     }
+    Ok(())
+}
+
+/// The loss terms of the whole batch: each rank's shares summed over the ranks the batch is spread
+/// over (unchanged without a span).
+fn batch_values(l: &mut LossValues) -> Result<()> {
+    let v = [l.total, l.sem_vis, l.geo_vis, l.sem_cross.unwrap_or(0.0), l.geo_cross.unwrap_or(0.0), l.sem_nvis, l.geo_nvis, l.box_reg];
+    let s = span::sum_values(&v)?;
+    (l.total, l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis, l.box_reg) = (s[0], s[1], s[2], s[5], s[6], s[7]);
+    l.sem_cross = l.sem_cross.map(|_| s[3]);
+    l.geo_cross = l.geo_cross.map(|_| s[4]);
     Ok(())
 }

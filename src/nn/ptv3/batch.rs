@@ -25,6 +25,10 @@ pub struct PointBatch {
     /// Host copies used for serialization and kernel maps.
     pub grid_host: Vec<[i64; 3]>,
     pub batch_host: Vec<i64>,
+    /// One random key per sample (a scan view's identity in the run): drop path then draws each
+    /// sample's mask from its own key, so a sample's masks do not depend on its batch-mates (data
+    /// parallelism splits batches across ranks). `None`: one stream over all rows.
+    pub keys: Option<std::rc::Rc<[u64]>>,
 }
 
 impl PointBatch {
@@ -97,6 +101,7 @@ impl PointBatch {
             offsets: offsets.to_vec(),
             grid_host,
             batch_host,
+            keys: None,
         })
     }
 
@@ -126,6 +131,15 @@ impl PointBatch {
             }
         }
         Self::from_rows(&feat, 4, &coord, &grid, &[grid.len()], device)
+    }
+
+    /// The batch with one drop-path key per sample ([`PointBatch::keys`]).
+    pub fn with_keys(mut self, keys: &[u64]) -> Result<Self> {
+        if keys.len() != self.num_samples() {
+            return Err(Error::runtime(format!("{} sample keys for {} samples", keys.len(), self.num_samples())));
+        }
+        self.keys = Some(keys.into());
+        Ok(self)
     }
 
     pub fn len(&self) -> usize {
@@ -173,7 +187,7 @@ impl PointBatch {
             let g = self.grid_host[i];
             ng.push([g[0] as i32, g[1] as i32, g[2] as i32]);
         }
-        Self::from_rows(&nf, c, &nc, &ng, &self.offsets, self.device())
+        Ok(PointBatch { keys: self.keys.clone(), ..Self::from_rows(&nf, c, &nc, &ng, &self.offsets, self.device())? })
     }
 }
 

@@ -1,7 +1,7 @@
 //! The PTv3 embedding stem (§A3) and the pre-norm transformer block with xCPE (§A4).
 use crate::error::Result;
 use crate::nn::attention::{AttnPrecision, SerializedAttention};
-use crate::nn::layers::{drop_path, gelu, BatchNorm1d, DropPath, LayerNorm, Linear, WeightInit};
+use crate::nn::layers::{drop_path, gelu, BatchNorm1d, DropPath, LayerNorm, Linear, SampleKeys, WeightInit};
 use crate::nn::ptv3::level::SparseLevel;
 use crate::nn::ptv3::timing::{self, Part};
 use crate::nn::spconv::{ExecPolicy, SparseConv3d};
@@ -117,9 +117,10 @@ impl Block {
         let t = timing::start();
         let a = self.attn.forward(&self.norm1.forward(&x), &patches, &ser.order.f_get(r)?, &ser.inverse.f_get(r)?)?;
         timing::stop(Part::Attention, t);
-        let x = &x + drop_path(&self.drop_path, a, train, rng)?;
+        let samples = level.keys.as_deref().map(|keys| SampleKeys { counts: &level.counts, keys });
+        let x = &x + drop_path(&self.drop_path, a, train, rng, samples)?;
         // 3. x ← x + DropPath(MLP(LN2(x)))
         let m = self.mlp.fc2.forward(&gelu(&self.mlp.fc1.forward(&self.norm2.forward(&x))));
-        Ok(&x + drop_path(&self.drop_path, m, train, rng)?)
+        Ok(&x + drop_path(&self.drop_path, m, train, rng, samples)?)
     }
 }

@@ -23,8 +23,10 @@ pub struct SparseLevel {
     pub batch: Tensor,
     /// `[N_s, 3]` float32 mean coordinate of the input points in each cell.
     pub coord: Tensor,
-    /// Cells per sample.
+    /// Cells per sample (rows are grouped by sample, in sample order).
     pub counts: Vec<i64>,
+    /// Per-sample random keys (from [`PointBatch::keys`]): drop-path masks drawn per sample.
+    pub keys: Option<Rc<[u64]>>,
     pub ser: Serialization,
     backend: KmapBackend,
     kmaps: RefCell<Vec<(usize, Rc<KernelMap>)>>,
@@ -88,6 +90,7 @@ impl SparseLevel {
             batch,
             coord,
             counts,
+            keys: self.keys.clone(),
             ser,
             backend: self.backend,
             kmaps: RefCell::new(Vec::new()),
@@ -126,8 +129,10 @@ pub struct Hierarchy {
     pub levels: Vec<SparseLevel>,
     /// `pools[s]` groups level `s` into level `s + 1`.
     pub pools: Vec<Clusters>,
-    /// Batch-wide origin subtracted from the caller's grid (a multiple of `2^(S−1)` on every axis).
-    pub origin: [i64; 3],
+    /// Each sample's origin subtracted from the caller's grid: its minimum rounded down to a multiple
+    /// of `2^(S−1)` on every axis (per sample, so that a sample's levels, codes and patches do not
+    /// depend on the samples it is batched with).
+    pub origins: Vec<[i64; 3]>,
 }
 
 impl Hierarchy {
@@ -145,26 +150,16 @@ impl Hierarchy {
         if batch.is_empty() {
             return Err(Error::data("point batch", "no points"));
         }
-        let align = 1i64 << (stages.max(1) - 1);
-        let mut origin = [i64::MAX; 3];
-        let mut max = [i64::MIN; 3];
-        for g in &batch.grid_host {
-            for a in 0..3 {
-                origin[a] = origin[a].min(g[a]);
-                max[a] = max[a].max(g[a]);
-            }
-        }
-        for a in 0..3 {
-            origin[a] = origin[a].div_euclid(align) * align;
-            if max[a] - origin[a] > MAX_LOCAL_COORD {
-                return Err(Error::data(
-                    "point batch",
-                    format!("grid axis {a} spans {}..={} (more than {MAX_LOCAL_COORD} cells)", origin[a], max[a]),
-                ));
-            }
-        }
-        let local: Vec<[i64; 3]> =
-            batch.grid_host.iter().map(|g| [g[0] - origin[0], g[1] - origin[1], g[2] - origin[2]]).collect();
+        let origins = sample_origins(batch, stages)?;
+        let local: Vec<[i64; 3]> = batch
+            .grid_host
+            .iter()
+            .zip(&batch.batch_host)
+            .map(|(g, &b)| {
+                let o = origins[b as usize];
+                [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
+            })
+            .collect();
         let device = batch.device();
         let ser = match (shuffle.input, given) {
             (true, Some(g)) => {
@@ -182,6 +177,7 @@ impl Hierarchy {
             batch: batch.batch.shallow_clone(),
             coord: batch.coord.f_to_kind(Kind::Float)?,
             counts: batch.counts(),
+            keys: batch.keys.clone(),
             ser,
             backend,
             kmaps: RefCell::new(Vec::new()),
@@ -201,14 +197,15 @@ impl Hierarchy {
             levels.push(next);
             pools.push(clusters);
         }
-        Ok(Hierarchy { levels, pools, origin })
+        Ok(Hierarchy { levels, pools, origins })
     }
 
     /// Grid coordinates of level `s` in the caller's frame: `floor(grid / 2^s)`.
     pub fn caller_grid(&self, s: usize) -> Result<Tensor> {
-        let o: Vec<i64> = self.origin.iter().map(|&v| v >> s).collect();
+        let o: Vec<i64> = self.origins.iter().flat_map(|o| o.map(|v| v >> s)).collect();
         let lv = &self.levels[s];
-        Ok(lv.grid.f_add(&Tensor::f_from_slice(&o)?.f_to_device(lv.grid.device())?)?)
+        let per_row = Tensor::f_from_slice(&o)?.f_view([-1, 3])?.f_to_device(lv.grid.device())?.f_index_select(0, &lv.batch)?;
+        Ok(lv.grid.f_add(&per_row)?)
     }
 
     /// Map from level-0 rows to level-`s` rows (composition of the pooling inverses).
@@ -220,4 +217,31 @@ impl Hierarchy {
         }
         Ok(m)
     }
+}
+
+/// Each sample's origin (its minimum on every axis, rounded down to a multiple of `2^(stages−1)`),
+/// with the extent check: local coordinates must fit the kernel-map keys.
+fn sample_origins(batch: &PointBatch, stages: usize) -> Result<Vec<[i64; 3]>> {
+    let align = 1i64 << (stages.max(1) - 1);
+    let b = batch.num_samples();
+    let (mut origin, mut max) = (vec![[i64::MAX; 3]; b], vec![[i64::MIN; 3]; b]);
+    for (g, &s) in batch.grid_host.iter().zip(&batch.batch_host) {
+        let s = s as usize;
+        for a in 0..3 {
+            origin[s][a] = origin[s][a].min(g[a]);
+            max[s][a] = max[s][a].max(g[a]);
+        }
+    }
+    for s in 0..b {
+        for a in 0..3 {
+            origin[s][a] = origin[s][a].div_euclid(align) * align;
+            if max[s][a] - origin[s][a] > MAX_LOCAL_COORD {
+                return Err(Error::data(
+                    "point batch",
+                    format!("sample {s}: grid axis {a} spans {}..={} (more than {MAX_LOCAL_COORD} cells)", origin[s][a], max[s][a]),
+                ));
+            }
+        }
+    }
+    Ok(origin)
 }

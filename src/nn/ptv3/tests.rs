@@ -129,6 +129,37 @@ fn output_is_independent_of_input_point_order() {
     }
 }
 
+/// A sample's features do not depend on the samples batched with it (what data parallelism relies
+/// on): scan A alone, and after a larger scan B whose grid starts 40 cells lower on x (so that one
+/// batch-wide origin or one batch-wide curve depth would move A's codes and patches), give the same
+/// up-cast features in eval mode (no batch statistics, no drop path).
+#[test]
+fn a_sample_encodes_alike_alone_and_batched() {
+    let mut rng = Rng::new(21);
+    let a = synthetic_scan(&mut rng, 6, 500, 5.0);
+    let b = synthetic_scan(&mut rng, 8, 700, 9.0);
+    let shift = |g: &[[i32; 3]], dx: i32| g.iter().map(|c| [c[0] + dx, c[1], c[2]]).collect::<Vec<_>>();
+    let ga = shift(&a.grid, 40);
+    let alone = PointBatch::from_parts(&a.points, &ga, &[a.points.len()], Device::Cpu).unwrap();
+    let mut p = b.points.clone();
+    p.extend_from_slice(&a.points);
+    let mut g = b.grid.clone();
+    g.extend(ga.iter().copied());
+    let both = PointBatch::from_parts(&p, &g, &[b.points.len(), p.len()], Device::Cpu).unwrap();
+    let (_vs, m) = build(&tiny(Ptv3Mode::EncoderOnly { up_cast_level: 2 }), 6);
+    let ua = m.forward(&alone, &mut Rng::new(5), false).unwrap().upcast.unwrap();
+    let ub = m.forward(&both, &mut Rng::new(5), false).unwrap().upcast.unwrap();
+    let rows = ub.batch.eq(1).nonzero().squeeze_dim(1);
+    let (fb, gb) = (ub.feat.index_select(0, &rows), ub.grid.index_select(0, &rows));
+    // Match cells by their caller-frame coordinates.
+    let key = |g: &Tensor| g.select(1, 0) * 1_000_000 + g.select(1, 1) * 1000 + g.select(1, 2);
+    let (ka, ia) = key(&ua.grid).sort(0, false);
+    let (kb, ib) = key(&gb).sort(0, false);
+    assert!(ka.equal(&kb), "the same cells");
+    let d = max_abs(&(ua.feat.index_select(0, &ia) - fb.index_select(0, &ib)));
+    assert!(d < 1e-5 * (1.0 + max_abs(&ua.feat)), "A's features differ by {d} when batched with B");
+}
+
 #[test]
 fn deterministic_under_a_seed() {
     let b = small_batch(3);

@@ -14,6 +14,7 @@ use crate::geom::transform::mat_vec;
 use crate::ssl::config::SslConfig;
 use crate::ssl::losses::offset_loss;
 use crate::ssl::softmap::{log_softmap, softmap_kl, zipf_sinkhorn};
+use crate::ssl::span;
 use tch::{Kind, Tensor};
 
 /// Matched (student row, teacher row) pairs across the two views of each scan.
@@ -74,18 +75,18 @@ impl CrossMatch {
 
 /// L_sem,cross: Zipf-Sinkhorn on the matched teacher rows against the student's log-softmap over the
 /// matched student rows (zero without matches).
-pub fn sem_cross(t_z: &Tensor, s_z: &Tensor, m: &CrossMatch, cfg: &SslConfig) -> Tensor {
+pub fn sem_cross(t_z: &Tensor, s_z: &Tensor, m: &CrossMatch, cfg: &SslConfig) -> Result<Tensor> {
     let dev = s_z.device();
-    if m.student.is_empty() {
-        return Tensor::zeros([], (Kind::Float, dev));
+    if span::count(m.student.len())? == 0 {
+        return Ok(Tensor::zeros([], (Kind::Float, dev)));
     }
-    let sk = zipf_sinkhorn(&t_z.index_select(0, &t_i64(&m.teacher, dev)), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
-    softmap_kl(&sk.log_target, &log_softmap(&s_z.index_select(0, &t_i64(&m.student, dev)), cfg.tau_student))
+    let sk = zipf_sinkhorn(&t_z.index_select(0, &t_i64(&m.teacher, dev)), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters)?;
+    Ok(softmap_kl(&sk.log_target, &log_softmap(&s_z.index_select(0, &t_i64(&m.student, dev)), cfg.tau_student)?))
 }
 
 /// L_geo,cross: the student's offsets on view a against the partner's offset targets δ̃_b mapped
 /// into view a's frame, over the matches whose teacher voxel has a target.
-pub fn geo_cross(o_s: &Tensor, m: &CrossMatch, inst: &Instances, views: &[ViewInput]) -> Tensor {
+pub fn geo_cross(o_s: &Tensor, m: &CrossMatch, inst: &Instances, views: &[ViewInput]) -> Result<Tensor> {
     let dev = o_s.device();
     let maps: Vec<[[f64; 3]; 3]> = (0..views.len()).map(|a| views[a ^ 1].transform.vector_map_to(&views[a].transform)).collect();
     let (mut rows, mut tg) = (Vec::new(), Vec::new());
@@ -96,9 +97,6 @@ pub fn geo_cross(o_s: &Tensor, m: &CrossMatch, inst: &Instances, views: &[ViewIn
             tg.extend(mat_vec(&maps[m.view[k]], inst.target[t].map(|x| x as f64)).map(|x| x as f32));
         }
     }
-    if rows.is_empty() {
-        return Tensor::zeros([], (Kind::Float, dev));
-    }
     offset_loss(&o_s.index_select(0, &t_i64(&rows, dev)), &Tensor::from_slice(&tg).to_device(dev).view([-1, 3]))
 }
 
@@ -107,7 +105,7 @@ mod tests {
     use super::*;
 
     fn view(transform: ViewTransform) -> ViewInput {
-        ViewInput { points: vec![], grid: vec![], origin: [0; 3], visible: vec![], transform, boxes: vec![] }
+        ViewInput { points: vec![], grid: vec![], origin: [0; 3], visible: vec![], transform, boxes: vec![], key: 0 }
     }
 
     /// Scan points (1, 0, 0) and (5, 0, 0); view 0 is the scan, view 1 rotates it by +90° about z
@@ -132,10 +130,10 @@ mod tests {
         inst.target[2] = [0.0, 2.0, 0.0];
         inst.has_target[2] = true;
         let o = |row0: [f32; 3]| Tensor::from_slice(&[row0, [0.0; 3], [0.0; 3], [0.0; 3]].concat()).view([4, 3]);
-        let exact = geo_cross(&o([2.0, 0.0, 0.0]), &m, &inst, &views).double_value(&[]);
+        let exact = geo_cross(&o([2.0, 0.0, 0.0]), &m, &inst, &views).unwrap().double_value(&[]);
         assert!(exact.abs() < 1e-5, "{exact}");
         // The unmapped vector is 90° off: | 2 − 2 | + 1 − cos 90° = 1.
-        let unmapped = geo_cross(&o([0.0, 2.0, 0.0]), &m, &inst, &views).double_value(&[]);
+        let unmapped = geo_cross(&o([0.0, 2.0, 0.0]), &m, &inst, &views).unwrap().double_value(&[]);
         assert!((unmapped - 1.0).abs() < 1e-5, "{unmapped}");
         assert!(CrossMatch::new(&views[..1], &s_batch, &s_xyz, &t_batch, &t_xyz, 0.4).is_err());
     }

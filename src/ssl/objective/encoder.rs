@@ -99,16 +99,16 @@ pub fn encode_student(student: &SslNet, sb: &PointBatch, views: &[ViewInput], g:
 
 /// L_sem,vis: Zipf-Sinkhorn target on the teacher's V^vis rows against the student's log-softmap
 /// over V^vis (DOS). Returns the term and the Sinkhorn row-marginal error.
-pub fn sem_vis(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfig) -> (Tensor, f64) {
-    let (l, err, _) = sem_vis_target(t_z, s_z, join, cfg);
-    (l, err)
+pub fn sem_vis(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfig) -> Result<(Tensor, f64)> {
+    let (l, err, _) = sem_vis_target(t_z, s_z, join, cfg)?;
+    Ok((l, err))
 }
 
 /// [`sem_vis`] and the target itself: `[N_vis, K]` log-probabilities of the teacher's plan.
-pub fn sem_vis_target(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfig) -> (Tensor, f64, Tensor) {
+pub fn sem_vis_target(t_z: &Tensor, s_z: &Tensor, join: &VisJoin, cfg: &SslConfig) -> Result<(Tensor, f64, Tensor)> {
     let idx = t_i64(&join.vis_to_o, s_z.device());
-    let sk = zipf_sinkhorn(&t_z.index_select(0, &idx), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
-    (softmap_kl(&sk.log_target, &log_softmap(s_z, cfg.tau_student)), sk.row_err, sk.log_target)
+    let sk = zipf_sinkhorn(&t_z.index_select(0, &idx), cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters)?;
+    Ok((softmap_kl(&sk.log_target, &log_softmap(s_z, cfg.tau_student)?), sk.row_err, sk.log_target))
 }
 
 /// Fraction of V^vis cells whose most likely prototype is the same under the teacher's target
@@ -141,7 +141,15 @@ pub struct Instances {
 }
 
 /// Ground removal, PIT, clustering per view (PointINS' ODR → SCR) on the teacher's V^o.
-pub fn discover_instances(t: &TeacherOut, n_views: usize, cfg: &SslConfig, g: LossGrid, rng: &mut Rng) -> Instances {
+/// Each view clusters with its own stream, `view_rng(key)` of the view's key.
+pub fn discover_instances(
+    t: &TeacherOut,
+    views: &[ViewInput],
+    cfg: &SslConfig,
+    g: LossGrid,
+    view_rng: impl Fn(u64) -> Rng,
+) -> Instances {
+    let n_views = views.len();
     let n_o = t.batch.len();
     let dev = t.u.feat.device();
     let mut out = Instances {
@@ -157,7 +165,7 @@ pub fn discover_instances(t: &TeacherOut, n_views: usize, cfg: &SslConfig, g: Lo
         let ground = ground_points(&xyz, &cfg.ground);
         let offs: Vec<[f32; 3]> = rows.iter().map(|&i| t.offsets[i]).collect();
         let feats = t.u.feat.index_select(0, &t_i64(&rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
-        let d = discover(&xyz, &feats, &offs, &ground, &cfg.cluster, cfg.pit_mu, cfg.pit_sigma, rng);
+        let d = discover(&xyz, &feats, &offs, &ground, &cfg.cluster, cfg.pit_mu, cfg.pit_sigma, &mut view_rng(views[b].key));
         let clustered = d.has_target.iter().filter(|x| **x).count();
         if clustered > 0 {
             pit_sum += d.mean_pit_magnitude as f64 * clustered as f64;
@@ -190,28 +198,22 @@ fn norm(v: [f32; 3]) -> f64 {
 }
 
 /// L_geo,vis over the non-ground visible voxels; also the mean target length ‖δ̃‖ (m).
-pub fn geo_vis(o_s: &Tensor, join: &VisJoin, inst: &Instances) -> (Tensor, Option<f64>) {
+pub fn geo_vis(o_s: &Tensor, join: &VisJoin, inst: &Instances) -> Result<(Tensor, Option<f64>)> {
     let dev = o_s.device();
     let sel: Vec<i64> =
         (0..join.vis_to_o.len()).filter(|&s| inst.has_target[join.vis_to_o[s] as usize]).map(|s| s as i64).collect();
-    if sel.is_empty() {
-        return (Tensor::zeros([], (Kind::Float, dev)), None);
-    }
     let tg: Vec<[f32; 3]> = sel.iter().map(|&s| inst.target[join.vis_to_o[s as usize] as usize]).collect();
-    let len = tg.iter().map(|v| norm(*v)).sum::<f64>() / tg.len() as f64;
+    let len = (!tg.is_empty()).then(|| tg.iter().map(|v| norm(*v)).sum::<f64>() / tg.len() as f64);
     let flat: Vec<f32> = tg.into_iter().flatten().collect();
-    let l = offset_loss(&o_s.index_select(0, &t_i64(&sel, dev)), &Tensor::from_slice(&flat).to_device(dev).view([-1, 3]));
-    (l, Some(len))
+    let l = offset_loss(&o_s.index_select(0, &t_i64(&sel, dev)), &Tensor::from_slice(&flat).to_device(dev).view([-1, 3]))?;
+    Ok((l, len))
 }
 
 /// "+Box regression": smooth-L1 on the student's visible voxels of fitted pseudo-instances.
-pub fn box_term(head: &BoxHead, f: &Tensor, join: &VisJoin, inst: &Instances, beta: f64) -> Tensor {
+pub fn box_term(head: &BoxHead, f: &Tensor, join: &VisJoin, inst: &Instances, beta: f64) -> Result<Tensor> {
     let dev = f.device();
     let sel: Vec<i64> =
         (0..join.vis_to_o.len()).filter(|&s| inst.box_target[join.vis_to_o[s] as usize].is_some()).map(|s| s as i64).collect();
-    if sel.is_empty() {
-        return Tensor::zeros([], (Kind::Float, dev));
-    }
     let bt: Vec<f32> =
         sel.iter().flat_map(|&s| inst.box_target[join.vis_to_o[s as usize] as usize].unwrap_or_default()).collect();
     box_loss(&head.forward(&f.index_select(0, &t_i64(&sel, dev))), &Tensor::from_slice(&bt).to_device(dev).view([-1, 8]), beta)
@@ -233,7 +235,7 @@ mod tests {
         };
         // Student offsets: exact on the first voxel, the opposite direction at the same length on the last.
         let o = Tensor::from_slice(&[3.0f32, 4.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, -2.0]).view([3, 3]);
-        let (l, len) = geo_vis(&o, &join, &inst);
+        let (l, len) = geo_vis(&o, &join, &inst).unwrap();
         // ℓ = 0 for the first; | 2 − 2 | + 1 − (−1) = 2 for the last: mean 1 (cos carries ε = 1e-6).
         assert!((l.double_value(&[]) - 1.0).abs() < 1e-5, "{}", l.double_value(&[]));
         assert!((len.unwrap() - 3.5).abs() < 1e-9);

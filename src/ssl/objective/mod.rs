@@ -30,6 +30,7 @@ use crate::ssl::config::{Method, SslConfig, Variant};
 use crate::ssl::model::SslNet;
 use crate::ssl::neighbourhood::QKind;
 use crate::ssl::schedules::{Branch, Branches};
+use crate::ssl::span;
 use crate::util::progress::{timed, Timed};
 use crate::util::rng::Rng;
 use tch::{Kind, Tensor};
@@ -50,6 +51,10 @@ pub struct ViewInput {
     /// Ground-truth boxes in the view frame, when the source has them (only for measuring
     /// hallucination quality; never used by the losses).
     pub boxes: Vec<crate::geom::boxes::Box3d>,
+    /// The view's random key, from its scan's loader stream: everything a step draws for this view
+    /// (drop-path masks, k-means seeds, the neighbourhood sample) comes from (step, key), so it does
+    /// not depend on the view's batch-mates or on which rank reads it.
+    pub key: u64,
 }
 
 /// The input grid and the loss level derived from it and the encoder's stage layout: the up-cast
@@ -159,7 +164,45 @@ pub struct StepStats {
     pub dump: Vec<(String, Tensor)>,
 }
 
-/// Build the teacher (full) and student (visible) batches of the views.
+/// The random streams of one step, all derived from the step's generator: one per phase for what
+/// is drawn once for the whole batch (the curve shuffles, each drop-path call's key), and one per
+/// view and phase for what is drawn per view (its drop-path rows, k-means seeds, neighbourhood
+/// sample, "swap" subset), keyed by [`ViewInput::key`]. A view's draws therefore do not depend on
+/// its batch-mates, nor on how the batch is split into micro-batches or over ranks.
+#[derive(Debug, Clone, Copy)]
+pub struct StepRng {
+    seed: u64,
+}
+
+/// What a [`StepRng`] stream is for.
+#[derive(Debug, Clone, Copy)]
+#[repr(u64)]
+pub enum Draw {
+    /// Teacher and student encoders (the same curve shuffles for both).
+    Encoders = 1,
+    Cluster = 2,
+    Query = 3,
+    StudentPredictor = 4,
+    TeacherPredictor = 5,
+    Swap = 6,
+}
+
+impl StepRng {
+    /// The streams of a step whose generator is `rng` (which is not advanced).
+    pub fn new(rng: &Rng) -> StepRng {
+        StepRng { seed: rng.clone().next_u64() }
+    }
+    /// The batch-wide stream of `d`.
+    pub fn shared(&self, d: Draw) -> Rng {
+        Rng::derived(self.seed, &[d as u64])
+    }
+    /// The stream of `d` for the view with key `key`.
+    pub fn view(&self, d: Draw, key: u64) -> Rng {
+        Rng::derived(self.seed, &[d as u64, key])
+    }
+}
+
+/// Build the teacher (full) and student (visible) batches of the views, with the views' keys.
 pub fn batches(views: &[ViewInput], dev: tch::Device) -> Result<(PointBatch, PointBatch)> {
     let (mut tp, mut tg, mut to) = (Vec::new(), Vec::new(), Vec::new());
     let (mut sp, mut sg, mut so) = (Vec::new(), Vec::new(), Vec::new());
@@ -181,7 +224,11 @@ pub fn batches(views: &[ViewInput], dev: tch::Device) -> Result<(PointBatch, Poi
         }
         so.push(sp.len());
     }
-    Ok((PointBatch::from_parts(&tp, &tg, &to, dev)?, PointBatch::from_parts(&sp, &sg, &so, dev)?))
+    let keys: Vec<u64> = views.iter().map(|v| v.key).collect();
+    Ok((
+        PointBatch::from_parts(&tp, &tg, &to, dev)?.with_keys(&keys)?,
+        PointBatch::from_parts(&sp, &sg, &so, dev)?.with_keys(&keys)?,
+    ))
 }
 
 /// The total loss of one step and its statistics (see [`ssl_loss_parts`]).
@@ -191,7 +238,7 @@ pub fn ssl_loss(
     cfg: &SslConfig,
     views: &[ViewInput],
     branches: Branches,
-    rng: &mut Rng,
+    rng: &Rng,
     dump: bool,
 ) -> Result<(Tensor, StepStats)> {
     let (parts, st) = ssl_loss_parts(student, teacher, cfg, views, branches, rng, dump)?;
@@ -199,14 +246,16 @@ pub fn ssl_loss(
 }
 
 /// Every term of one step separately. `branches` decides which terms are on; `rng` is the step's
-/// generator; with `dump`, the step's internals are returned in [`StepStats::dump`].
+/// generator ([`StepRng`]); with `dump`, the step's internals are returned in [`StepStats::dump`].
+/// With the batch spread over ranks ([`crate::ssl::span`]) each term is this rank's share, and every
+/// decision to skip a term is taken on counts over all ranks.
 pub fn ssl_loss_parts(
     student: &SslNet,
     teacher: &SslNet,
     cfg: &SslConfig,
     views: &[ViewInput],
     branches: Branches,
-    rng: &mut Rng,
+    rng: &Rng,
     dump: bool,
 ) -> Result<(LossParts, StepStats)> {
     let dev = student.encoder.device();
@@ -214,17 +263,18 @@ pub fn ssl_loss_parts(
     let mut st = StepStats::default();
     let mut parts = LossParts::zeros(dev, cfg.lambda());
     let (tb, sb) = batches(views, dev)?;
+    let draws = StepRng::new(rng);
     // 1. Encoders.
     let t0 = timed("teacher");
-    let t = encoder::encode_teacher(teacher, &tb, views, grid, rng)?;
+    let t = encoder::encode_teacher(teacher, &tb, views, grid, &draws.shared(Draw::Encoders))?;
     st.timings.teacher_ms = ms(t0);
     let t0 = timed("student");
-    let s = encoder::encode_student(student, &sb, views, grid, rng)?;
+    let s = encoder::encode_student(student, &sb, views, grid, &mut draws.shared(Draw::Encoders))?;
     st.timings.student_ms = ms(t0);
     // 2. V^vis ⊆ V^o.
     let join = join::VisJoin::new(&t.keys, &s.keys)?;
     // 3. Softmaps on V^vis (and across views).
-    let (sem_vis, sinkhorn_err, target) = encoder::sem_vis_target(&t.z, &s.z, &join, cfg);
+    let (sem_vis, sinkhorn_err, target) = encoder::sem_vis_target(&t.z, &s.z, &join, cfg)?;
     parts.sem_vis = sem_vis;
     st.counts.sinkhorn_err = sinkhorn_err;
     st.counts.top1_agreement = Some(encoder::top1_agreement(&target, &s.z));
@@ -232,7 +282,7 @@ pub fn ssl_loss_parts(
     let cross = if cfg.cross_view() {
         let m = cross::CrossMatch::new(views, &s.batch, &s.xyz, &t.batch, &t.xyz, cfg.cross_view_radius)?;
         st.counts.cross_matched = Some(m.student.len());
-        parts.sem_cross = Some(cross::sem_cross(&t.z, &s.z, &m, cfg));
+        parts.sem_cross = Some(cross::sem_cross(&t.z, &s.z, &m, cfg)?);
         Some(m)
     } else {
         None
@@ -243,7 +293,7 @@ pub fn ssl_loss_parts(
     }
     // 4. Pseudo-instances and offsets on V^vis.
     let t0 = timed("cluster");
-    let inst = encoder::discover_instances(&t, views.len(), cfg, grid, rng);
+    let inst = encoder::discover_instances(&t, views, cfg, grid, |key| draws.view(Draw::Cluster, key));
     st.timings.cluster_ms = ms(t0);
     st.counts.n_instances = inst.views.iter().map(|v| v.instances.len()).sum();
     st.counts.n_boxes = inst.n_boxes;
@@ -253,14 +303,14 @@ pub fn ssl_loss_parts(
     if branches.geo.is_on() {
         let f_geo = detach_if(&s.f, branches.geo);
         let o_s = student.off.forward(&f_geo);
-        let (geo_vis, len) = encoder::geo_vis(&o_s, &join, &inst);
+        let (geo_vis, len) = encoder::geo_vis(&o_s, &join, &inst)?;
         parts.geo_vis = geo_vis;
         st.counts.offset_target_len_vis = len;
         if let Some(m) = &cross {
-            parts.geo_cross = Some(cross::geo_cross(&o_s, m, &inst, views));
+            parts.geo_cross = Some(cross::geo_cross(&o_s, m, &inst, views)?);
         }
         if let (Some(bc), Some(head)) = (&cfg.box_regression, &student.boxes) {
-            parts.box_reg = encoder::box_term(head, &f_geo, &join, &inst, bc.beta);
+            parts.box_reg = encoder::box_term(head, &f_geo, &join, &inst, bc.beta)?;
             parts.box_weight = bc.weight;
         }
     }
@@ -269,7 +319,8 @@ pub fn ssl_loss_parts(
     }
     // 5. GhostPoint: Q, tokens, predictor, predictor-level terms.
     let t0 = timed("sample");
-    let mut q = query::QuerySet::sample(&inst, &t.grid, &join, views, grid, &cfg.neighbourhood, rng);
+    let mut q =
+        query::QuerySet::sample(&inst, &t.grid, &join, views, grid, &cfg.neighbourhood, |key| draws.view(Draw::Query, key));
     if cfg.variant == Variant::NoHallucination {
         // The paper's "no hallucination" row: the predictor sees masked observed voxels only.
         q = q.without_unobs();
@@ -277,7 +328,7 @@ pub fn ssl_loss_parts(
     st.counts.q_vis = q.count(QKind::Vis);
     st.counts.q_mask = q.count(QKind::Mask);
     st.counts.q_unobs = q.count(QKind::Unobs);
-    if st.counts.q_mask + st.counts.q_unobs == 0 {
+    if span::count(st.counts.q_mask + st.counts.q_unobs)? == 0 {
         st.timings.sample_ms = ms(t0);
         return finish(parts, st);
     }
@@ -285,15 +336,14 @@ pub fn ssl_loss_parts(
     let x0 = tokens::student_tokens(student, &f_tok, &s, &join, &q, cfg.token_init);
     st.timings.sample_ms = ms(t0);
     let t0 = timed("predictor");
-    let h = predictor::student_predict(student, &x0, &f_tok, &join, &q, rng)?;
-    let t_rng = rng.clone();
-    let loss_rows = predictor::loss_set(&q, cfg.variant, rng);
-    if loss_rows.is_empty() {
+    let h = predictor::student_predict(student, &x0, &f_tok, &join, &q, &mut draws.shared(Draw::StudentPredictor))?;
+    let loss_rows = predictor::loss_set(&q, cfg.variant, |key| draws.view(Draw::Swap, key));
+    if span::count(loss_rows.len())? == 0 {
         st.timings.predictor_ms = ms(t0);
         return finish(parts, st);
     }
-    let targets = predictor::teacher_targets(teacher, &t, &q, &loss_rows, cfg, &t_rng, dump)?;
-    let terms = predictor::terms(student, &h, &q, &loss_rows, &targets, &inst, cfg);
+    let targets = predictor::teacher_targets(teacher, &t, &q, &loss_rows, cfg, &draws.shared(Draw::TeacherPredictor), dump)?;
+    let terms = predictor::terms(student, &h, &q, &loss_rows, &targets, &inst, cfg)?;
     parts.sem_nvis = terms.sem;
     parts.geo_nvis = terms.geo;
     st.counts.offset_target_len_unobs = terms.unobs_target_len;

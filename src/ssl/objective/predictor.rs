@@ -14,6 +14,7 @@ use crate::ssl::model::SslNet;
 use crate::ssl::neighbourhood::QKind;
 use crate::ssl::pit::pit_offsets;
 use crate::ssl::softmap::{log_softmap, row_kl, softmap_kl, zipf_sinkhorn};
+use crate::ssl::span;
 use crate::util::rng::Rng;
 use tch::{Kind, Tensor};
 
@@ -30,7 +31,8 @@ pub fn asymmetric_targets(encoder_occ: &Tensor, predicted_unobs: &Tensor, kind: 
     merge_rows(&kind.iter().map(|k| *k != QKind::Unobs).collect::<Vec<_>>(), encoder_occ, predicted_unobs, false)
 }
 
-/// The student predictor's features on Q `[M, C]`, encoder features kept on Q_vis.
+/// The student predictor's features on Q `[M, C]`, encoder features kept on Q_vis (`[0, C]` when
+/// this rank's views have no query).
 pub fn student_predict(
     student: &SslNet,
     x0: &Tensor,
@@ -40,8 +42,8 @@ pub fn student_predict(
     rng: &mut Rng,
 ) -> Result<Tensor> {
     let h = match &student.predictor {
-        Some(p) => p.forward_embedded(x0, &q.cells, &q.centres, &q.offsets, rng, true)?,
-        None => x0.shallow_clone(),
+        Some(p) if !q.is_empty() => p.forward_embedded(x0, &q.cells, &q.centres, &q.offsets, Some(&q.keys), rng, true)?,
+        _ => x0.shallow_clone(),
     };
     let vis: Vec<i64> =
         q.rows_of(QKind::Vis).iter().filter_map(|&i| join.student_row(q.occ[i] as usize)).map(|r| r as i64).collect();
@@ -49,17 +51,23 @@ pub fn student_predict(
 }
 
 /// The rows of Q the predictor terms average over: Q \ Q_vis; Q_mask only ("no hallucination");
-/// or |Q_mask| draws from Q \ Q_vis in the full method's proportions ("swap").
-pub fn loss_set(q: &QuerySet, variant: Variant, rng: &mut Rng) -> Vec<usize> {
+/// or, per view, |Q_mask| draws from Q \ Q_vis in the full method's proportions ("swap"), each view
+/// from its own stream (`view_rng(key)` of its key, [`QuerySet::view_keys`]).
+pub fn loss_set(q: &QuerySet, variant: Variant, view_rng: impl Fn(u64) -> Rng) -> Vec<usize> {
     let nvis = q.nvis_rows();
     match variant {
         Variant::NoHallucination => q.rows_of(QKind::Mask),
         Variant::Swap => {
-            let mut p = nvis;
-            rng.shuffle(&mut p);
-            p.truncate(q.count(QKind::Mask));
-            p.sort_unstable();
-            p
+            let mut out = Vec::new();
+            for (v, key) in q.view_keys() {
+                let mut p: Vec<usize> = nvis.iter().copied().filter(|&i| q.view[i] == v).collect();
+                let masked = q.rows_of(QKind::Mask).iter().filter(|&&i| q.view[i] == v).count();
+                view_rng(key).shuffle(&mut p);
+                p.truncate(masked);
+                out.extend(p);
+            }
+            out.sort_unstable();
+            out
         }
         _ => nvis,
     }
@@ -107,7 +115,7 @@ pub fn teacher_targets(
         }
         let tx0 = teacher_tokens(teacher, &t.u.feat, &t.batch, &t.centres, q, cfg.token_init);
         let th = match &teacher.predictor {
-            Some(p) => p.forward_embedded(&tx0, &q.cells, &q.centres, &q.offsets, &mut t_rng.clone(), true)?,
+            Some(p) => p.forward_embedded(&tx0, &q.cells, &q.centres, &q.offsets, Some(&q.keys), &mut t_rng.clone(), true)?,
             None => tx0,
         };
         let th_l = th.index_select(0, &t_i64(&lu.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
@@ -167,33 +175,35 @@ pub fn offset_targets(
 /// row of the Sinkhorn plan renormalised, mean over voxels) or as DOS' column softmap (`column`).
 /// Zero targets: uniform distributions over prototypes on Q_unobs, the occupied part as configured,
 /// weighted by their shares of the loss set.
-pub fn sem_term(zt: &Tensor, pi: &Tensor, unobs: &[bool], cfg: &SslConfig) -> Tensor {
+pub fn sem_term(zt: &Tensor, pi: &Tensor, unobs: &[bool], cfg: &SslConfig) -> Result<Tensor> {
     let dev = pi.device();
-    let form = |zt: &Tensor, pi: &Tensor| {
-        let sk = zipf_sinkhorn(zt, cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
+    let form = |zt: &Tensor, pi: &Tensor| -> Result<Tensor> {
+        let sk = zipf_sinkhorn(zt, cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters)?;
         match cfg.predictor_sem_loss {
-            PredictorSemLoss::Column => softmap_kl(&sk.log_target, &log_softmap(pi, cfg.tau_student)),
+            PredictorSemLoss::Column => Ok(softmap_kl(&sk.log_target, &log_softmap(pi, cfg.tau_student)?)),
             PredictorSemLoss::Row => row_kl(&sk.log_target, pi, cfg.tau_student),
         }
     };
     if cfg.variant != Variant::ZeroTargets {
         return form(zt, pi);
     }
-    let n = unobs.len() as f64;
     let occ: Vec<i64> = (0..unobs.len()).filter(|&j| !unobs[j]).map(|j| j as i64).collect();
     let un: Vec<i64> = (0..unobs.len()).filter(|&j| unobs[j]).map(|j| j as i64).collect();
+    // Shares of the loss set over every rank's rows.
+    let (n_occ, n_un) = (span::count(occ.len())?, span::count(un.len())?);
+    let n = (n_occ + n_un) as f64;
     let mut l = Tensor::zeros([], (Kind::Float, dev));
-    if !occ.is_empty() {
+    if n_occ > 0 {
         let oi = t_i64(&occ, dev);
-        l += form(&zt.index_select(0, &oi), &pi.index_select(0, &oi)) * (occ.len() as f64 / n);
+        l += form(&zt.index_select(0, &oi), &pi.index_select(0, &oi))? * (n_occ as f64 / n);
     }
-    if !un.is_empty() {
+    if n_un > 0 {
         let ui = t_i64(&un, dev);
         let kk = pi.size()[1];
         let uniform = Tensor::full([un.len() as i64, kk], -(kk as f64).ln(), (Kind::Float, dev));
-        l += row_kl(&uniform, &pi.index_select(0, &ui), cfg.tau_student) * (un.len() as f64 / n);
+        l += row_kl(&uniform, &pi.index_select(0, &ui), cfg.tau_student)? * (n_un as f64 / n);
     }
-    l
+    Ok(l)
 }
 
 /// The predictor-level terms and the mean offset-target length on Q_unobs (m).
@@ -212,7 +222,7 @@ pub fn terms(
     targets: &TeacherTargets,
     inst: &Instances,
     cfg: &SslConfig,
-) -> PredictorTerms {
+) -> Result<PredictorTerms> {
     let dev = h.device();
     let h_l = h.index_select(0, &t_i64(&loss_rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
     let (pi, dg) = (student.sem.forward(&h_l), student.off.forward(&h_l));
@@ -221,17 +231,13 @@ pub fn terms(
     let lens: Vec<f64> =
         (0..tg.len()).filter(|&j| unobs[j]).map(|j| (tg[j].iter().map(|v| (v * v) as f64).sum::<f64>()).sqrt()).collect();
     let sel: Vec<i64> = (0..tg.len()).filter(|&j| has[j]).map(|j| j as i64).collect();
-    let geo = if sel.is_empty() {
-        Tensor::zeros([], (Kind::Float, dev))
-    } else {
-        let flat: Vec<f32> = sel.iter().flat_map(|&j| tg[j as usize]).collect();
-        offset_loss(&dg.index_select(0, &t_i64(&sel, dev)), &Tensor::from_slice(&flat).to_device(dev).view([-1, 3]))
-    };
-    PredictorTerms {
-        sem: sem_term(&targets.z, &pi, &unobs, cfg),
+    let flat: Vec<f32> = sel.iter().flat_map(|&j| tg[j as usize]).collect();
+    let geo = offset_loss(&dg.index_select(0, &t_i64(&sel, dev)), &Tensor::from_slice(&flat).to_device(dev).view([-1, 3]))?;
+    Ok(PredictorTerms {
+        sem: sem_term(&targets.z, &pi, &unobs, cfg)?,
         geo,
         unobs_target_len: (!lens.is_empty()).then(|| lens.iter().sum::<f64>() / lens.len() as f64),
-    }
+    })
 }
 
 #[cfg(test)]
@@ -260,6 +266,8 @@ mod tests {
             kind: vec![QKind::Vis, QKind::Mask, QKind::Mask, QKind::Unobs, QKind::Unobs, QKind::Unobs],
             occ: vec![0, 1, 2, -1, -1, -1],
             view: vec![0, 0, 0, 0, 0, 1],
+            offsets: vec![5, 6],
+            keys: vec![11, 12],
             ..Default::default()
         };
         let inst = Instances {
@@ -273,12 +281,13 @@ mod tests {
     #[test]
     fn loss_sets_of_the_ablations() {
         let (q, _) = scene();
-        let mut rng = Rng::new(0);
-        assert_eq!(loss_set(&q, Variant::Full, &mut rng), vec![1, 2, 3, 4, 5]);
-        assert_eq!(loss_set(&q, Variant::NoHallucination, &mut rng), vec![1, 2]);
-        let s = loss_set(&q, Variant::Swap, &mut rng);
+        let rng = |key: u64| Rng::new(key);
+        assert_eq!(loss_set(&q, Variant::Full, rng), vec![1, 2, 3, 4, 5]);
+        assert_eq!(loss_set(&q, Variant::NoHallucination, rng), vec![1, 2]);
+        // Swap: view 0 has 2 masked queries → 2 of its 4 non-visible rows; view 1 none → none of its.
+        let s = loss_set(&q, Variant::Swap, rng);
         assert_eq!(s.len(), 2);
-        assert!(s.iter().all(|&i| q.kind[i] != QKind::Vis) && s.windows(2).all(|w| w[0] < w[1]));
+        assert!(s.iter().all(|&i| q.kind[i] != QKind::Vis && q.view[i] == 0) && s.windows(2).all(|w| w[0] < w[1]));
     }
 
     /// Q_mask targets from clustering (none on ground); Q_unobs the teacher predictor's raw offsets
@@ -314,15 +323,15 @@ mod tests {
         let cfg = SslConfig::default();
         assert_eq!(cfg.predictor_sem_loss, PredictorSemLoss::Row);
         let zt = Tensor::rand([40, 16], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
-        let sk = zipf_sinkhorn(&zt, cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters);
+        let sk = zipf_sinkhorn(&zt, cfg.tau_teacher, cfg.zipf_alpha, cfg.sinkhorn_iters).unwrap();
         let rows = &sk.log_target - sk.log_target.logsumexp([1], true);
         let pi = &rows * cfg.tau_student; // softmax(pi / τ_S) = exp(rows)
-        let l = sem_term(&zt, &pi, &[false; 40], &cfg).double_value(&[]);
+        let l = sem_term(&zt, &pi, &[false; 40], &cfg).unwrap().double_value(&[]);
         assert!(l.abs() < 1e-5, "{l}");
         let col = SslConfig { predictor_sem_loss: PredictorSemLoss::Column, ..Default::default() };
-        assert!(sem_term(&zt, &pi, &[false; 40], &col).double_value(&[]) > 1e-3);
+        assert!(sem_term(&zt, &pi, &[false; 40], &col).unwrap().double_value(&[]) > 1e-3);
         // A different student pays: KL > 0.
         let other = Tensor::rand([40, 16], (Kind::Float, tch::Device::Cpu));
-        assert!(sem_term(&zt, &other, &[false; 40], &cfg).double_value(&[]) > 1e-3);
+        assert!(sem_term(&zt, &other, &[false; 40], &cfg).unwrap().double_value(&[]) > 1e-3);
     }
 }

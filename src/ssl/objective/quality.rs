@@ -172,6 +172,7 @@ mod tests {
             visible: vec![],
             transform: ViewTransform::default(),
             boxes: vec![Box3d::new([10.0, 0.0, 0.0], [4.0, 2.0, 2.0], 0.0)],
+            key: 0,
         }];
         let grid = LossGrid { voxel: 0.05, stride: 4 };
         let t_xyz = [[9.1, 0.0, 0.0], [9.5, 0.0, 0.0], [9.9, 0.0, 0.0]];

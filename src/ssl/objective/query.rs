@@ -23,10 +23,13 @@ pub struct QuerySet {
     pub view: Vec<usize>,
     /// Cumulative |Q| after each view that has queries (strictly increasing; the predictor's batches).
     pub offsets: Vec<usize>,
+    /// The random key of each of those views ([`ViewInput::key`]), one per `offsets` entry.
+    pub keys: Vec<u64>,
 }
 
 impl QuerySet {
-    /// Sample Q in every view. `t_grid`: loss cells of V^o.
+    /// Sample Q in every view, each from its own stream (`view_rng(key)` of the view's key).
+    /// `t_grid`: loss cells of V^o.
     pub fn sample(
         inst: &Instances,
         t_grid: &[[i64; 3]],
@@ -34,13 +37,13 @@ impl QuerySet {
         views: &[ViewInput],
         grid: LossGrid,
         cfg: &NeighbourhoodConfig,
-        rng: &mut Rng,
+        view_rng: impl Fn(u64) -> Rng,
     ) -> QuerySet {
         let mut q = QuerySet::default();
         for (b, vi) in inst.views.iter().enumerate() {
             let cells: Vec<[i32; 3]> = vi.rows.iter().map(|&i| t_grid[i].map(|x| x as i32)).collect();
             let visible: Vec<bool> = vi.rows.iter().map(|&i| join.is_visible(i)).collect();
-            let n = sample_neighbourhood(&cells, &visible, &vi.instances, cfg, rng);
+            let n = sample_neighbourhood(&cells, &visible, &vi.instances, cfg, &mut view_rng(views[b].key));
             if n.cells.is_empty() {
                 continue;
             }
@@ -55,8 +58,23 @@ impl QuerySet {
                 });
             }
             q.offsets.push(q.cells.len());
+            q.keys.push(views[b].key);
         }
         q
+    }
+
+    /// (view, key) of every view with queries, in order.
+    pub fn view_keys(&self) -> Vec<(usize, u64)> {
+        let mut start = 0;
+        self.offsets
+            .iter()
+            .zip(&self.keys)
+            .map(|(&end, &key)| {
+                let v = self.view[start];
+                start = end;
+                (v, key)
+            })
+            .collect()
     }
 
     pub fn len(&self) -> usize {
@@ -83,13 +101,20 @@ impl QuerySet {
 
     /// Q_vis ∪ Q_mask only: what the predictor sees in the paper's "no hallucination" row.
     pub fn without_unobs(&self) -> QuerySet {
+        let key_of: std::collections::HashMap<usize, u64> = self.view_keys().into_iter().collect();
         let mut q = QuerySet::default();
+        let close = |q: &mut QuerySet| {
+            if let Some(&v) = q.view.last() {
+                q.offsets.push(q.cells.len());
+                q.keys.push(key_of[&v]);
+            }
+        };
         for i in 0..self.len() {
             if self.kind[i] == QKind::Unobs {
                 continue;
             }
             if q.view.last().is_some_and(|&v| v != self.view[i]) {
-                q.offsets.push(q.cells.len());
+                close(&mut q);
             }
             q.cells.push(self.cells[i]);
             q.centres.push(self.centres[i]);
@@ -97,9 +122,7 @@ impl QuerySet {
             q.occ.push(self.occ[i]);
             q.view.push(self.view[i]);
         }
-        if !q.is_empty() {
-            q.offsets.push(q.cells.len());
-        }
+        close(&mut q);
         q
     }
 }
@@ -111,7 +134,7 @@ mod tests {
     use crate::data::transforms::ViewTransform;
 
     fn view(origin: [i64; 3]) -> ViewInput {
-        ViewInput { points: vec![], grid: vec![], origin, visible: vec![], transform: ViewTransform::default(), boxes: vec![] }
+        ViewInput { points: vec![], grid: vec![], origin, visible: vec![], transform: ViewTransform::default(), boxes: vec![], key: 0 }
     }
 
     /// A hand-made scene of two views. View 0: instance A = cells (0,0,0) visible and (1,0,0) masked,
@@ -134,7 +157,7 @@ mod tests {
         let views = vec![view([-20, 0, 0]), view([0, 0, 0])];
         let grid = LossGrid { voxel: 0.05, stride: 4 };
         let cfg = NeighbourhoodConfig { ks: 3, unobs_ratio: 1.0, ..Default::default() };
-        let q = QuerySet::sample(&inst, &t_grid, &join, &views, grid, &cfg, &mut Rng::new(0));
+        let q = QuerySet::sample(&inst, &t_grid, &join, &views, grid, &cfg, |_| Rng::new(0));
         assert_eq!(q.len(), 36);
         assert_eq!((q.count(QKind::Vis), q.count(QKind::Mask), q.count(QKind::Unobs)), (1, 2, 33));
         assert_eq!(q.offsets, vec![36]);
