@@ -6,7 +6,8 @@
 //! and the per-view step RNG, 2 ranks × 1 scan must give the parameters of 1 process with batches
 //! of 2 scans (the same config: `loader.batch_size=2`), up to float summation order; with per-rank
 //! BatchNorm or per-rank marginals they must not. Fine-tuning (per-rank BatchNorm, the detection
-//! loss normalised per rank): 2 ranks × 1 scan equal 1 process accumulating 2 micro-batches of 1.
+//! loss normalised per rank) and the resume test: 2 ranks × 1 scan equal 1 process accumulating 2
+//! micro-batches of 1.
 mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -129,6 +130,8 @@ fn two_ranks_of_one_scan_equal_one_process_of_two_scans_for_every_method() {
         let (one, two): (PathBuf, PathBuf) = (base.join(format!("{method}-1")), base.join(format!("{method}-2")));
         single(&args(&root, &sets, "--run-dir", &one));
         ok(&wait_all(spawn_ranks(2, |_| args(&root, &sets, "--run-dir", &two))));
+        // Over these 2 steps no discrete choice of the objective (k-means, thresholds) flips on the
+        // different float summation order (see a_run_resumes_at_another_world_size).
         let d = same_weights(&one, &two, 2, 1e-6);
         let mv = moved(&one, 2, 1);
         eprintln!("{method}: max |Δ| between 1 process and 2 ranks {d:e}; step 2 moved the student by {mv:e}");
@@ -165,7 +168,19 @@ fn two_ranks_of_one_scan_equal_one_process_of_two_scans_for_every_method() {
 fn a_run_resumes_at_another_world_size() {
     let root = common::small_world();
     let base = common::scratch("dist-resume");
-    let sets = ["ssl.method=ghostpoint", "optim.max_steps=4", "checkpoint_every=2"];
+    // Per-rank BatchNorm and marginals, 1 scan a micro-batch: two ranks do one process's arithmetic
+    // of 2 accumulated micro-batches, so 4 steps stay equal to float rounding. (With SyncBatchNorm
+    // the sums run in another order, and over 4 steps a discrete choice of the objective — a k-means
+    // assignment, a threshold — flips on that rounding, as it does between 1 and 2 threads.)
+    let sets = [
+        "ssl.method=ghostpoint",
+        "optim.max_steps=4",
+        "checkpoint_every=2",
+        "loader.batch_size=1",
+        "optim.accum_steps=2",
+        "dist.sync_bn=false",
+        "dist.sync_marginals=false",
+    ];
     // References: one process and two ranks, straight through 4 steps.
     let (one, two) = (base.join("one"), base.join("two"));
     single(&args(&root, &sets, "--run-dir", &one));
