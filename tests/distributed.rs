@@ -5,9 +5,9 @@
 //! (`dist.sync_bn`), the objective's marginals over all ranks (`dist.sync_marginals`, the default)
 //! and the per-view step RNG, 2 ranks × 1 scan must give the parameters of 1 process with batches
 //! of 2 scans (the same config: `loader.batch_size=2`), up to float summation order; with per-rank
-//! BatchNorm or per-rank marginals they must not. Fine-tuning (per-rank BatchNorm, the detection
-//! loss normalised per rank) and the resume test: 2 ranks × 1 scan equal 1 process accumulating 2
-//! micro-batches of 1.
+//! BatchNorm or per-rank marginals they must not. Fine-tuning the same (the BEV network's 2D
+//! BatchNorms synced, the focal loss's positive count over all ranks). The resume test compares 2
+//! ranks × 1 scan with 1 process accumulating 2 micro-batches of 1.
 mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -270,8 +270,10 @@ fn finetune_args(root: &Path, sets: &[&str], dir: &Path) -> Vec<String> {
         "val.split=val".into(),
         "threads=1".into(),
         "device=cpu".into(),
-        "loader.batch_size=1".into(),
-        "optim.accum_steps=2".into(),
+        "loader.batch_size=2".into(),
+        "dist.sync_bn=true".into(),
+        // As for pretraining: the update about lr·g, so equal parameters mean equal gradients.
+        "optim.adamw.eps=1.0".into(),
         "loader.workers=1".into(),
         "dist.check_every=1".into(),
         "val_every=0".into(),
@@ -285,19 +287,61 @@ fn finetune_args(root: &Path, sets: &[&str], dir: &Path) -> Vec<String> {
     a
 }
 
+/// Fine-tuning's float noise is larger than pretraining's (a fresh detector's focal loss is in the
+/// hundreds and its gradients are clipped): one process on 1 and on 2 threads already differ by
+/// ~1e-5 after 3 steps. The tolerance is that measured floor, and per-rank BatchNorm must land far
+/// beyond it.
 #[test]
-fn finetune_on_two_ranks_equals_one_process_accumulating() {
+fn finetune_on_two_ranks_of_one_scan_equals_one_process_of_two() {
     let root = common::small_world();
     let base = common::scratch("dist-finetune");
-    let (one, two) = (base.join("one"), base.join("two"));
+    let (one, one_t2, two) = (base.join("one"), base.join("one-2-threads"), base.join("two"));
     let sets = ["optim.max_steps=3", "checkpoint_every=1"];
     single(&finetune_args(&root, &sets, &one));
+    single(&finetune_args(&root, &[sets[0], sets[1], "threads=2"], &one_t2));
     ok(&wait_all(spawn_ranks(2, |_| finetune_args(&root, &sets, &two))));
-    equal_after_three_steps(&one, &two, "finetune");
-    // Rank 0 validated and wrote the official files.
-    assert!(two.join("eval/metrics_summary.json").exists());
+    let p1 = params(&one, 3, "model.safetensors");
+    let floor = max_diff(&p1, &params(&one_t2, 3, "model.safetensors")).max(1e-7);
+    let d = max_diff(&p1, &params(&two, 3, "model.safetensors"));
+    let mv = moved(&one, 3, 1);
+    eprintln!("finetune: max |Δ| 1 process vs 2 ranks {d:e}, vs itself on 2 threads {floor:e}; steps 1→3 moved {mv:e}");
+    assert!(d <= 2.0 * floor, "finetune: 2 ranks differ by {d:e}, more than twice the thread-count floor {floor:e}");
+    assert!(mv > 100.0 * d, "finetune: the weights moved only {mv:e}");
+    // Both ranks predicted their shard of the val split; rank 0 gathered and scored all of it and
+    // wrote the official files: every val scan once, with the single-process model's boxes. (An
+    // untrained heatmap is nearly flat, so float noise moves a 3×3 peak to a neighbouring cell:
+    // sorted scores, not boxes one by one, and not the metrics, which such moves shift by ~1e-3.)
+    let last_val = |run: &Path| -> serde_json::Value {
+        let v = std::fs::read_to_string(run.join("val.jsonl")).unwrap();
+        serde_json::from_str(v.lines().last().unwrap()).unwrap()
+    };
+    assert_eq!(last_val(&one)["scans"], last_val(&two)["scans"]);
+    let results = |run: &Path| -> serde_json::Map<String, serde_json::Value> {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("eval/results_nusc.json")).unwrap()).unwrap();
+        v["results"].as_object().unwrap().clone()
+    };
+    let (r1, r2) = (results(&one), results(&two));
+    assert_eq!(r1.keys().collect::<Vec<_>>(), r2.keys().collect::<Vec<_>>(), "the same val samples");
+    for (token, boxes) in &r1 {
+        let sorted = |b: &serde_json::Value| {
+            let mut s: Vec<f64> = b.as_array().unwrap().iter().map(|x| x["detection_score"].as_f64().unwrap()).collect();
+            s.sort_by(f64::total_cmp);
+            s
+        };
+        let (s1, s2) = (sorted(boxes), sorted(&r2[token]));
+        assert_eq!(s1.len(), s2.len(), "{token}: box count");
+        let worst = s1.iter().zip(&s2).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-3, "{token}: sorted scores differ by {worst}");
+    }
     let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
     assert_eq!(info["world_size"], 2);
+    // Control: per-rank BatchNorm (1D and the BEV network's 2D) trains another detector.
+    let other = base.join("per-rank-bn");
+    let sets_off = [sets[0], sets[1], "dist.sync_bn=false"];
+    ok(&wait_all(spawn_ranks(2, |_| finetune_args(&root, &sets_off, &other))));
+    let d_off = max_diff(&p1, &params(&other, 3, "model.safetensors"));
+    eprintln!("finetune with per-rank BatchNorm: max |Δ| from 1 process of 2 scans {d_off:e}");
+    assert!(d_off > 20.0 * floor, "per-rank BatchNorm: only {d_off:e} from the batch of 2 (floor {floor:e})");
 }
 
 #[test]

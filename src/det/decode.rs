@@ -11,7 +11,7 @@ use crate::geom::nms::{circle_nms, rotated_nms};
 use tch::Kind;
 
 /// One detected box in the input (LiDAR / view) frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {
     pub bbox: Box3d,
     pub label: BoxLabel,

@@ -146,7 +146,7 @@ impl ExtentHead {
     pub fn forward(&self, feat: &Tensor, grid: &Tensor, batch: &Tensor, batch_size: i64, train: bool) -> Result<Tensor> {
         let mut x = self.bev.forward(feat, grid, batch, batch_size, train)?;
         for l in &self.hidden {
-            x = l.forward(&x, train);
+            x = l.forward(&x, train)?;
         }
         Ok(x.apply(&self.out))
     }

@@ -32,10 +32,13 @@ pub struct DetSample {
     pub grid: Vec<[i32; 3]>,
     pub targets: Vec<GroupTargets>,
     pub pasted: usize,
+    /// The scan's random key, from its loader stream: PTv3's drop path draws its rows from it, so a
+    /// scan's masks do not depend on its batch-mates or its rank.
+    pub key: u64,
 }
 
 /// What validation and export need of a scan besides its points.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ScanMeta {
     pub id: String,
     pub scene: String,
@@ -101,6 +104,7 @@ pub fn prepare_sample(
         grid,
         targets,
         pasted,
+        key: rng.next_u64(),
     }))
 }
 
@@ -108,7 +112,8 @@ pub fn prepare_sample(
 pub fn det_batch(cfg: &DetectorConfig, samples: &[&DetSample], device: Device) -> Result<DetBatch> {
     Ok(match &cfg.encoder {
         EncoderConfig::Ptv3(_) => {
-            DetBatch::Points(batch_of(samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice())), device)?)
+            let keys: Vec<u64> = samples.iter().map(|s| s.key).collect();
+            DetBatch::Points(batch_of(samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice())), device)?.with_keys(&keys)?)
         }
         EncoderConfig::Spunet(cnn) => {
             DetBatch::Voxels(VoxelBatch::from_scans(cnn, samples.iter().map(|s| s.points.as_slice()), device)?)
@@ -154,7 +159,14 @@ pub fn waymo_box(meta: &ScanMeta, d: &Detection) -> Result<WaymoEvalBox> {
     })
 }
 
-/// Run the detector over every scan of `source` (range filter only) and return the detections.
+/// One scan's detections as a rank predicted them (`index`: its place in the source).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct ShardPrediction {
+    pub index: usize,
+    pub meta: ScanMeta,
+    pub dets: Vec<Detection>,
+}
+
 /// Detections for every scan of `source`, in order (batch size, workers, bad-scan policy and size bounds
 /// from `loader`; no shuffling). Under `on_bad_scan: skip` a bad scan (unreadable, truncated, empty,
 /// too large) is left out and returned in the second list instead of failing the pass.
@@ -167,6 +179,39 @@ pub fn predict_source(
     device: Device,
     corrupt: Option<Corruption>,
 ) -> Result<(Vec<(ScanMeta, Vec<Detection>)>, Vec<SkippedScan>)> {
+    let loader = predict_loader(det, source, loader, corrupt, None);
+    let (items, skipped) = predict_items(det, &loader, device, true)?;
+    Ok((items.into_iter().flatten().collect(), skipped))
+}
+
+/// Rank `rank` of `world`'s share of `source` (torch's `DistributedSampler` rule, the start repeated
+/// to pad), every bad scan an error; each prediction with its source index (a padded repeat comes
+/// twice). Scans with (almost) no points in range have no entry.
+pub fn predict_shard(
+    det: &Detector,
+    source: Arc<dyn ScanSource>,
+    loader: &LoaderConfig,
+    device: Device,
+    (rank, world): (usize, usize),
+) -> Result<Vec<ShardPrediction>> {
+    let cfg = LoaderConfig { on_bad_scan: crate::data::loader::OnBadScan::Error, ..loader.clone() };
+    let loader = predict_loader(det, source, &cfg, None, Some((rank, world)));
+    // With bad scans as errors every scan of the order yields an item, so item k is order[k].
+    let order = loader.order(0);
+    let (items, _) = predict_items(det, &loader, device, rank == 0)?;
+    if items.len() != order.len() {
+        return Err(Error::runtime(format!("rank {rank}: {} predicted scans for {} in its shard", items.len(), order.len())));
+    }
+    Ok(order.into_iter().zip(items).filter_map(|(index, p)| p.map(|(meta, dets)| ShardPrediction { index, meta, dets })).collect())
+}
+
+fn predict_loader(
+    det: &Detector,
+    source: Arc<dyn ScanSource>,
+    loader: &LoaderConfig,
+    corrupt: Option<Corruption>,
+    shard: Option<(usize, usize)>,
+) -> Loader<Option<DetSample>> {
     let cfg = det.cfg.clone();
     let augs = range_only(&cfg);
     let prepare: Prepare<Option<DetSample>> = Arc::new(move |mut scan, rng: &mut Rng| {
@@ -175,11 +220,21 @@ pub fn predict_source(
         }
         prepare_sample(scan, &cfg, &augs, None, rng).map_err(Into::into)
     });
-    let loader =
-        Loader::new(source.clone(), LoaderConfig { prefetch: 2, shuffle: false, drop_last: false, ..loader.clone() }, 0, prepare);
+    let l = Loader::new(source, LoaderConfig { prefetch: 2, shuffle: false, drop_last: false, ..loader.clone() }, 0, prepare);
+    match shard {
+        Some((rank, world)) => l.with_shard(rank, world),
+        None => l,
+    }
+}
+
+/// Every loaded item of one pass in order: its detections, or None for a scan with (almost) no
+/// points in range.
+type Predicted = Option<(ScanMeta, Vec<Detection>)>;
+
+fn predict_items(det: &Detector, loader: &Loader<Option<DetSample>>, device: Device, show: bool) -> Result<(Vec<Predicted>, Vec<SkippedScan>)> {
     let mut skipped = Vec::new();
-    let mut out = Vec::with_capacity(source.len());
-    let bar = progress::bar(source.len() as u64, "predict");
+    let mut out = Vec::with_capacity(loader.num_scans());
+    let bar = if show { progress::bar(loader.num_scans() as u64, "predict") } else { indicatif::ProgressBar::hidden() };
     let mut rng = Rng::new(0);
     for batch in loader.epoch(0, 0) {
         let batch = batch?;
@@ -190,15 +245,21 @@ pub fn predict_source(
                 batch.len() - samples.len()
             );
         }
-        if !samples.is_empty() {
+        let mut dets = if samples.is_empty() {
+            Vec::new()
+        } else {
             let pb = det_batch(&det.cfg, &samples, device)?;
-            let dets = tch::no_grad(|| -> Result<Vec<Vec<Detection>>> {
+            tch::no_grad(|| -> Result<Vec<Vec<Detection>>> {
                 let o = det.forward(&pb, &mut rng, false, true)?;
                 decode(&o, &det.cfg)
-            })?;
-            for (s, d) in samples.iter().zip(dets) {
-                out.push((s.scan.clone(), d));
-            }
+            })?
+        }
+        .into_iter();
+        for item in &batch {
+            out.push(match item {
+                Some(s) => Some((s.scan.clone(), dets.next().ok_or_else(|| Error::runtime("decode: fewer outputs than scans"))?)),
+                None => None,
+            });
         }
         skipped.extend(loader.take_skipped());
         bar.inc(batch.len() as u64);

@@ -5,6 +5,7 @@ use crate::det::config::HeadConfig;
 use crate::det::model::DetectorOutput;
 use crate::det::targets::GroupTargets;
 use crate::error::{Error, Result};
+use crate::nn::span;
 use tch::{Device, Kind, Tensor};
 
 /// One group's targets for a batch, on the device.
@@ -64,8 +65,9 @@ pub fn collate_targets(
         .collect()
 }
 
-/// CornerNet focal loss of heatmap logits against a Gaussian target (OpenPCDet `neg_loss_cornernet`).
-pub fn focal_loss(logits: &Tensor, target: &Tensor) -> Tensor {
+/// CornerNet focal loss of heatmap logits against a Gaussian target (OpenPCDet `neg_loss_cornernet`),
+/// divided by the positive count of the whole batch (over every rank's scans: [`span`]).
+pub fn focal_loss(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
     let p = logits.sigmoid().clamp(1e-4, 1.0 - 1e-4);
     let pos = target.eq(1.0).to_kind(Kind::Float);
     let neg: Tensor = 1.0 - &pos;
@@ -73,13 +75,13 @@ pub fn focal_loss(logits: &Tensor, target: &Tensor) -> Tensor {
     let pos_loss = (p.log() * one_minus_p.pow_tensor_scalar(2) * &pos).sum(Kind::Float);
     let one_minus_t: Tensor = 1.0 - target;
     let neg_loss = (one_minus_p.log() * p.pow_tensor_scalar(2) * one_minus_t.pow_tensor_scalar(4) * neg).sum(Kind::Float);
-    let num_pos = pos.sum(Kind::Float).clamp_min(1.0);
-    -(pos_loss + neg_loss) / num_pos
+    let num_pos = span::total(pos.sum(Kind::Float).double_value(&[]))?.max(1.0);
+    Ok(-(pos_loss + neg_loss) / num_pos)
 }
 
-/// Masked L1 at the centre cells per code dimension (`[code]`), divided by the object count (clamped
-/// at 1). Non-finite targets are masked out.
-pub fn reg_l1(pred: &Tensor, index: &Tensor, mask: &Tensor, target: &Tensor) -> Tensor {
+/// Masked L1 at the centre cells per code dimension (`[code]`), divided by the object count of the
+/// whole batch (clamped at 1). Non-finite targets are masked out.
+pub fn reg_l1(pred: &Tensor, index: &Tensor, mask: &Tensor, target: &Tensor) -> Result<Tensor> {
     let (b, c) = (pred.size()[0], pred.size()[1]);
     let m = index.size()[1];
     let flat = pred.view([b, c, -1]).permute([0, 2, 1]); // [B, HW, C]
@@ -87,10 +89,11 @@ pub fn reg_l1(pred: &Tensor, index: &Tensor, mask: &Tensor, target: &Tensor) -> 
     let finite = target.isfinite().to_kind(Kind::Float) * mask.unsqueeze(2);
     let tgt = target.nan_to_num(0.0, 0.0, 0.0);
     let l1 = ((gathered - tgt).abs() * &finite).sum_dim_intlist([0i64, 1].as_slice(), false, Kind::Float);
-    l1 / mask.sum(Kind::Float).clamp_min(1.0)
+    Ok(l1 / span::total(mask.sum(Kind::Float).double_value(&[]))?.max(1.0))
 }
 
-/// Loss terms (scalars for logging) and the total to back-propagate.
+/// Loss terms (scalars for logging) and the total to back-propagate (with the batch spread over
+/// ranks, this rank's shares).
 #[derive(Debug)]
 pub struct DetLoss {
     pub total: Tensor,
@@ -110,8 +113,8 @@ pub fn detection_loss(out: &DetectorOutput, targets: &[GroupBatch], cfg: &HeadCo
     let (mut hm_sum, mut box_sum) = (0.0, 0.0);
     let mut per_group = Vec::new();
     for (o, t) in out.groups.iter().zip(targets) {
-        let hm = focal_loss(&o.heatmap, &t.heatmap);
-        let loc = (reg_l1(&o.regression, &t.index, &t.mask, &t.regression) * &w).sum(Kind::Float);
+        let hm = focal_loss(&o.heatmap, &t.heatmap)?;
+        let loc = (reg_l1(&o.regression, &t.index, &t.mask, &t.regression)? * &w).sum(Kind::Float);
         total = total + &hm * cfg.cls_weight + &loc * cfg.loc_weight;
         let (h, l) = (hm.double_value(&[]), loc.double_value(&[]));
         hm_sum += h;
@@ -130,13 +133,13 @@ mod tests {
         // One positive cell at p = sigmoid(0) = 0.5, one negative at p = 0.5 with target 0.5.
         let logits = Tensor::from_slice(&[0.0f32, 0.0]).view([1, 1, 1, 2]);
         let target = Tensor::from_slice(&[1.0f32, 0.5]).view([1, 1, 1, 2]);
-        let l = focal_loss(&logits, &target).double_value(&[]);
+        let l = focal_loss(&logits, &target).unwrap().double_value(&[]);
         let pos = (0.5f64).ln() * 0.25;
         let neg = (0.5f64).ln() * 0.25 * 0.5f64.powi(4);
         assert!((l + pos + neg).abs() < 1e-5, "{l}");
         // No positives: −neg (normalised by 1).
         let t0 = Tensor::from_slice(&[0.0f32, 0.0]).view([1, 1, 1, 2]);
-        let l0 = focal_loss(&logits, &t0).double_value(&[]);
+        let l0 = focal_loss(&logits, &t0).unwrap().double_value(&[]);
         assert!((l0 + 2.0 * (0.5f64).ln() * 0.25).abs() < 1e-5);
     }
 
@@ -147,7 +150,7 @@ mod tests {
         let index = Tensor::from_slice(&[3i64, 0]).view([1, 2]);
         let mask = Tensor::from_slice(&[1.0f32, 0.0]).view([1, 2]);
         let target = Tensor::from_slice(&[2.0f32, f32::NAN, 100., 100.]).view([1, 2, 2]);
-        let l = Vec::<f32>::try_from(reg_l1(&pred, &index, &mask, &target)).unwrap();
+        let l = Vec::<f32>::try_from(reg_l1(&pred, &index, &mask, &target).unwrap()).unwrap();
         assert_eq!(l, vec![1.0, 0.0]);
     }
 }

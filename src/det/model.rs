@@ -14,18 +14,18 @@
 use crate::data::scan::{Point, POINT_FEATS};
 use crate::det::config::{Backbone2dConfig, DetectorConfig, EncoderConfig, HeadConfig};
 use crate::error::{Error, Result};
-use crate::nn::layers::{BatchNorm1d, Linear, WeightInit};
+use crate::nn::layers::{BatchNorm1d, BatchNorm2d, Linear, WeightInit};
 use crate::nn::ptv3::export::LoadReport;
 use crate::nn::ptv3::{PointBatch, Ptv3};
 use crate::nn::segment::{Clusters, Reduce};
 use crate::nn::spunet::{SpUnet, SpUnetConfig};
 use crate::util::rng::Rng;
-use tch::nn::{self, ModuleT};
+use tch::nn;
 use tch::{Kind, Tensor};
 
 /// OpenPCDet's BN for the BEV layers (eps 1e-3, momentum 0.01).
-fn bn2d(p: nn::Path, c: i64) -> nn::BatchNorm {
-    nn::batch_norm2d(p, c, nn::BatchNormConfig { eps: 1e-3, momentum: 0.01, ..Default::default() })
+fn bn2d(p: nn::Path, c: i64) -> BatchNorm2d {
+    BatchNorm2d::new(p, c, nn::BatchNormConfig { eps: 1e-3, momentum: 0.01, ..Default::default() })
 }
 
 fn conv3(p: nn::Path, c_in: i64, c_out: i64, stride: i64, padding: i64, bias: bool) -> nn::Conv2D {
@@ -36,7 +36,7 @@ fn conv3(p: nn::Path, c_in: i64, c_out: i64, stride: i64, padding: i64, bias: bo
 #[derive(Debug)]
 pub struct ConvBnRelu {
     conv: nn::Conv2D,
-    bn: nn::BatchNorm,
+    bn: BatchNorm2d,
 }
 
 impl ConvBnRelu {
@@ -45,8 +45,8 @@ impl ConvBnRelu {
         ConvBnRelu { conv: conv3(p / "conv", c_in, c_out, 1, 1, false), bn: bn2d(p / "bn", c_out) }
     }
 
-    pub fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        self.bn.forward_t(&x.apply(&self.conv), train).relu()
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        Ok(self.bn.forward_t(&x.apply(&self.conv), train)?.relu())
     }
 }
 
@@ -85,7 +85,7 @@ impl BevProjection {
     pub fn forward(&self, feat: &Tensor, grid: &Tensor, batch: &Tensor, batch_size: i64, train: bool) -> Result<Tensor> {
         let x = self.norm.forward(&self.proj.forward(feat), train)?.relu();
         let canvas = self.scatter(&x, grid, batch, batch_size)?;
-        Ok(self.post.forward(&canvas, train))
+        self.post.forward(&canvas, train)
     }
 
     /// Scatter-max of `x [N, C]` into the zero canvas `[B, C, H, W]`.
@@ -111,7 +111,7 @@ impl BevProjection {
 #[derive(Debug)]
 pub struct Backbone2d {
     stages: Vec<Vec<ConvBnRelu>>,
-    deblocks: Vec<(nn::ConvTranspose2D, nn::BatchNorm)>,
+    deblocks: Vec<(nn::ConvTranspose2D, BatchNorm2d)>,
 }
 
 impl Backbone2d {
@@ -148,16 +148,16 @@ impl Backbone2d {
     }
 
     /// `[B, C_in, H, W]` → `[B, Σ num_upsample_filters, H, W]`.
-    pub fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut x = x.shallow_clone();
         let mut ups = Vec::new();
         for (layers, (up, bn)) in self.stages.iter().zip(&self.deblocks) {
             for l in layers {
-                x = l.forward(&x, train);
+                x = l.forward(&x, train)?;
             }
-            ups.push(bn.forward_t(&x.apply(up), train).relu());
+            ups.push(bn.forward_t(&x.apply(up), train)?.relu());
         }
-        Tensor::cat(&ups, 1)
+        Ok(Tensor::cat(&ups, 1))
     }
 }
 
@@ -195,7 +195,7 @@ impl Branch {
                     3,
                     nn::ConvConfig { padding: 1, ws_init: kaiming, ..Default::default() },
                 ),
-                bn: nn::batch_norm2d(p / format!("bn{i}"), c_mid, Default::default()),
+                bn: BatchNorm2d::new(p / format!("bn{i}"), c_mid, Default::default()),
             });
             c = c_mid;
         }
@@ -204,12 +204,12 @@ impl Branch {
         let out = nn::conv2d(p / "out", c, c_out, 3, nn::ConvConfig { padding: 1, ws_init, bs_init, ..Default::default() });
         Branch { hidden, out }
     }
-    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut h = x.shallow_clone();
         for l in &self.hidden {
-            h = l.forward(&h, train);
+            h = l.forward(&h, train)?;
         }
-        h.apply(&self.out)
+        Ok(h.apply(&self.out))
     }
 }
 
@@ -224,7 +224,7 @@ impl CenterHead {
     pub fn new(p: &nn::Path, c_in: i64, cfg: &HeadConfig) -> CenterHead {
         let shared = ConvBnRelu {
             conv: conv3(p / "shared_conv", c_in, cfg.share_conv, 1, 1, true),
-            bn: nn::batch_norm2d(p / "shared_bn", cfg.share_conv, Default::default()),
+            bn: BatchNorm2d::new(p / "shared_bn", cfg.share_conv, Default::default()),
         };
         let mut outs: Vec<(&str, i64)> = vec![("center", 2), ("center_z", 1), ("dim", 3), ("rot", 2)];
         if cfg.with_velocity {
@@ -254,13 +254,15 @@ impl CenterHead {
         CenterHead { shared, groups }
     }
 
-    pub fn forward(&self, x: &Tensor, train: bool) -> Vec<GroupOutput> {
-        let s = self.shared.forward(x, train);
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Vec<GroupOutput>> {
+        let s = self.shared.forward(x, train)?;
         self.groups
             .iter()
-            .map(|(hm, regs)| GroupOutput {
-                heatmap: hm.forward(&s, train),
-                regression: Tensor::cat(&regs.iter().map(|b| b.forward(&s, train)).collect::<Vec<_>>(), 1),
+            .map(|(hm, regs)| {
+                Ok(GroupOutput {
+                    heatmap: hm.forward(&s, train)?,
+                    regression: Tensor::cat(&regs.iter().map(|b| b.forward(&s, train)).collect::<Result<Vec<_>>>()?, 1),
+                })
             })
             .collect()
     }
@@ -387,8 +389,8 @@ impl Detector {
             (Encoded::Bev(x), None) => x,
             _ => return Err(Error::runtime("encoder output and BEV stage disagree (built from different configs)")),
         };
-        let x = self.backbone.forward(&canvas, train);
-        let groups = self.head.forward(&x, train);
+        let x = self.backbone.forward(&canvas, train)?;
+        let groups = self.head.forward(&x, train)?;
         Ok(DetectorOutput { groups, t_encoder, t_bev_head: t1.ms() / 1e3 })
     }
 
@@ -544,6 +546,37 @@ mod tests {
             };
             assert!(with_grad("backbone.") > 0 && with_grad("head.") > 0);
             assert_eq!(with_grad("encoder.") == 0, frozen, "frozen = {frozen}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod batch_invariance {
+    use super::*;
+    use crate::nn::ptv3::procedural_scan::synthetic_scan;
+
+    /// A scan's heatmaps do not depend on the scans batched with it (eval mode): what sharded
+    /// validation and data-parallel training rely on. Scan A alone and after a larger scan B agree
+    /// to float noise (~7e-7 measured: kernels for batches of 1 and 2 round differently).
+    #[test]
+    fn a_scans_outputs_do_not_depend_on_its_batch_mates() {
+        tch::manual_seed(5);
+        let cfg = DetectorConfig::tiny();
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let det = Detector::new(&vs.root(), &cfg).unwrap();
+        let mut rng = Rng::new(4);
+        let a = synthetic_scan(&mut rng, 8, 500, 20.0);
+        let b = synthetic_scan(&mut rng, 16, 900, 40.0);
+        let batch = |scans: &[&crate::nn::ptv3::procedural_scan::SynthScan]| {
+            let pb = crate::det::infer::batch_of(scans.iter().map(|s| (s.points.as_slice(), s.grid.as_slice())), tch::Device::Cpu).unwrap();
+            DetBatch::Points(pb)
+        };
+        let alone = det.forward(&batch(&[&a]), &mut Rng::new(0), false, true).unwrap();
+        let both = det.forward(&batch(&[&b, &a]), &mut Rng::new(0), false, true).unwrap();
+        for (g1, g2) in alone.groups.iter().zip(&both.groups) {
+            let d = (&g1.heatmap.get(0) - g2.heatmap.get(1)).abs().max().double_value(&[]);
+            let r = (&g1.regression.get(0) - g2.regression.get(1)).abs().max().double_value(&[]);
+            assert!(d < 1e-4 && r < 1e-4, "heatmap differs by {d}, regression by {r}");
         }
     }
 }

@@ -133,12 +133,14 @@ impl BatchNorm1d {
     fn forward_synced(&self, x: &Tensor, sum: &dyn Fn(&Tensor) -> Result<Tensor>) -> Result<Tensor> {
         let c = self.weight.size()[0];
         let kind = x.kind();
-        let n_local = Tensor::from_slice(&[x.size()[0] as f64]).to_kind(kind).to_device(x.device());
-        let first = sum(&Tensor::cat(&[x.sum_dim_intlist(0, false, kind), n_local], 0))?; // [C + 1]
+        // The sums accumulate in float64, as libtorch's CPU batch norm accumulates its statistics.
+        let acc = Kind::Double;
+        let n_local = Tensor::from_slice(&[x.size()[0] as f64]).to_kind(acc).to_device(x.device());
+        let first = sum(&Tensor::cat(&[x.sum_dim_intlist(0, false, acc), n_local], 0))?; // [C + 1]
         let n = first.narrow(0, c, 1);
-        let mean = first.narrow(0, 0, c) / &n;
+        let mean = (first.narrow(0, 0, c) / &n).to_kind(kind);
         let centred = x - &mean;
-        let var = sum(&centred.square().sum_dim_intlist(0, false, kind))? / &n; // biased, [C]
+        let var = (sum(&centred.square().sum_dim_intlist(0, false, acc))? / &n).to_kind(kind); // biased, [C]
         let y = centred * (&var + self.eps).rsqrt() * &self.weight + &self.bias;
         tch::no_grad(|| {
             let count = n.double_value(&[0]);
@@ -148,6 +150,45 @@ impl BatchNorm1d {
             self.running_var.shallow_clone().copy_(&(&self.running_var * (1.0 - m) + unbiased * m));
         });
         Ok(y)
+    }
+}
+
+/// tch's `nn::BatchNorm` for `[N, C, H, W]` (the same variables, names and initialisation) whose
+/// training forward takes SyncBatchNorm statistics over the rows `N·H·W` of every rank when a
+/// cross-rank sum is installed ([`set_batch_sum`]).
+#[derive(Debug)]
+pub struct BatchNorm2d {
+    inner: nn::BatchNorm,
+    eps: f64,
+    momentum: f64,
+}
+
+impl BatchNorm2d {
+    pub fn new<'a>(p: impl std::borrow::Borrow<nn::Path<'a>>, c: i64, cfg: nn::BatchNormConfig) -> Self {
+        let (eps, momentum) = (cfg.eps, cfg.momentum);
+        BatchNorm2d { inner: nn::batch_norm2d(p, c, cfg), eps, momentum }
+    }
+
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        use tch::nn::ModuleT;
+        let synced = train && BATCH_SUM.with(|s| s.borrow().is_some());
+        let (Some(w), Some(b), true) = (&self.inner.ws, &self.inner.bs, synced) else {
+            return Ok(self.inner.forward_t(x, train));
+        };
+        // [N, C, H, W] → rows [N·H·W, C], BatchNorm1d's synced statistics, and back.
+        let size = x.size();
+        let (n, c, h, wd) = (size[0], size[1], size[2], size[3]);
+        let rows = x.permute([0, 2, 3, 1]).reshape([-1, c]);
+        let bn = BatchNorm1d {
+            weight: w.shallow_clone(),
+            bias: b.shallow_clone(),
+            running_mean: self.inner.running_mean.shallow_clone(),
+            running_var: self.inner.running_var.shallow_clone(),
+            eps: self.eps,
+            momentum: self.momentum,
+        };
+        let y = bn.forward(&rows, true)?;
+        Ok(y.reshape([n, h, wd, c]).permute([0, 3, 1, 2]))
     }
 }
 

@@ -7,6 +7,7 @@ pub mod layers;
 pub mod ptv3;
 pub mod segment;
 pub mod serialize;
+pub mod span;
 pub mod spconv;
 pub mod spunet;
 pub mod voxel;

@@ -2,7 +2,7 @@
 //! ℓ(i) = | ‖o_i‖ − ‖δ̃_i‖ | + 1 − o_i·δ̃_i / (‖o_i‖ ‖δ̃_i‖ + ε); and the "+Box regression"
 //! variant's smooth-L1 box loss and per-voxel box targets.
 use crate::error::Result;
-use crate::ssl::span;
+use crate::nn::span;
 use tch::{Kind, Tensor};
 
 pub fn offset_loss(pred: &Tensor, target: &Tensor) -> Result<Tensor> {

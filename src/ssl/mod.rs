@@ -16,5 +16,4 @@ pub mod objective;
 pub mod pit;
 pub mod schedules;
 pub mod softmap;
-pub mod span;
 pub mod views;

@@ -6,7 +6,7 @@
 //! is normalised into a distribution over points. Student: log-softmax over points of Z_S/τ_S.
 //! Loss: (1/K) Σ_k KL(S_T(:,k) ‖ S_S(:,k)).
 use crate::error::Result;
-use crate::ssl::span;
+use crate::nn::span;
 use tch::{Kind, Tensor};
 
 /// The Zipf prior over K prototypes, as a [K] tensor on `device`.

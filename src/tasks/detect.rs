@@ -14,7 +14,8 @@ use crate::data::loader::{Loader, LoaderConfig, OnBadScan, Prepare};
 use crate::data::nuscenes::source::NuScenesSource;
 use crate::data::scan::BoxLabel;
 use crate::data::source::ScanSource;
-use crate::det::infer::{det_batch, predict_source, prepare_sample, waymo_box, waymo_objects, DetSample};
+use crate::det::decode::Detection;
+use crate::det::infer::{det_batch, predict_shard, predict_source, prepare_sample, waymo_box, waymo_objects, DetSample, ShardPrediction};
 use crate::det::loss::{collate_targets, detection_loss};
 use crate::det::model::Detector;
 use crate::det::targets::{GroupTargets, Label};
@@ -29,9 +30,10 @@ use crate::data::source::DataSource;
 pub use crate::det::infer::{nuscenes_box, ScanMeta};
 use crate::train::adamw::AdamW;
 use crate::train::ckpt;
-use crate::train::dist::{self, Ranks};
+use crate::train::dist::{self, Ranks, World};
 use crate::train::kit::{check_finite, optimizer_step, write_checkpoint, TrainState};
 use crate::util::progress::timed;
+use crate::nn::span;
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo, Started};
 use crate::util::{files, progress};
@@ -98,6 +100,27 @@ pub fn validate(det: &Detector, val: &ValSet, cfg: &DetectConfig, device: Device
     // Validation scores every scan: a bad one is an error whatever `loader.on_bad_scan` says.
     let (preds, _) =
         predict_source(det, val.source.clone(), &LoaderConfig { on_bad_scan: OnBadScan::Error, ..cfg.loader.clone() }, device, None)?;
+    score(preds, val, cfg, t0)
+}
+
+/// Validate as ranks: each predicts its shard of the val scans (torch's `DistributedSampler` rule);
+/// rank 0 gathers the predictions, puts them in the val order (dropping the padded repeats) and
+/// scores them as [`validate`] does. The other ranks get `None`.
+pub fn validate_sharded(det: &Detector, val: &ValSet, cfg: &DetectConfig, device: Device, world: &World) -> Result<Option<Validation>> {
+    if !world.distributed() {
+        return validate(det, val, cfg, device).map(Some);
+    }
+    let t0 = Instant::now();
+    let mine = predict_shard(det, val.source.clone(), &cfg.loader, device, (world.rank, world.size))?;
+    let Some(parts) = dist::gather_on_main(world, mine)? else { return Ok(None) };
+    let mut all: Vec<ShardPrediction> = parts.into_iter().flatten().collect();
+    all.sort_by_key(|p| p.index);
+    all.dedup_by_key(|p| p.index);
+    score(all.into_iter().map(|p| (p.meta, p.dets)).collect(), val, cfg, t0).map(Some)
+}
+
+/// The official metrics of `preds` (in the val order) and the validation row.
+fn score(preds: Vec<(ScanMeta, Vec<Detection>)>, val: &ValSet, cfg: &DetectConfig, t0: Instant) -> Result<Validation> {
     match val.kind {
         ValKind::Nuscenes => {
             let gt = val.nuscenes_gt.as_ref().ok_or_else(|| Error::runtime("nuScenes validation without ground truth"))?;
@@ -231,6 +254,71 @@ fn save_checkpoint(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &DetState, b
     write_checkpoint(&run.join("ckpt"), state.train.step, best, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
+/// One pass over the labelled scans `subset`: the GT database (with GT sampling) and the epoch order
+/// (CBGS-resampled, or `subset` itself).
+fn gt_pass(cfg: &DetectConfig, train_src: &dyn ScanSource, subset: &[usize], show: bool) -> Result<(GtDatabase, Vec<usize>)> {
+    let mut db = GtDatabase::default();
+    let mut order = subset.to_vec();
+    if cfg.gt_sampling.is_none() && !cfg.cbgs {
+        return Ok((db, order));
+    }
+    let all: Vec<Label> = cfg.model.head.groups.iter().flat_map(|g| g.classes.iter().copied()).collect();
+    let mut classes = Vec::with_capacity(subset.len());
+    let bar = if show { progress::bar(subset.len() as u64, "gt database") } else { indicatif::ProgressBar::hidden() };
+    for &i in subset {
+        let scan = train_src.load(i)?;
+        if let Some(g) = &cfg.gt_sampling {
+            db.add_scan(&scan, g);
+        }
+        classes.push(scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(Label)).collect::<Vec<_>>());
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    if cfg.cbgs {
+        order = cbgs_resample(subset, &classes, &all, cfg.seed);
+        tracing::info!("CBGS: {} → {} scans an epoch", subset.len(), order.len());
+    }
+    if cfg.gt_sampling.is_some() {
+        tracing::info!("GT database: {} objects", db.len());
+    }
+    Ok((db, order))
+}
+
+/// One micro-batch's loss and backward: the batch's terms (total, heatmap, bbox: summed over ranks
+/// when the loss is spread over them) and the timings (s: encoder, BEV + head, backward).
+struct MicroOut {
+    terms: [f64; 3],
+    t_enc: f64,
+    t_head: f64,
+    t_bw: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn micro_step(
+    det: &Detector,
+    cfg: &DetectConfig,
+    samples: &[&DetSample],
+    rng: &mut Rng,
+    frozen: bool,
+    scale: f64,
+    step: u64,
+    ckpt_dir: &Path,
+    device: Device,
+) -> Result<MicroOut> {
+    let grid = cfg.model.grid();
+    let pb = det_batch(&det.cfg, samples, device)?;
+    let out = det.forward(&pb, rng, true, frozen)?;
+    let targets: Vec<&[GroupTargets]> = samples.iter().map(|s| s.targets.as_slice()).collect();
+    let tb = collate_targets(&targets, &cfg.model.head, grid.height, grid.width, device)?;
+    let loss = detection_loss(&out, &tb, &cfg.model.head)?;
+    // This rank's shares of the batch loss, and the batch's terms for the row.
+    let v = span::sum_values(&[loss.total.double_value(&[]), loss.heatmap, loss.bbox])?;
+    check_finite(v[0], step, &format!("heatmap {} bbox {}", v[1], v[2]), ckpt_dir)?;
+    let t = timed("backward");
+    (loss.total * scale).backward();
+    Ok(MicroOut { terms: [v[0], v[1], v[2]], t_enc: out.t_encoder, t_head: out.t_bev_head, t_bw: t.ms() / 1e3 })
+}
+
 /// Train a detector; returns the run directory.
 ///
 /// Run directories follow pretraining's rules (fresh / `force` / `resume`, locked; on resume only the
@@ -252,31 +340,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let subset = record_transfer(&run, new_run, info, train_src.as_ref(), cfg.label_fraction, cfg.seed)?;
     tracing::info!("{} on {} labelled scans of {} ({method} encoder)", args.protocol.name(), subset.len(), train_src.describe());
 
-    // One pass over the labelled scans: GT database and per-scan classes (CBGS).
-    let mut db = GtDatabase::default();
-    let mut order = subset.clone();
-    if cfg.gt_sampling.is_some() || cfg.cbgs {
-        let all: Vec<Label> = cfg.model.head.groups.iter().flat_map(|g| g.classes.iter().copied()).collect();
-        let mut classes = Vec::with_capacity(subset.len());
-        let bar = if run.writes() { progress::bar(subset.len() as u64, "gt database") } else { indicatif::ProgressBar::hidden() };
-        for &i in &subset {
-            let scan = train_src.load(i)?;
-            if let Some(g) = &cfg.gt_sampling {
-                db.add_scan(&scan, g);
-            }
-            classes
-                .push(scan.boxes.iter().filter(|a| a.num_lidar_pts != 0).filter_map(|a| a.label.map(Label)).collect::<Vec<_>>());
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
-        if cfg.cbgs {
-            order = cbgs_resample(&subset, &classes, &all, cfg.seed);
-            tracing::info!("CBGS: {} → {} scans an epoch", subset.len(), order.len());
-        }
-        if cfg.gt_sampling.is_some() {
-            tracing::info!("GT database: {} objects", db.len());
-        }
-    }
+    let (db, order) = gt_pass(&cfg, train_src.as_ref(), &subset, run.writes())?;
     let db = Arc::new(db);
 
     let (mcfg, augs, gcfg) = (cfg.model.clone(), cfg.augments.clone(), cfg.gt_sampling.clone());
@@ -290,7 +354,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         prepare_sample(scan, &mcfg, &augs, gcfg.as_ref().map(|g| (db2.as_ref(), g)), rng).map_err(Into::into)
     });
     // The schedule spans the global batches of an epoch, whatever the world size.
-    let total = cfg.optim.total_steps(Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).with_subset(order.clone()).batches_per_epoch());
+    let total = cfg.optim.total_steps(crate::data::loader::batches_per_epoch(order.len(), &cfg.loader));
     let loader = Loader::new(train_src.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prepare)
         .with_subset(order)
         .with_shard(ranks.world.rank, ranks.world.size);
@@ -334,25 +398,27 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let Ranks { world, shard } = ranks;
     let frozen = args.protocol == Protocol::Probe;
     let lr_scale: Vec<(&str, f64)> = if frozen { vec![] } else { vec![("encoder.", cfg.optim.encoder_lr_scale)] };
-    let (grid, accum) = (cfg.model.grid(), shard.accum);
+    let accum = shard.accum;
     let mut run = run;
     let bar = if run.writes() { progress::bar(total, args.protocol.name()) } else { indicatif::ProgressBar::hidden() };
     bar.set_position(state.train.step);
     let mut micro = state.train.step * accum;
     let mut skipped = 0usize;
     let start_step = state.train.step;
+    let collective_loss = world.distributed() && (cfg.dist.sync_bn || cfg.dist.sync_marginals);
     let mut saved_at = None;
     // Validate; returns the validation and whether it is the best so far (the caller's checkpoint
-    // then becomes BEST). Rank 0 validates alone; the other ranks wait for it at a barrier.
+    // then becomes BEST). Every rank predicts its shard; rank 0 scores and records, the others wait
+    // for it at a barrier.
     let do_validate = |det: &Detector, state: &mut DetState, run: &RunDir| -> Result<(Option<Validation>, bool)> {
         let Some(val) = &val else { return Ok((None, false)) };
-        if !run.writes() {
-            world.barrier().map_err(|e| Error::runtime(format!("distributed: waiting for rank 0's validation: {e}")))?;
-            return Ok((None, false));
-        }
         let v = {
             let _span = tracing::info_span!("validate", step = state.train.step).entered();
-            validate(det, val, &cfg, device)?
+            validate_sharded(det, val, &cfg, device, &world)?
+        };
+        let Some(v) = v.filter(|_| run.writes()) else {
+            world.barrier().map_err(|e| Error::runtime(format!("distributed: waiting for rank 0's validation: {e}")))?;
+            return Ok((None, false));
         };
         let row = ValRow { step: state.train.step, ..v.row.clone() };
         append_jsonl(&run.join("val.jsonl"), &row)?;
@@ -379,25 +445,25 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             skipped += batch.len() - samples.len();
             let step = state.train.step;
             let lr = cfg.optim.lr_at(step, total);
-            let mut rng = Rng::derived(cfg.seed, &[0x4445_5443, step, shard.micro_key(step, micro % accum)]);
+            // The step's generator, the same in every micro-batch and on every rank; each scan's
+            // drop-path rows come from its own key (`DetSample::key`).
+            let mut rng = Rng::derived(cfg.seed, &[0x4445_5443, step]);
             let t_fw = Instant::now();
             let (mut t_enc, mut t_head, mut t_bw) = (0.0, 0.0, 0.0);
-            let (lv, hm, bx) = if samples.is_empty() {
+            // With collectives inside the loss every rank must run it: all skip a micro-batch that
+            // left any rank without a scan.
+            let skip = match collective_loss {
+                true => world.sum_f64(if samples.is_empty() { 0.0 } else { 1.0 }).map_err(|e| Error::runtime(format!("distributed: {e}")))?
+                    < world.size as f64,
+                false => samples.is_empty(),
+            };
+            let (lv, hm, bx) = if skip {
                 (0.0, 0.0, 0.0)
             } else {
-                let pb = det_batch(&det.cfg, &samples, device)?;
-                let out = det.forward(&pb, &mut rng, true, frozen)?;
-                let targets: Vec<&[GroupTargets]> = samples.iter().map(|s| s.targets.as_slice()).collect();
-                let tb = collate_targets(&targets, &cfg.model.head, grid.height, grid.width, device)?;
-                let loss = detection_loss(&out, &tb, &cfg.model.head)?;
-                let lv = loss.total.double_value(&[]);
-                check_finite(lv, step, &format!("heatmap {} bbox {}", loss.heatmap, loss.bbox), &run.join("ckpt"))?;
-                t_enc = out.t_encoder;
-                t_head = out.t_bev_head;
-                let tb = timed("backward");
-                (loss.total / accum as f64).backward();
-                t_bw = tb.ms() / 1e3;
-                (lv, loss.heatmap, loss.bbox)
+                let scale = span::size() as f64 / accum as f64;
+                let m = micro_step(&det, &cfg, &samples, &mut rng, frozen, scale, step, &run.join("ckpt"), device)?;
+                (t_enc, t_head, t_bw) = (m.t_enc, m.t_head, m.t_bw);
+                (m.terms[0], m.terms[1], m.terms[2])
             };
             let fwbw_ms = t_fw.elapsed().as_secs_f64() * 1e3;
             micro += 1;

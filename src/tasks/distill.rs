@@ -95,7 +95,7 @@ pub fn run(cfg: DistillConfig, teacher: &Path, run_dir: Option<&Path>, resume: O
     let spec = ViewSpec::new(&t.model, &t.ssl, &t.augments, false)?;
     let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &spec, rng).map_err(Into::into));
     // The schedule spans the global batches of an epoch, whatever the world size.
-    let total = cfg.optim.total_steps(Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).batches_per_epoch());
+    let total = cfg.optim.total_steps(crate::data::loader::batches_per_epoch(source.len(), &cfg.loader));
     let loader = Loader::new(source.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prepare).with_shard(ranks.world.rank, ranks.world.size);
 
     tch::manual_seed(cfg.seed as i64);

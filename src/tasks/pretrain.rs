@@ -58,7 +58,7 @@ pub fn run(cfg: PretrainConfig, run_dir: Option<&Path>, resume: Option<&Path>, f
     let spec = ViewSpec::new(&c2.model, &c2.ssl, &c2.augments, c2.measure_hallucination)?;
     let prepare: Prepare<Vec<ViewInput>> = Arc::new(move |scan, rng: &mut Rng| make_views(&scan, &spec, rng).map_err(Into::into));
     // The schedule spans the global batches of an epoch, whatever the world size.
-    let total = cfg.optim.total_steps(Loader::new(source.clone(), cfg.loader.clone(), cfg.seed, prepare.clone()).batches_per_epoch());
+    let total = cfg.optim.total_steps(crate::data::loader::batches_per_epoch(source.len(), &cfg.loader));
     let loader = Loader::new(source.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prepare).with_shard(ranks.world.rank, ranks.world.size);
 
     // Student and teacher: identical trees in two stores; the teacher starts as a copy.

@@ -11,7 +11,7 @@
 //! ranks after the backward (DDP's semantics; no overlap with the backward: tch exposes no autograd
 //! hooks), in buckets of `dist.bucket_mb`. BatchNorm keeps per-rank statistics (DDP's default)
 //! unless `dist.sync_bn`; the pretraining objective's batch-wide normalisations run over all ranks
-//! (`dist.sync_marginals`, `ssl::span`), and the step's random draws are per view
+//! (`dist.sync_marginals`, `nn::span`), and the step's random draws are per view
 //! (`ssl::objective::StepRng`): with both on, `W` ranks × `b` scans give the parameters of one
 //! process with batches of `W·b` scans.
 use crate::error::{Error, Result};
@@ -36,7 +36,7 @@ pub struct DistConfig {
     /// training takes its statistics over all ranks' rows (default: per rank, as DDP).
     pub sync_bn: bool,
     /// Pretraining and distillation: the Zipf-Sinkhorn and Softmap column marginals and the row
-    /// counts of the loss means run over every rank's rows (`ssl::span`, as Sonata all-reduces its
+    /// counts of the loss means run over every rank's rows (`nn::span`, as Sonata all-reduces its
     /// Sinkhorn marginals), so W ranks of b scans compute the loss of one batch of W·b scans.
     /// `false`: each rank normalises over its own micro-batch (one process accumulating W micro-batches).
     pub sync_marginals: bool,
@@ -134,7 +134,7 @@ pub fn join_ranks<C: DataParallel>(cfg: &C) -> Result<(Ranks, tch::Device)> {
         install_sync_bn(world.clone());
     }
     if cfg.dist().sync_marginals && world.distributed() {
-        crate::ssl::span::install(Some(world.clone()));
+        crate::nn::span::install(Some(world.clone()));
     }
     Ok((Ranks { world, shard }, device))
 }
@@ -202,6 +202,34 @@ impl Ranks {
     }
 }
 
+/// Every rank's `items` on rank 0, in rank order (`None` on the other ranks; `[items]` for one
+/// process). They travel as JSON (serde_json writes floats so that they read back exactly) over
+/// two all-gathers: the lengths, then the bytes padded to the longest.
+pub fn gather_on_main<T: Serialize + serde::de::DeserializeOwned>(world: &World, items: T) -> Result<Option<Vec<T>>> {
+    if !world.distributed() {
+        return Ok(Some(vec![items]));
+    }
+    let bytes = serde_json::to_vec(&items).map_err(|e| Error::runtime(format!("distributed: encoding for the gather: {e}")))?;
+    let lens = world.all_gather(&Tensor::from_slice(&[bytes.len() as i64])).map_err(dist_err)?;
+    let lens: Vec<i64> = Vec::try_from(&lens.view([-1]))?;
+    let max = lens.iter().copied().max().unwrap_or(0) as usize;
+    let mut padded = bytes;
+    padded.resize(max, 0);
+    let all = world.all_gather(&Tensor::from_slice(&padded)).map_err(dist_err)?; // [W, max] uint8
+    if !world.is_main() {
+        return Ok(None);
+    }
+    let all: Vec<u8> = Vec::try_from(&all.view([-1]))?;
+    lens.iter()
+        .enumerate()
+        .map(|(r, &n)| {
+            serde_json::from_slice(&all[r * max..r * max + n as usize])
+                .map_err(|e| Error::runtime(format!("distributed: decoding rank {r}'s part of the gather: {e}")))
+        })
+        .collect::<Result<Vec<T>>>()
+        .map(Some)
+}
+
 /// Refuse a data-parallel launch of a command that runs only as one process.
 pub fn refuse_launch(command: &str) -> Result<()> {
     match Launch::from_env().map_err(dist_err)? {
@@ -242,15 +270,6 @@ impl Shard {
             ));
         };
         Ok(Shard { rank, world_size: w, micro_batch, accum })
-    }
-
-    /// The key of this rank's `k`-th micro-batch of optimizer step `step` in the run's micro-batch
-    /// numbering: `step · accum · W + k · W + rank`, which is the single process's counter
-    /// `step · accum + k` when W = 1, and names the same scan at every world size when micro-batches
-    /// hold one scan (the step RNG is derived from it).
-    pub fn micro_key(&self, step: u64, k: u64) -> u64 {
-        let w = self.world_size as u64;
-        step * self.accum * w + k * w + self.rank as u64
     }
 
     /// Scans of the epoch (padded order) consumed after `batches` micro-batches of every rank.
@@ -295,11 +314,16 @@ pub fn check_same_config<T: Serialize>(world: &World, cfg: &T) -> Result<()> {
     Ok(())
 }
 
-/// The trainable variables of `vs` in name order (the same order on every rank).
-fn named_trainable(vs: &VarStore) -> Vec<(String, Tensor)> {
-    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+/// The variables of `vs` that `keep` accepts, in name order (the same order on every rank).
+fn sorted_variables(vs: &VarStore, keep: impl Fn(&str, &Tensor) -> bool) -> Vec<(String, Tensor)> {
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(n, t)| keep(n, t)).collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
     named
+}
+
+/// The trainable variables of `vs` in name order.
+fn named_trainable(vs: &VarStore) -> Vec<(String, Tensor)> {
+    sorted_variables(vs, |_, t| t.requires_grad())
 }
 
 /// Rank 0's values of every variable of `vs` on every rank (DDP's start).
@@ -307,8 +331,7 @@ pub fn broadcast_params(world: &World, vs: &VarStore) -> Result<()> {
     if !world.distributed() {
         return Ok(());
     }
-    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let vars = sorted_variables(vs, |_, _| true);
     tch::no_grad(|| -> Result<()> {
         for (_, mut v) in vars {
             let mut host = v.to_device(tch::Device::Cpu).contiguous();
@@ -330,11 +353,10 @@ pub fn broadcast_buffers(world: &World, vs: &VarStore) -> Result<()> {
     if !world.distributed() {
         return Ok(());
     }
-    let mut bufs: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(n, _)| is_buffer(n)).collect();
+    let bufs = sorted_variables(vs, |n, _| is_buffer(n));
     if bufs.is_empty() {
         return Ok(());
     }
-    bufs.sort_by(|a, b| a.0.cmp(&b.0));
     tch::no_grad(|| -> Result<()> {
         let flat: Vec<Tensor> = bufs.iter().map(|(_, b)| b.to_device(tch::Device::Cpu).to_kind(Kind::Double).flatten(0, -1)).collect();
         let mut all = Tensor::cat(&flat, 0);
@@ -405,8 +427,7 @@ pub fn check_in_step(world: &World, vs: &VarStore, step: u64, what: &str) -> Res
     if !world.distributed() {
         return Ok(());
     }
-    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let vars = sorted_variables(vs, |_, _| true);
     let (mut s, mut ws) = (0.0f64, 0.0f64);
     tch::no_grad(|| {
         for (i, (_, v)) in vars.iter().enumerate() {
@@ -445,17 +466,13 @@ mod tests {
     fn shard_plans_keep_the_global_batch() {
         let s = Shard::plan(0, 1, 2, 3).unwrap();
         assert_eq!(s, Shard { rank: 0, world_size: 1, micro_batch: 2, accum: 3 });
-        // A single process's micro counter is step · accum + k.
-        assert_eq!(s.micro_key(5, 2), 17);
         // The micro-batch is divided when it can be, else the accumulation; else refused.
         assert_eq!(Shard::plan(1, 2, 4, 3).unwrap(), Shard { rank: 1, world_size: 2, micro_batch: 2, accum: 3 });
         assert_eq!(Shard::plan(1, 2, 1, 2).unwrap(), Shard { rank: 1, world_size: 2, micro_batch: 1, accum: 1 });
         let e = Shard::plan(0, 2, 3, 3).unwrap_err().to_string();
         assert!(e.contains("cannot be split over 2 ranks"), "{e}");
-        // Two ranks of batch 1 × accum 2: rank r's k-th micro-batch at step s is the single
-        // process's micro-batch 2s + r (k = 0 only).
+        // Two ranks of batch 1 × accum 2: 4 micro-batches of every rank consume 8 scans.
         let r1 = Shard { rank: 1, world_size: 2, micro_batch: 1, accum: 1 };
-        assert_eq!(r1.micro_key(3, 0), 7);
         assert_eq!(r1.scans_after(4), 8);
         assert_eq!(r1.batches_for(8).unwrap(), 4);
         assert!(r1.batches_for(7).unwrap_err().to_string().contains("resume with the world size"));

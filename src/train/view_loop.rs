@@ -5,7 +5,7 @@
 //!
 //! The step RNG is derived from (seed, the job's stream, step) alone: every micro-batch and rank of a
 //! step shares it, and what is drawn per scan comes from the view's own key
-//! ([`crate::ssl::objective::StepRng`]). With the batch spread over ranks ([`crate::ssl::span`]) a
+//! ([`crate::ssl::objective::StepRng`]). With the batch spread over ranks ([`crate::nn::span`]) a
 //! rank's loss is its share of the batch loss, scaled by the world size before the backward (the
 //! gradient average divides by it), and the logged terms are the batch's (summed over ranks).
 use crate::data::loader::Loader;
@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::records::pretrain::{PretrainRow, Phase};
 use crate::records::pretrain::LossValues;
 use crate::ssl::objective::{StepStats, ViewInput};
-use crate::ssl::span;
+use crate::nn::span;
 use crate::train::adamw::AdamW;
 use crate::train::dist::{self, Ranks};
 use crate::train::kit::{accumulate, after_step_on, check_finite, optimizer_step, OptimConfig, TrainState};

@@ -14,7 +14,7 @@ use crate::geom::transform::mat_vec;
 use crate::ssl::config::SslConfig;
 use crate::ssl::losses::offset_loss;
 use crate::ssl::softmap::{log_softmap, softmap_kl, zipf_sinkhorn};
-use crate::ssl::span;
+use crate::nn::span;
 use tch::{Kind, Tensor};
 
 /// Matched (student row, teacher row) pairs across the two views of each scan.

@@ -30,7 +30,7 @@ use crate::ssl::config::{Method, SslConfig, Variant};
 use crate::ssl::model::SslNet;
 use crate::ssl::neighbourhood::QKind;
 use crate::ssl::schedules::{Branch, Branches};
-use crate::ssl::span;
+use crate::nn::span;
 use crate::util::progress::{timed, Timed};
 use crate::util::rng::Rng;
 use tch::{Kind, Tensor};
@@ -247,7 +247,7 @@ pub fn ssl_loss(
 
 /// Every term of one step separately. `branches` decides which terms are on; `rng` is the step's
 /// generator ([`StepRng`]); with `dump`, the step's internals are returned in [`StepStats::dump`].
-/// With the batch spread over ranks ([`crate::ssl::span`]) each term is this rank's share, and every
+/// With the batch spread over ranks ([`crate::nn::span`]) each term is this rank's share, and every
 /// decision to skip a term is taken on counts over all ranks.
 pub fn ssl_loss_parts(
     student: &SslNet,

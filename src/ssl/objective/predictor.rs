@@ -14,7 +14,7 @@ use crate::ssl::model::SslNet;
 use crate::ssl::neighbourhood::QKind;
 use crate::ssl::pit::pit_offsets;
 use crate::ssl::softmap::{log_softmap, row_kl, softmap_kl, zipf_sinkhorn};
-use crate::ssl::span;
+use crate::nn::span;
 use crate::util::rng::Rng;
 use tch::{Kind, Tensor};
 

@@ -136,6 +136,16 @@ pub struct Loader<T> {
     shard: Option<(usize, usize)>,
 }
 
+/// Batches of `cfg.batch_size` in an epoch of `scans` scans (the last one partial unless
+/// `cfg.drop_last`).
+pub fn batches_per_epoch(scans: usize, cfg: &LoaderConfig) -> usize {
+    if cfg.drop_last {
+        scans / cfg.batch_size
+    } else {
+        scans.div_ceil(cfg.batch_size)
+    }
+}
+
 impl<T: Send + 'static> Loader<T> {
     pub fn new(source: Arc<dyn ScanSource>, cfg: LoaderConfig, seed: u64, prepare: Prepare<T>) -> Loader<T> {
         Loader { source, cfg, seed, prepare, subset: None, skipped: Arc::new(Mutex::new(Vec::new())), shard: None }
@@ -168,16 +178,13 @@ impl<T: Send + 'static> Loader<T> {
         self.subset.as_ref().map(|s| s.len()).unwrap_or(self.source.len())
     }
 
+    /// This loader's batches of an epoch (of this rank's share, with a shard).
     pub fn batches_per_epoch(&self) -> usize {
         let n = match self.shard {
             Some((_, w)) => self.num_scans().div_ceil(w),
             None => self.num_scans(),
         };
-        if self.cfg.drop_last {
-            n / self.cfg.batch_size
-        } else {
-            n.div_ceil(self.cfg.batch_size)
-        }
+        batches_per_epoch(n, &self.cfg)
     }
 
     /// The scan order of an epoch (indices into the source); this rank's share of it with a shard.

@@ -1,12 +1,13 @@
-//! A pretraining batch whose rows are spread over data-parallel ranks. The batch-wide reductions of
-//! the objective — the Zipf-Sinkhorn and Softmap column marginals (logsumexp over the points of the
-//! batch), the row count of every mean — run over the rows of every rank, as Sonata all-reduces its
-//! Sinkhorn marginals, so that W ranks of b scans compute the loss of one process with W·b scans.
-//! The student's column normaliser needs the gradient of the other ranks' rows: it goes through
-//! c10d's differentiable all-reduce.
+//! A training batch whose rows are spread over data-parallel ranks. The batch-wide reductions of the
+//! losses run over the rows of every rank: in pretraining the Zipf-Sinkhorn and Softmap column
+//! marginals (logsumexp over the points of the batch) and the row count of every mean, as Sonata
+//! all-reduces its Sinkhorn marginals; in detection the focal loss's positive count and the
+//! regression's object count. So W ranks of b scans compute the loss of one process with W·b
+//! scans. The student's column normaliser needs the gradient of the other ranks' rows: it goes
+//! through c10d's differentiable all-reduce.
 //!
-//! A rank's loss is then its *share* of the batch loss (the shares sum to it); `train::view_loop`
-//! scales it by the world size, since the gradient average over ranks divides by it.
+//! A rank's loss is then its *share* of the batch loss (the shares sum to it); the training loops
+//! scale it by the world size, since the gradient average over ranks divides by it.
 //!
 //! Without a span installed (one process, or `dist.sync_marginals: false`) every function is the
 //! plain local reduction. Every rank must call the same functions in the same order: callers decide
@@ -40,9 +41,14 @@ pub fn size() -> usize {
 
 /// Rows of every rank: `n` summed over ranks.
 pub fn count(n: usize) -> Result<usize> {
+    Ok(total(n as f64)?.round() as usize)
+}
+
+/// A host value summed over ranks (`x` without a span).
+pub fn total(x: f64) -> Result<f64> {
     match world() {
-        None => Ok(n),
-        Some(w) => Ok(w.sum_f64(n as f64).map_err(err)?.round() as usize),
+        None => Ok(x),
+        Some(w) => w.sum_f64(x).map_err(err),
     }
 }
 
