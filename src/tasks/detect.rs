@@ -452,11 +452,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             let (mut t_enc, mut t_head, mut t_bw) = (0.0, 0.0, 0.0);
             // With collectives inside the loss every rank must run it: all skip a micro-batch that
             // left any rank without a scan.
-            let skip = match collective_loss {
-                true => world.sum_f64(if samples.is_empty() { 0.0 } else { 1.0 }).map_err(|e| Error::runtime(format!("distributed: {e}")))?
-                    < world.size as f64,
-                false => samples.is_empty(),
-            };
+            let skip = if collective_loss { !dist::every_rank(&world, !samples.is_empty())? } else { samples.is_empty() };
             let (lv, hm, bx) = if skip {
                 (0.0, 0.0, 0.0)
             } else {

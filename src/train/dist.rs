@@ -202,6 +202,11 @@ impl Ranks {
     }
 }
 
+/// Whether every rank has `has` (one small all-reduce; `has` itself for one process).
+pub fn every_rank(world: &World, has: bool) -> Result<bool> {
+    Ok(world.sum_f64(if has { 1.0 } else { 0.0 }).map_err(dist_err)? >= world.size as f64)
+}
+
 /// Every rank's `items` on rank 0, in rank order (`None` on the other ranks; `[items]` for one
 /// process). They travel as JSON (serde_json writes floats so that they read back exactly) over
 /// two all-gathers: the lengths, then the bytes padded to the longest.

@@ -91,11 +91,7 @@ pub fn run(
             let step = state.step;
             // With collectives inside the loss every rank must run it: all skip a micro-batch that
             // left any rank without a view.
-            let skip = match collective_loss {
-                true => world.sum_f64(if views.is_empty() { 0.0 } else { 1.0 }).map_err(|e| Error::runtime(format!("distributed: {e}")))?
-                    < world.size as f64,
-                false => views.is_empty(),
-            };
+            let skip = if collective_loss { !dist::every_rank(world, !views.is_empty())? } else { views.is_empty() };
             let done = if skip {
                 // Nothing to learn from; a rank still counts the micro-batch so that all ranks step together.
                 if !world.distributed() {
