@@ -319,6 +319,32 @@ fn micro_step(
     Ok(MicroOut { terms: [v[0], v[1], v[2]], t_enc: out.t_encoder, t_head: out.t_bev_head, t_bw: t.ms() / 1e3 })
 }
 
+/// Load the newest valid checkpoint of run `r` (LATEST, else older ones, else a pre-manifest
+/// `ckpt/last`) into the detector, optimizer and state, its place in the epoch converted to this
+/// world size; none at all (killed before the first): step 0 in the same directory.
+fn resume_from(
+    r: &Path,
+    vs: &mut VarStore,
+    opt: &mut AdamW,
+    state: &mut DetState,
+    ranks: &Ranks,
+    cfg: &DetectConfig,
+    device: Device,
+) -> Result<()> {
+    match ckpt::find(&r.join("ckpt"), ckpt::LATEST, Some("last"))? {
+        Some(found) => {
+            let ck = found.dir;
+            ckpt::load_exact(vs, &ck.join("model.safetensors"))?;
+            opt.load(&ck.join("optim.safetensors"), device)?;
+            *state = files::read_json(ck.join("state.json"))?;
+            state.train.batch_in_epoch = dist::resume_position(&state.train, cfg.loader.batch_size, &ranks.shard)?;
+            eprintln!("resuming from {} at step {}", ck.display(), state.train.step);
+        }
+        None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
+    }
+    Ok(())
+}
+
 /// Train a detector; returns the run directory.
 ///
 /// Run directories follow pretraining's rules (fresh / `force` / `resume`, locked; on resume only the
@@ -370,24 +396,11 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = DetState { train: TrainState::new(total, cfg.seed), best_score: None, best_step: None };
     if let Some(r) = resume {
-        // The newest valid checkpoint (LATEST, else older ones, else a pre-manifest `ckpt/last`); none
-        // at all (killed before the first): start from step 0 in the same directory.
-        match ckpt::find(&r.join("ckpt"), ckpt::LATEST, Some("last"))? {
-            Some(found) => {
-                let ck = found.dir;
-                ckpt::load_exact(&mut vs, &ck.join("model.safetensors"))?;
-                opt.load(&ck.join("optim.safetensors"), device)?;
-                state = files::read_json(ck.join("state.json"))?;
-                // Its place in the epoch at this run's world size (another one keeps the global batch).
-                state.train.batch_in_epoch = dist::resume_position(&state.train, cfg.loader.batch_size, &ranks.shard)?;
-                eprintln!("resuming from {} at step {}", ck.display(), state.train.step);
-            }
-            None => eprintln!("note: {} holds no checkpoint yet; starting from step 0", r.display()),
-        }
+        resume_from(r, &mut vs, &mut opt, &mut state, &ranks, &cfg, device)?;
         if run.writes() {
-            crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.train.step)?;
-            crate::util::rundir::trim_jsonl(&run.join("val.jsonl"), state.train.step)?;
-            crate::util::rundir::trim_jsonl(&run.join("skipped_scans.jsonl"), state.train.step)?;
+            for f in ["metrics.jsonl", "val.jsonl", "skipped_scans.jsonl"] {
+                crate::util::rundir::trim_jsonl(&run.join(f), state.train.step)?;
+            }
         }
         run.write_config(&cfg)?;
         run.record_resume(state.train.step, &changed)?;
