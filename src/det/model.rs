@@ -557,7 +557,7 @@ mod batch_invariance {
 
     /// A scan's heatmaps do not depend on the scans batched with it (eval mode): what sharded
     /// validation and data-parallel training rely on. Scan A alone and after a larger scan B agree
-    /// to float noise (~7e-7 measured: kernels for batches of 1 and 2 round differently).
+    /// to float noise (kernels for batches of 1 and 2 round differently).
     #[test]
     fn a_scans_outputs_do_not_depend_on_its_batch_mates() {
         tch::manual_seed(5);
