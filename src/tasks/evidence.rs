@@ -191,7 +191,10 @@ fn detection_cell(run: &Path, gt: &GroundTruth, weights: &[Vec<u32>], cell: &mut
         cell.value.insert(Metric::CarAp2m, v);
     }
     let cfg = DetectionConfig::default();
-    let sub = load_results(run.join("eval/results_nusc.json"), gt.samples.keys(), cfg.max_boxes_per_sample)?;
+    // A run of the protocol has its submission plain; the copy kept in the repository, gzipped.
+    let plain = run.join("eval/results_nusc.json");
+    let results = if plain.exists() { plain } else { run.join("eval/results_nusc.json.gz") };
+    let sub = load_results(results, gt.samples.keys(), cfg.max_boxes_per_sample)?;
     let all = SampleMatches::new(gt, &sub, &cfg, &|_| true)?;
     let vis1 = SampleMatches::new(gt, &sub, &cfg, &|b| b.visibility == Some(1))?;
     for (m, sm) in [(Metric::Map, &all), (Metric::MapVis1, &vis1)] {
@@ -262,8 +265,9 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
                 extent_runs.push((k, p.clone()));
             }
         } else if let Some(k) = parse_run_name(&name, "pretrain") {
-            let m = p.join("metrics.jsonl");
-            if m.exists() {
+            // Plain in a run of the protocol, gzipped in the copy kept in the repository.
+            let m = ["metrics.jsonl", "metrics.jsonl.gz"].map(|f| p.join(f)).into_iter().find(|m| m.exists());
+            if let Some(m) = m {
                 let rows = crate::records::pretrain::read_rows(&m)?;
                 if let Some(d) = diagnostics(&rows) {
                     diags.insert(k.clone(), d);

@@ -17,9 +17,10 @@ pub mod pretrain;
 pub mod run;
 
 /// Every row of a JSON-lines file as `T` (blank lines skipped), or an error naming the file and the
-/// line that is not `what`.
+/// line that is not `what`. A name ending in `.gz` is gunzipped first.
 pub fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<Vec<T>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::util::files::read_decompressed(path)?;
+    let text = String::from_utf8(bytes).map_err(|e| Error::data(path, format!("not UTF-8 text: {e}")))?;
     parse_jsonl(&text, path, what)
 }
 

@@ -72,6 +72,22 @@ pub fn read(path: impl AsRef<Path>) -> Result<Vec<u8>> {
     std::fs::read(path).at(path)
 }
 
+/// Read a whole file; a name ending in `.gz` is gunzipped first (the evidence protocol keeps its
+/// submissions compressed in the repository, and `eval nuscenes --results x.json.gz` reads them).
+pub fn read_decompressed(path: impl AsRef<Path>) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let path = path.as_ref();
+    let bytes = read(path)?;
+    if path.extension().is_none_or(|e| e != "gz") {
+        return Ok(bytes);
+    }
+    let mut out = Vec::with_capacity(bytes.len() * 4);
+    flate2::read::MultiGzDecoder::new(&bytes[..])
+        .read_to_end(&mut out)
+        .map_err(|e| Error::data(path, format!("not a valid gzip file: {e}")))?;
+    Ok(out)
+}
+
 /// Read and parse a JSON file, naming the file on failure.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: impl AsRef<Path>) -> Result<T> {
     let path = path.as_ref();
@@ -95,6 +111,27 @@ mod tests {
         let failed = write_atomic_with(&p, |_| Err(std::io::Error::other("boom")));
         assert!(failed.is_err());
         assert_eq!(std::fs::read(&p).unwrap(), b"two");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn gz_files_are_read_decompressed_and_a_broken_one_is_named() {
+        use std::io::Write as _;
+        let dir = std::env::temp_dir().join(format!("gp-files-gz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = b"{\"results\": {}}".repeat(100);
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        enc.write_all(&text).unwrap();
+        let gz = enc.finish().unwrap();
+        assert!(gz.len() < text.len() / 10, "the repeated text compresses");
+        let (a, b, bad) = (dir.join("a.json"), dir.join("a.json.gz"), dir.join("bad.json.gz"));
+        std::fs::write(&a, &text).unwrap();
+        std::fs::write(&b, &gz).unwrap();
+        std::fs::write(&bad, &text).unwrap(); // plain text under a .gz name
+        assert_eq!(read_decompressed(&a).unwrap(), text);
+        assert_eq!(read_decompressed(&b).unwrap(), text);
+        let msg = read_decompressed(&bad).unwrap_err().to_string();
+        assert!(msg.contains("bad.json.gz") && msg.contains("gzip"), "{msg}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -224,7 +224,7 @@ pub fn load_results<'a>(
 /// one sample, a merge of partial files); [`load_results`] adds that check.
 pub fn read_submission(path: impl AsRef<Path>, max_boxes_per_sample: usize) -> Result<Submission> {
     let path = path.as_ref();
-    let bytes = crate::util::files::read(path)?;
+    let bytes = crate::util::files::read_decompressed(path)?;
     let bytes = pyjson::sanitize_python_json(&bytes).map_err(|m| Error::data(path, m))?;
     let raw: RawSubmission = serde_json::from_slice(&bytes).map_err(|e| Error::data(path, format!("{e}")))?;
     let mut boxes = EvalBoxes::new();
