@@ -70,7 +70,7 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
         _ => None,
     };
     check_config_kind(&a.config.config, seg_task.is_some())?;
-    if a.task != ghostpoint::cli::TransferTask::Detect {
+    if seg_task.is_some() {
         ghostpoint::train::dist::refuse_launch(&format!("{} --task {}", protocol.name(), a.task.name()))?;
     }
     if let Some(task) = seg_task {
@@ -122,8 +122,8 @@ fn run(cli: Cli) -> Result<()> {
     if std::env::var_os("GHOSTPOINT_TEST_PANIC").is_some() {
         panic!("GHOSTPOINT_TEST_PANIC is set");
     }
-    // Launched as ranks (torchrun): pretraining, distillation and detection (`probe`, `finetune`) are
-    // data-parallel; the others would run WORLD_SIZE copies of the same job.
+    // Launched as ranks (torchrun): pretraining, distillation, detection (`probe`, `finetune`) and
+    // the extent probe are data-parallel; the others would run WORLD_SIZE copies of the same job.
     if !matches!(cli.command, Command::Pretrain(_) | Command::Distill(_) | Command::Probe(_) | Command::Finetune(_)) {
         ghostpoint::train::dist::refuse_launch(cli.command.name())?;
     }

@@ -301,7 +301,9 @@ fn finetune_on_two_ranks_of_one_scan_equals_one_process_of_two() {
     single(&finetune_args(&root, &[sets[0], sets[1], "threads=2"], &one_t2));
     ok(&wait_all(spawn_ranks(2, |_| finetune_args(&root, &sets, &two))));
     let p1 = params(&one, 3, "model.safetensors");
-    let floor = max_diff(&p1, &params(&one_t2, 3, "model.safetensors")).max(1e-7);
+    // The frozen encoder and the small head give one process the same bits on 1 and 2 threads, so
+    // the floor is float32 rounding of the summation order: 1e-6, as for pretraining.
+    let floor = max_diff(&p1, &params(&one_t2, 3, "model.safetensors")).max(5e-7);
     let d = max_diff(&p1, &params(&two, 3, "model.safetensors"));
     let mv = moved(&one, 3, 1);
     eprintln!("finetune: max |Δ| 1 process vs 2 ranks {d:e}, vs itself on 2 threads {floor:e}; steps 1→3 moved {mv:e}");
@@ -347,7 +349,7 @@ fn finetune_on_two_ranks_of_one_scan_equals_one_process_of_two() {
 #[test]
 fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
     let out = common::gp()
-        .args(["probe", "--task", "extent", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml")])
+        .args(["probe", "--task", "semseg", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")])
         .env("WORLD_SIZE", "2")
         .env("RANK", "0")
         .env("MASTER_ADDR", "127.0.0.1")
@@ -356,7 +358,58 @@ fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(e.contains("`probe --task extent` runs as one process (WORLD_SIZE=2)"), "{e}");
+    assert!(e.contains("`probe --task semseg` runs as one process (WORLD_SIZE=2)"), "{e}");
+}
+
+/// The extent probe as ranks: the same arithmetic as fine-tuning (the head's 2D BatchNorms synced,
+/// the BCE's mean over every cell of the global batch), so the same tolerance rule: twice the
+/// 1-vs-2-thread floor of one process (at least 5e-7), and per-rank BatchNorm far beyond it. The sharded validation
+/// gives rank 0 every val scan once, in the val order (the ranks score alternate scans).
+#[test]
+fn extent_probe_on_two_ranks_of_one_scan_equals_one_process_of_two() {
+    let root = common::small_world();
+    let base = common::scratch("dist-extent");
+    let (one, one_t2, two, per_rank) = (base.join("one"), base.join("one-2-threads"), base.join("two"), base.join("per-rank-bn"));
+    let args = |sets: &[&str], dir: &Path| -> Vec<String> {
+        let mut a = finetune_args(&root, sets, dir);
+        a.splice(0..1, ["probe".to_string(), "--task".into(), "extent".into()]);
+        a
+    };
+    // A 100× rate: the head's gradients are small at ε = 1, and the steps must move it far above
+    // float noise for the per-rank BatchNorm control to show.
+    let sets = ["optim.max_steps=3", "checkpoint_every=1", "optim.lr=2e-1"];
+    single(&args(&sets, &one));
+    single(&args(&[sets[0], sets[1], sets[2], "threads=2"], &one_t2));
+    ok(&wait_all(spawn_ranks(2, |_| args(&sets, &two))));
+    ok(&wait_all(spawn_ranks(2, |_| args(&[sets[0], sets[1], sets[2], "dist.sync_bn=false"], &per_rank))));
+    let p1 = params(&one, 3, "model.safetensors");
+    // The frozen encoder and the small head give one process the same bits on 1 and 2 threads, so
+    // the floor is float32 rounding of the summation order: 1e-6, as for pretraining.
+    let floor = max_diff(&p1, &params(&one_t2, 3, "model.safetensors")).max(5e-7);
+    let d = max_diff(&p1, &params(&two, 3, "model.safetensors"));
+    let d_off = max_diff(&p1, &params(&per_rank, 3, "model.safetensors"));
+    let mv = moved(&one, 3, 1);
+    eprintln!("extent: max |Δ| 1 process vs 2 ranks {d:e}, vs 2 threads {floor:e}, per-rank BN {d_off:e}; steps 1→3 moved {mv:e}");
+    assert!(d <= 2.0 * floor, "extent: 2 ranks differ by {d:e}, more than twice the thread-count floor {floor:e}");
+    assert!(mv > 100.0 * d, "extent: the weights moved only {mv:e}");
+    assert!(d_off > 20.0 * floor, "per-rank BatchNorm: only {d_off:e} from the batch of 2 (floor {floor:e})");
+    // Rank 0 wrote the histograms of all 4 val scans in the val order; every (cell, class) of a
+    // scan counted once, and the APs those of the single process up to logits' float noise.
+    let read = |run: &Path| ghostpoint::det::extent::ExtentHistograms::read(&run.join("eval")).unwrap();
+    let (h1, h2) = (read(&one), read(&two));
+    assert_eq!(h1.samples.len(), 4);
+    assert_eq!(h1.samples, h2.samples, "the val samples, in the val order");
+    for s in 0..4 {
+        let total = |h: &ghostpoint::det::extent::ExtentHistograms| h.sample_counts(s).iter().map(|&c| c as u64).sum::<u64>();
+        assert_eq!(total(&h1), total(&h2), "{}: cells counted", h1.samples[s]);
+    }
+    use ghostpoint::det::extent::CellSet;
+    for set in [CellSet::WithReturns, CellSet::WithoutReturns] {
+        let (a, b) = (h1.ap(None, set, None).unwrap(), h2.ap(None, set, None).unwrap());
+        assert!((a - b).abs() < 1e-3, "{set:?}: AP {a} (1 process) vs {b} (2 ranks)");
+    }
+    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
+    assert_eq!(info["world_size"], 2);
 }
 
 #[test]

@@ -197,6 +197,26 @@ impl ExtentHistograms {
         self.counts.extend(h);
     }
 
+    /// The histogram counts of sample `s` (what [`Self::add_sample`] added for it).
+    pub fn sample_counts(&self, s: usize) -> &[u32] {
+        let n = self.per_sample();
+        &self.counts[s * n..(s + 1) * n]
+    }
+
+    /// Append a sample's counts made by another pass (a rank's share of a sharded validation).
+    pub fn push_counts(&mut self, id: &str, counts: &[u32]) -> Result<()> {
+        if counts.len() != self.per_sample() {
+            return Err(Error::runtime(format!(
+                "sample {id}: {} histogram counts, this probe's classes and bins make {}",
+                counts.len(),
+                self.per_sample()
+            )));
+        }
+        self.samples.push(id.to_string());
+        self.counts.extend_from_slice(counts);
+        Ok(())
+    }
+
     /// AP of class `k` (None: the mean over classes with positives) on `set`, with sample `i`
     /// weighted `weights[i]` (None: all 1). None when no class has a positive cell there.
     pub fn ap(&self, k: Option<usize>, set: CellSet, weights: Option<&[f64]>) -> Option<f64> {

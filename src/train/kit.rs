@@ -197,7 +197,9 @@ pub fn resume_single<C: Serialize>(
         *state = TrainState { total_steps: state.total_steps, ..saved };
         eprintln!("resuming from {} at step {}", found.dir.display(), state.step);
     }
-    crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+    if run.writes() {
+        crate::util::rundir::trim_jsonl(&run.join("metrics.jsonl"), state.step)?;
+    }
     run.write_config(cfg)?;
     run.record_resume(state.step, changed)
 }
@@ -260,11 +262,35 @@ pub fn epoch_loop<T: Send + 'static>(
     name: &str,
     checkpoint_every: u64,
     run: &Path,
+    step: impl FnMut(&TrainState, Vec<T>, f64) -> Result<Stepped>,
+    save: impl FnMut(&TrainState) -> Result<()>,
+) -> Result<()> {
+    let looped = LoopRanks { show: true, signal: &|| Ok(crate::util::signal::pending()) };
+    epoch_loop_on(&looped, state, loader, name, checkpoint_every, run, step, save)
+}
+
+/// How [`epoch_loop_on`] runs as one of several ranks: whether it shows the progress bar (rank 0)
+/// and the signal every rank agrees on after a step (so that all stop after the same one).
+pub struct LoopRanks<'a> {
+    pub show: bool,
+    pub signal: &'a dyn Fn() -> Result<Option<i32>>,
+}
+
+/// [`epoch_loop`] as one of several ranks (`ranks`); `save` is called on every rank (only rank 0's
+/// writes).
+#[allow(clippy::too_many_arguments)]
+pub fn epoch_loop_on<T: Send + 'static>(
+    ranks: &LoopRanks,
+    state: &mut TrainState,
+    loader: &crate::data::loader::Loader<T>,
+    name: &str,
+    checkpoint_every: u64,
+    run: &Path,
     mut step: impl FnMut(&TrainState, Vec<T>, f64) -> Result<Stepped>,
     mut save: impl FnMut(&TrainState) -> Result<()>,
 ) -> Result<()> {
     let total = state.total_steps;
-    let bar = crate::util::progress::bar(total, name);
+    let bar = if ranks.show { crate::util::progress::bar(total, name) } else { indicatif::ProgressBar::hidden() };
     bar.set_position(state.step);
     let mut saved_at = (state.step > 0).then_some(state.step);
     while state.step < total {
@@ -280,7 +306,7 @@ pub fn epoch_loop<T: Send + 'static>(
             bar.set_message(msg);
             bar.inc(1);
             let st: &TrainState = state;
-            after_step(st.step, checkpoint_every, &mut saved_at, run, &bar, || save(st))?;
+            after_step_on(ranks.signal, st.step, checkpoint_every, &mut saved_at, run, &bar, || save(st))?;
         }
         if state.step < total {
             state.epoch += 1;
