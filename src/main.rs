@@ -70,9 +70,6 @@ fn detect(a: &ghostpoint::cli::DetectArgs, protocol: tasks::detect::Protocol) ->
         _ => None,
     };
     check_config_kind(&a.config.config, seg_task.is_some())?;
-    if seg_task.is_some() {
-        ghostpoint::train::dist::refuse_launch(&format!("{} --task {}", protocol.name(), a.task.name()))?;
-    }
     if let Some(task) = seg_task {
         let cfg: ghostpoint::jobs::seg::SegConfig = ghostpoint::config::load(Some(&a.config.config), &overrides)?;
         let args = tasks::seg::SegArgs { protocol, task, encoder: a.encoder.as_deref() };
@@ -122,8 +119,8 @@ fn run(cli: Cli) -> Result<()> {
     if std::env::var_os("GHOSTPOINT_TEST_PANIC").is_some() {
         panic!("GHOSTPOINT_TEST_PANIC is set");
     }
-    // Launched as ranks (torchrun): pretraining, distillation, detection (`probe`, `finetune`) and
-    // the extent probe are data-parallel; the others would run WORLD_SIZE copies of the same job.
+    // Launched as ranks (torchrun): pretraining, distillation and the transfer tasks (`probe`,
+    // `finetune`) are data-parallel; the others would run WORLD_SIZE copies of the same job.
     if !matches!(cli.command, Command::Pretrain(_) | Command::Distill(_) | Command::Probe(_) | Command::Finetune(_)) {
         ghostpoint::train::dist::refuse_launch(cli.command.name())?;
     }

@@ -349,7 +349,7 @@ fn finetune_on_two_ranks_of_one_scan_equals_one_process_of_two() {
 #[test]
 fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
     let out = common::gp()
-        .args(["probe", "--task", "semseg", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")])
+        .args(["synth", "--out", common::scratch("dist-refused").join("tree").to_str().unwrap()])
         .env("WORLD_SIZE", "2")
         .env("RANK", "0")
         .env("MASTER_ADDR", "127.0.0.1")
@@ -358,7 +358,7 @@ fn commands_that_run_as_one_process_refuse_a_launch_as_ranks() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(e.contains("`probe --task semseg` runs as one process (WORLD_SIZE=2)"), "{e}");
+    assert!(e.contains("`synth` runs as one process (WORLD_SIZE=2)"), "{e}");
 }
 
 /// The extent probe as ranks: the same arithmetic as fine-tuning (the head's 2D BatchNorms synced,
@@ -537,4 +537,92 @@ fn sync_batch_norm_over_two_ranks_is_torch_batch_norm_over_all_rows() {
     let nums = |s: &str| -> Vec<f64> { s.trim_matches(|ch| ch == '[' || ch == ']').split(", ").map(|v| v.parse().unwrap()).collect() };
     close(&nums(got_m), &nums(want_m), "running mean");
     close(&nums(got_v), &nums(want_v), "running var");
+}
+
+fn seg_args(root: &Path, protocol: &str, sets: &[&str], dir: &Path) -> Vec<String> {
+    let mut a: Vec<String> =
+        [protocol, "--task", "panoptic", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")].map(String::from).to_vec();
+    let base = [
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+        "threads=1".into(),
+        "device=cpu".into(),
+        "loader.batch_size=2".into(),
+        "loader.workers=1".into(),
+        "dist.sync_bn=true".into(),
+        "optim.adamw.eps=1.0".into(),
+        "dist.check_every=1".into(),
+        "optim.max_steps=3".into(),
+        "checkpoint_every=1".into(),
+        // 10× the default rate, so that three steps move the weights far above float rounding.
+        "optim.lr=2e-2".into(),
+    ];
+    for s in base.iter().cloned().chain(sets.iter().map(|s| s.to_string())) {
+        a.push("--set".into());
+        a.push(s);
+    }
+    a.push("--run-dir".into());
+    a.push(dir.display().to_string());
+    a
+}
+
+/// Segmentation as ranks: the cross-entropy's mean and the offset L1 over every rank's points, the
+/// Lovász-softmax over their joint order (each rank dots its errors with its entries of the whole
+/// batch's Lovász gradient), the encoder's drop path from each scan's key, SyncBatchNorm in the
+/// encoder. So 2 ranks × 1 scan train the model of one process with batches of 2, for the panoptic
+/// probe (frozen encoder) and the end-to-end fine-tune (drop path and BatchNorm in the trained
+/// encoder); with per-rank marginals (each rank's own CE mean and Lovász) the probe lands far away.
+/// Rank 0 scores the val keyframes that both ranks predicted: every keyframe has its files, with
+/// the single process's labels up to argmax flips of float noise.
+#[test]
+fn segmentation_on_two_ranks_of_one_scan_equals_one_process_of_two() {
+    let root = common::small_world();
+    let base = common::scratch("dist-seg");
+    for protocol in ["probe", "finetune"] {
+        let dir = base.join(protocol);
+        let (one, one_t2, two) = (dir.join("one"), dir.join("one-2-threads"), dir.join("two"));
+        single(&seg_args(&root, protocol, &[], &one));
+        single(&seg_args(&root, protocol, &["threads=2"], &one_t2));
+        ok(&wait_all(spawn_ranks(2, |_| seg_args(&root, protocol, &[], &two))));
+        let p1 = params(&one, 3, "model.safetensors");
+        let floor = max_diff(&p1, &params(&one_t2, 3, "model.safetensors")).max(5e-7);
+        let d = max_diff(&p1, &params(&two, 3, "model.safetensors"));
+        let mv = moved(&one, 3, 1);
+        eprintln!("{protocol} --task panoptic: max |Δ| 1 process vs 2 ranks {d:e}, vs 2 threads {floor:e}; steps 1→3 moved {mv:e}");
+        assert!(d <= 2.0 * floor, "{protocol}: 2 ranks differ by {d:e}, more than twice the floor {floor:e}");
+        // Fine-tuning amplifies the thread-count noise as it trains (the floor grows with the rate),
+        // so "moved" is held against the floor, not against 0.
+        assert!(mv > 20.0 * floor.max(d), "{protocol}: the weights moved only {mv:e}");
+        // Every val keyframe predicted once (by one of the ranks), with the same labels.
+        let files = |run: &Path| -> Vec<(String, Vec<u8>)> {
+            let d = run.join("eval/predictions/lidarseg/val");
+            let mut v: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().path()).collect();
+            v.sort();
+            v.into_iter().map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap())).collect()
+        };
+        let (f1, f2) = (files(&one), files(&two));
+        assert_eq!(f1.len(), 4, "{protocol}: the 4 val keyframes");
+        assert_eq!(f1.iter().map(|f| &f.0).collect::<Vec<_>>(), f2.iter().map(|f| &f.0).collect::<Vec<_>>());
+        for ((name, a), (_, b)) in f1.iter().zip(&f2) {
+            assert_eq!(a.len(), b.len(), "{name}");
+            let same = a.iter().zip(b).filter(|(x, y)| x == y).count();
+            assert!(same as f64 >= 0.999 * a.len() as f64, "{protocol} {name}: {same} of {} labels agree", a.len());
+        }
+        for f in ["eval/lidarseg_metrics.json", "eval/panoptic_metrics.json"] {
+            assert!(two.join(f).is_file(), "rank 0 wrote {f}");
+        }
+        let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
+        assert_eq!(info["world_size"], 2);
+        if protocol == "probe" {
+            let other = dir.join("per-rank-marginals");
+            ok(&wait_all(spawn_ranks(2, |_| seg_args(&root, protocol, &["dist.sync_marginals=false"], &other))));
+            let d_off = max_diff(&p1, &params(&other, 3, "model.safetensors"));
+            eprintln!("probe with per-rank marginals: max |Δ| from 1 process of 2 scans {d_off:e}");
+            assert!(d_off > 20.0 * floor, "per-rank marginals: only {d_off:e} from the batch of 2 (floor {floor:e})");
+        }
+    }
 }

@@ -43,7 +43,11 @@ pub struct SegConfig {
     pub checkpoint_every: u64,
     /// The offset branch and the instance grouping (`--task panoptic` only).
     pub panoptic: PanopticHeadConfig,
+    /// Data parallelism, when launched as ranks (`torchrun`; `train::dist`).
+    pub dist: crate::train::dist::DistConfig,
 }
+
+crate::train::dist::data_parallel_config!(SegConfig);
 
 /// Panoptic segmentation on top of the semantic head: an offset branch trained with L1 to each thing
 /// point's instance centre (the mean of the instance's points in the scan), and at prediction time
@@ -88,6 +92,7 @@ impl Default for SegConfig {
             label_fraction: 1.0,
             checkpoint_every: 500,
             panoptic: PanopticHeadConfig::default(),
+            dist: Default::default(),
         }
     }
 }
@@ -121,6 +126,7 @@ impl Validate for SegConfig {
                 a.validate(&format!("augments[{i}]"))?;
             }
             self.optim.validate("optim")?;
+            self.dist.validate()?;
             check_range("label_fraction", self.label_fraction, 0.0, 1.0, false, true)?;
             check_range("panoptic.offset_weight", self.panoptic.offset_weight, 0.0, 1e3, true, true)?;
             check_range("panoptic.radius", self.panoptic.radius, 0.0, 10.0, false, true)?;

@@ -101,6 +101,26 @@ pub fn lse_all(x: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// The rows `x [n, ...]` of every rank, concatenated in rank order (not differentiable), and the
+/// row at which this rank's own begin: `(x, 0)` without a span. For a batch-wide function that is
+/// not a sum of row terms (the Lovász-softmax's sort), computed whole on every rank.
+pub fn gather_rows(x: &Tensor) -> Result<(Tensor, i64)> {
+    let Some(w) = world() else { return Ok((x.shallow_clone(), 0)) };
+    let device = x.device();
+    let host = x.detach().to_device(tch::Device::Cpu).contiguous();
+    let n = host.size().first().copied().unwrap_or(0);
+    let lens = w.all_gather(&Tensor::from_slice(&[n])).map_err(err)?;
+    let lens: Vec<i64> = Vec::try_from(&lens.view([-1]))?;
+    let max = lens.iter().copied().max().unwrap_or(0);
+    let mut shape = host.size();
+    shape[0] = max - n;
+    let padded = Tensor::cat(&[host, Tensor::zeros(shape.as_slice(), (x.kind(), tch::Device::Cpu))], 0);
+    let all = w.all_gather(&padded).map_err(err)?; // [W, max, ...]
+    let parts: Vec<Tensor> = lens.iter().enumerate().map(|(r, &l)| all.get(r as i64).narrow(0, 0, l)).collect();
+    let offset = lens[..w.rank].iter().sum();
+    Ok((Tensor::cat(&parts, 0).to_device(device), offset))
+}
+
 /// The mean of per-row values `rows [n]` over the rows of every rank (this rank's share: its sum
 /// over the global count); 0 when no rank has a row.
 pub fn mean(rows: &Tensor) -> Result<Tensor> {

@@ -25,7 +25,9 @@ use crate::seg::head::{SegHead, SegOutput};
 use crate::seg::labels::{labels_for_every_point, merge_table, panoptic_values};
 use crate::seg::loss::seg_loss;
 use crate::train::adamw::AdamW;
-use crate::train::kit::{check_finite, epoch_loop, optimizer_step, resume_single, write_checkpoint, Stepped, TrainState};
+use crate::nn::span;
+use crate::train::dist::{self, Ranks};
+use crate::train::kit::{check_finite, epoch_loop_on, optimizer_step, resume_single, write_checkpoint, LoopRanks, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo, Started};
@@ -58,6 +60,9 @@ pub struct SegSample {
     pub grid: Vec<[i32; 3]>,
     pub labels: Vec<u8>,
     pub offsets: Option<Vec<Option<[f32; 3]>>>,
+    /// The scan's random key, from its loader stream: PTv3's drop path draws its rows from it, so a
+    /// scan's draw does not depend on its batch-mates (or on which rank holds it).
+    pub key: u64,
 }
 
 /// Grid sample (one random point a voxel, as Pointcept's training GridSample) `points`; the kept rows
@@ -88,7 +93,7 @@ fn prepare(mut scan: Scan, cfg: &SegConfig, task: SegTask, merge: &[u8; 256], au
         SegTask::Semseg => None,
         SegTask::Panoptic => Some(centre_offsets(&scan, merge, &kept)),
     };
-    Ok(Some(SegSample { points: kept.iter().map(|&i| scan.points[i]).collect(), labels, grid, offsets }))
+    Ok(Some(SegSample { points: kept.iter().map(|&i| scan.points[i]).collect(), labels, grid, offsets, key: rng.next_u64() }))
 }
 
 /// For each kept point of a thing instance (panoptic instance > 0, merged class 1–10), the vector to
@@ -135,9 +140,21 @@ impl SegProbe {
         self.head.has_offset()
     }
 
-    /// The head's outputs for the batch's grid-sampled points and the encoder's seconds.
-    pub fn forward<'a>(&self, parts: impl Iterator<Item = (&'a [Point], &'a [[i32; 3]])>, device: Device, rng: &mut Rng, train: bool) -> Result<(SegOutput, f64)> {
+    /// The head's outputs for the batch's grid-sampled points and the encoder's seconds; `keys`
+    /// (one a scan) give each scan its own drop-path rows when the encoder trains.
+    pub fn forward<'a>(
+        &self,
+        parts: impl Iterator<Item = (&'a [Point], &'a [[i32; 3]])>,
+        keys: Option<&[u64]>,
+        device: Device,
+        rng: &mut Rng,
+        train: bool,
+    ) -> Result<(SegOutput, f64)> {
         let pb = batch_of(parts, device)?;
+        let pb = match keys {
+            Some(k) => pb.with_keys(k)?,
+            None => pb,
+        };
         let t = timed("encoder");
         let out = if self.train_encoder && train {
             self.encoder.forward(&pb, rng, true)?
@@ -172,18 +189,28 @@ impl Keyframes {
     }
 }
 
-/// Predict every keyframe of `val` into `dir/lidarseg/<split>/` (and `dir/panoptic/<split>/`);
-/// returns the number of keyframes.
-fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, frames: &Keyframes, dir: &Path, device: Device) -> Result<usize> {
+/// Predict the keyframes of `val` that shard `(rank, world)` holds (every `world`-th from `rank`;
+/// all of them for one process) into `dir/lidarseg/<split>/` (and `dir/panoptic/<split>/`); returns
+/// the number predicted. Each keyframe's files are its own, so ranks write side by side.
+fn predict_split(
+    probe: &SegProbe,
+    cfg: &SegConfig,
+    val: &DataSource,
+    frames: &Keyframes,
+    dir: &Path,
+    device: Device,
+    (rank, world): (usize, usize),
+) -> Result<usize> {
     let src = val.open(OnBadScan::Error)?;
     let seg_dir = dir.join("lidarseg").join(&frames.split);
     let pan_dir = dir.join("panoptic").join(&frames.split);
     for d in [&seg_dir, &pan_dir].into_iter().take(if probe.panoptic() { 2 } else { 1 }) {
         std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
     }
-    let bar = progress::bar(src.len() as u64, "segmentation validation");
+    let mine: Vec<usize> = (rank..src.len()).step_by(world).collect();
+    let bar = if rank == 0 { progress::bar(mine.len() as u64, "segmentation validation") } else { indicatif::ProgressBar::hidden() };
     let mut overflow = 0;
-    for i in 0..src.len() {
+    for &i in &mine {
         let scan = src.load(i)?;
         let (sd, rows) = frames.of(&scan.id)?;
         let key: Vec<Point> = scan.points.iter().take(rows).copied().collect();
@@ -205,7 +232,7 @@ fn predict_split(probe: &SegProbe, cfg: &SegConfig, val: &DataSource, frames: &K
     if overflow > 0 {
         tracing::warn!("{overflow} thing points beyond a scan's 999 instances were written as instance 0");
     }
-    Ok(src.len())
+    Ok(mine.len())
 }
 
 /// One keyframe's predictions, one entry a file point.
@@ -227,7 +254,7 @@ fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], device: Dev
     };
     let pts: Vec<Point> = kept.iter().map(|&i| cropped[i]).collect();
     let mut rng = Rng::new(0);
-    let (out, _) = tch::no_grad(|| probe.forward(std::iter::once((pts.as_slice(), grid.as_slice())), device, &mut rng, false))?;
+    let (out, _) = tch::no_grad(|| probe.forward(std::iter::once((pts.as_slice(), grid.as_slice())), None, device, &mut rng, false))?;
     let cls = out.logits.argmax(1, false).to(Device::Cpu) + 1;
     let sampled: Vec<u8> = Vec::<i64>::try_from(&cls).map_err(|e| Error::runtime(e.to_string()))?.into_iter().map(|c| c as u8).collect();
     let classes = labels_for_every_point(&xyz, &inside_mask, &inverse, &sampled);
@@ -244,7 +271,10 @@ fn predict_scan(probe: &SegProbe, cfg: &SegConfig, points: &[Point], device: Dev
 
 type SegState = TrainState;
 
-fn save_parts(run: &Path, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
+fn save_parts(run: &RunDir, vs: &VarStore, opt: &AdamW, state: &SegState) -> Result<()> {
+    if !run.writes() {
+        return Ok(());
+    }
     write_checkpoint(&run.join("ckpt"), state.step, false, &[("model.safetensors", vs)], Some(opt), state).map(|_| ())
 }
 
@@ -255,17 +285,24 @@ pub struct SegArgs<'a> {
     pub encoder: Option<&'a Path>,
 }
 
-/// Train and validate a segmentation probe / fine-tune; returns the run directory.
+/// Train and validate a segmentation probe / fine-tune; returns the run directory. Launched as ranks
+/// (torchrun), every rank trains on its shard of each global batch and predicts its share of the
+/// val keyframes; rank 0 writes the run and scores the predictions.
 pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option<&Path>, force: bool) -> Result<PathBuf> {
     let SegArgs { protocol, task, encoder } = args;
     cfg.validate()?;
-    let device = crate::util::device::parse_device(&cfg.device)?;
     let command = format!("{}-{}", protocol.name(), task.name());
-    let Started { mut run, changed, new_run } = RunDir::start_training(&command, run_dir, resume, force, &cfg, cfg.threads)?;
+    let (ranks, Started { mut run, changed, new_run }, device) = dist::start(&command, &cfg, run_dir, resume, force)?;
     let train_src = cfg.train.open(cfg.loader.on_bad_scan)?;
     let (method, parent) = super::detect::encoder_method(encoder, protocol, false);
     let protocol_name = format!("{}-{}", task.name(), protocol.name());
-    let info = RunInfo { method: Some(method), protocol: Some(protocol_name), parent_run: parent, ..RunInfo::new(&format!("{} --task {}", protocol.name(), task.name())) };
+    let info = RunInfo {
+        method: Some(method),
+        protocol: Some(protocol_name),
+        parent_run: parent,
+        world_size: ranks.world.size,
+        ..RunInfo::new(&format!("{} --task {}", protocol.name(), task.name()))
+    };
     let subset = super::detect::record_transfer(&run, new_run, info, train_src.as_ref(), cfg.label_fraction, cfg.seed)?;
     let (c2, augs, merge) = (cfg.clone(), cfg.augments.clone(), merge_table());
     let prep: Prepare<Option<SegSample>> = Arc::new(move |scan, rng: &mut Rng| {
@@ -274,8 +311,11 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
         }
         prepare(scan, &c2, task, &merge, &augs, rng).map_err(Into::into)
     });
-    let loader = Loader::new(train_src.clone(), cfg.loader.clone(), cfg.seed, prep).with_subset(subset);
-    let total = cfg.optim.total_steps(loader.batches_per_epoch());
+    // The schedule spans the global batches of an epoch, whatever the world size.
+    let total = cfg.optim.total_steps(crate::data::loader::batches_per_epoch(subset.len(), &cfg.loader));
+    let loader = Loader::new(train_src.clone(), ranks.micro_loader(&cfg.loader), cfg.seed, prep)
+        .with_subset(subset)
+        .with_shard(ranks.world.rank, ranks.world.size);
 
     tch::manual_seed(cfg.seed as i64);
     let mut vs = VarStore::new(device);
@@ -287,14 +327,24 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
     let mut state = TrainState::new(total, cfg.seed);
     if let Some(r) = resume {
         resume_single(&run, r, &mut vs, &mut opt, &mut state, &cfg, &changed, device)?;
+        state.batch_in_epoch = dist::resume_position(&state, cfg.loader.batch_size, &ranks.shard)?;
     }
-    train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device)?;
-    save_parts(&run.path, &vs, &opt, &state)?;
+    state.layout = ranks.layout();
+    // DDP's start: rank 0's weights everywhere (they already agree when seeded alike).
+    dist::broadcast_params(&ranks.world, &vs)?;
+    train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device, &ranks)?;
+    dist::check_in_step(&ranks.world, &vs, state.step, "segmentation")?;
+    save_parts(&run, &vs, &opt, &state)?;
     if let Some(val) = &cfg.val {
         let preds = run.join("eval").join("predictions");
         let frames = Keyframes::open(val)?;
-        predict_split(&probe, &cfg, val, &frames, &preds, device)?;
-        score(val, &frames, &preds, &run.join("eval"), task)?;
+        let world = &ranks.world;
+        predict_split(&probe, &cfg, val, &frames, &preds, device, (world.rank, world.size))?;
+        world.barrier().map_err(|e| Error::runtime(format!("distributed: waiting for every rank's predictions: {e}")))?;
+        if run.writes() {
+            score(val, &frames, &preds, &run.join("eval"), task)?;
+        }
+        world.barrier().map_err(|e| Error::runtime(format!("distributed: waiting for rank 0's scores: {e}")))?;
     }
     Ok(run.path.clone())
 }
@@ -315,7 +365,24 @@ fn score(val: &DataSource, frames: &Keyframes, preds: &Path, out: &Path, task: S
     Ok(())
 }
 
-/// The optimizer loop from `state` to `state.total_steps` ([`epoch_loop`]).
+/// What the micro-batches of one optimizer step add up to (the logged row's values, over ranks).
+#[derive(Default)]
+struct StepSums {
+    micro: u64,
+    with_data: u64,
+    /// total, CE, Lovász, offset L1 (batch values, summed over the step's micro-batches)
+    loss: [f64; 4],
+    scans: usize,
+    labelled: usize,
+    correct: f64,
+    encoder_s: f64,
+    step_ms: f64,
+}
+
+/// The optimizer loop from `state` to `state.total_steps` ([`epoch_loop_on`]): a step accumulates
+/// `shard.accum` micro-batches of this rank, the gradients averaged over the ranks; the loss is the
+/// global batch's ([`seg_loss`], [`offset_loss`]). A micro-batch that leaves any rank without a
+/// labelled point is skipped by all (the loss's reductions are collectives).
 #[allow(clippy::too_many_arguments)]
 fn train(
     run: &mut RunDir,
@@ -326,68 +393,106 @@ fn train(
     loader: &Loader<Option<SegSample>>,
     cfg: &SegConfig,
     device: Device,
+    ranks: &Ranks,
 ) -> Result<()> {
     let total = state.total_steps;
     let lr_scale = [("encoder.", cfg.optim.encoder_lr_scale)];
-    let path = run.path.clone();
+    let (world, accum) = (&ranks.world, ranks.shard.accum);
+    let ckpt_dir = run.join("ckpt");
     let opt = std::cell::RefCell::new(opt);
+    let run = std::cell::RefCell::new(run);
+    let mut sums = StepSums::default();
     let step = |state: &TrainState, batch: Vec<Option<SegSample>>, load_ms: f64| -> Result<Stepped> {
         let samples: Vec<&SegSample> = batch.iter().flatten().collect();
         let labels: Vec<i64> = samples.iter().flat_map(|s| s.labels.iter().map(|&l| l as i64 - 1)).collect();
         let labelled: Vec<i64> = (0..labels.len() as i64).filter(|&i| labels[i as usize] >= 0).collect();
-        if labelled.is_empty() {
+        let has = if world.distributed() { dist::every_rank(world, !labelled.is_empty())? } else { !labelled.is_empty() };
+        let lr = cfg.optim.lr_at(state.step, total);
+        if has {
+            let mut rng = Rng::derived(cfg.seed, &[0x5345_4753, state.step]);
+            let t0 = timed("step");
+            let parts = samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice()));
+            let keys: Vec<u64> = samples.iter().map(|s| s.key).collect();
+            let (out, t_enc) = probe.forward(parts, Some(&keys), device, &mut rng, true)?;
+            let idx = Tensor::from_slice(&labelled).to(device);
+            let logits = out.logits.index_select(0, &idx);
+            let target = Tensor::from_slice(&labels).to(device).index_select(0, &idx);
+            let loss = seg_loss(&logits, &target, &cfg.loss)?;
+            let offset_l1 = out.offset.as_ref().map(|pred| offset_loss(pred, &samples, device)).transpose()?;
+            let total_loss = match &offset_l1 {
+                Some(l1) => &loss.total + l1 * cfg.panoptic.offset_weight,
+                None => loss.total.shallow_clone(),
+            };
+            let correct = logits.argmax(1, false).eq_tensor(&target).to_kind(Kind::Float).sum(Kind::Float).double_value(&[]);
+            // This rank's shares of the batch loss, and the batch's totals for the row.
+            let l1 = offset_l1.as_ref().map_or(0.0, |l| l.double_value(&[]));
+            let v = span::sum_values(&[
+                total_loss.double_value(&[]),
+                loss.ce,
+                loss.lovasz,
+                l1,
+                samples.len() as f64,
+                labelled.len() as f64,
+                correct,
+            ])?;
+            check_finite(v[0], state.step, "segmentation loss", &ckpt_dir)?;
+            (total_loss * (span::size() as f64 / accum as f64)).backward();
+            sums.with_data += 1;
+            (0..4).for_each(|k| sums.loss[k] += v[k]);
+            (sums.scans, sums.labelled, sums.correct) = (sums.scans + v[4] as usize, sums.labelled + v[5] as usize, sums.correct + v[6]);
+            sums.encoder_s += t_enc;
+            sums.step_ms += t0.ms();
+        }
+        sums.micro += 1;
+        if sums.micro < accum {
             return Ok(Stepped::Skipped);
         }
-        let lr = cfg.optim.lr_at(state.step, total);
-        let mut rng = Rng::derived(cfg.seed, &[0x5345_4753, state.step]);
-        let t0 = timed("step");
-        let parts = samples.iter().map(|s| (s.points.as_slice(), s.grid.as_slice()));
-        let (out, t_enc) = probe.forward(parts, device, &mut rng, true)?;
-        let idx = Tensor::from_slice(&labelled).to(device);
-        let logits = out.logits.index_select(0, &idx);
-        let target = Tensor::from_slice(&labels).to(device).index_select(0, &idx);
-        let loss = seg_loss(&logits, &target, &cfg.loss);
-        let offset_l1 = out.offset.as_ref().map(|pred| offset_loss(pred, &samples, device));
-        let total_loss = match &offset_l1 {
-            Some(l1) => &loss.total + l1 * cfg.panoptic.offset_weight,
-            None => loss.total.shallow_clone(),
-        };
-        let lv = total_loss.double_value(&[]);
-        check_finite(lv, state.step, "segmentation loss", &path.join("ckpt"))?;
-        total_loss.backward();
-        let step_ms = t0.ms();
+        let s = std::mem::take(&mut sums);
+        if s.with_data == 0 {
+            return Ok(Stepped::Skipped); // every rank agreed: no labelled point in the whole step
+        }
+        dist::average_grads(world, vs, cfg.dist.bucket_mb)?;
         let grad_norm = optimizer_step(vs, &mut opt.borrow_mut(), lr, &lr_scale, cfg.optim.grad_clip);
-        let accuracy = logits.argmax(1, false).eq_tensor(&target).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-        run.log_metrics(&SegRow {
+        dist::broadcast_buffers(world, vs)?;
+        if cfg.dist.check_every > 0 && (state.step + 1).is_multiple_of(cfg.dist.check_every) {
+            dist::check_in_step(world, vs, state.step + 1, "segmentation")?;
+        }
+        let per = |k: usize| s.loss[k] / s.with_data as f64;
+        run.borrow_mut().log_metrics(&SegRow {
             step: state.step + 1,
             epoch: state.epoch,
             lr,
-            loss_total: lv,
-            loss_ce: loss.ce,
-            loss_lovasz: loss.lovasz,
-            loss_offset: offset_l1.as_ref().map(|l| l.double_value(&[])),
+            loss_total: per(0),
+            loss_ce: per(1),
+            loss_lovasz: per(2),
+            loss_offset: probe.panoptic().then(|| per(3)),
             grad_norm,
-            scans: samples.len(),
-            labelled_points: labelled.len(),
-            accuracy,
+            scans: s.scans,
+            labelled_points: s.labelled,
+            accuracy: s.correct / s.labelled.max(1) as f64,
             load_ms,
-            encoder_ms: t_enc * 1e3,
-            step_ms,
+            encoder_ms: s.encoder_s * 1e3,
+            step_ms: s.step_ms,
         })?;
-        Ok(Stepped::Step(format!("loss {lv:.4}")))
+        Ok(Stepped::Step(format!("loss {:.4}", per(0))))
     };
-    let save_at = |state: &TrainState| save_parts(&path, vs, &opt.borrow(), state);
-    epoch_loop(state, loader, "segmentation", cfg.checkpoint_every, &path, step, save_at)
+    let save = |state: &TrainState| save_parts(&run.borrow(), vs, &opt.borrow(), state);
+    let signal = || dist::agreed_signal(world, crate::util::signal::pending());
+    let looped = LoopRanks { show: world.is_main(), signal: &signal };
+    let path = run.borrow().path.clone();
+    epoch_loop_on(&looped, state, loader, "segmentation", cfg.checkpoint_every, &path, step, save)
 }
 
 /// Mean L1 (over the 3 axes) between the predicted offsets and the thing points' offsets to their
-/// instance centres; 0 for a batch without thing points.
-fn offset_loss(pred: &Tensor, samples: &[&SegSample], device: Device) -> Tensor {
+/// instance centres, over the thing points of every rank (this rank's share); 0 for a batch without
+/// thing points.
+fn offset_loss(pred: &Tensor, samples: &[&SegSample], device: Device) -> Result<Tensor> {
     let mut rows = Vec::new();
     let mut target = Vec::new();
     let mut base = 0i64;
     for s in samples {
-        for (j, o) in s.offsets.as_ref().expect("panoptic samples carry offsets").iter().enumerate() {
+        let offsets = s.offsets.as_ref().ok_or_else(|| Error::runtime("a panoptic sample without centre offsets"))?;
+        for (j, o) in offsets.iter().enumerate() {
             if let Some(o) = o {
                 rows.push(base + j as i64);
                 target.extend_from_slice(o);
@@ -395,13 +500,14 @@ fn offset_loss(pred: &Tensor, samples: &[&SegSample], device: Device) -> Tensor 
         }
         base += s.points.len() as i64;
     }
-    if rows.is_empty() {
-        return pred.sum(Kind::Float) * 0.0;
+    let n_all = span::count(rows.len())?;
+    if rows.is_empty() || n_all == 0 {
+        return Ok(pred.sum(Kind::Float) * 0.0);
     }
     let n = rows.len() as i64;
     let p = pred.index_select(0, &Tensor::from_slice(&rows).to(device));
     let t = Tensor::from_slice(&target).view([n, 3]).to(device);
-    (p - t).abs().sum(Kind::Float) / (3 * n) as f64
+    Ok((p - t).abs().sum(Kind::Float) / (3 * n_all) as f64)
 }
 
 #[cfg(test)]

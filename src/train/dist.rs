@@ -240,7 +240,7 @@ pub fn refuse_launch(command: &str) -> Result<()> {
     match Launch::from_env().map_err(dist_err)? {
         Some(l) if l.world_size > 1 => Err(Error::config(
             "WORLD_SIZE",
-            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain`, `distill`, and `probe` / `finetune` of detection and the extent probe so far", l.world_size),
+            format!("`{command}` runs as one process (WORLD_SIZE={}): data-parallel runs exist for `pretrain`, `distill`, `probe` and `finetune`", l.world_size),
         )),
         _ => Ok(()),
     }
