@@ -504,6 +504,12 @@ pub struct EvalNuscenesArgs {
     /// (AP per GT visibility level 1–4; predictions matched to another level's boxes are ignored).
     #[arg(long, value_enum)]
     pub by: Option<crate::tasks::eval::Breakdown>,
+    /// Also write sample_matches.json.gz beside the summary: every prediction's outcome (TP / FP)
+    /// per class and distance threshold, by sample, and the GT count of each sample (for every
+    /// visibility level too with `--by visibility`): what a bootstrap over samples resamples, much
+    /// smaller than the submission (`ghostpoint report --evidence` reads it).
+    #[arg(long)]
+    pub matches: bool,
 }
 
 #[derive(Args, Debug)]

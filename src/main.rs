@@ -214,7 +214,7 @@ fn run(cli: Cli) -> Result<()> {
                 None => (a.results.parent().map(|d| d.to_path_buf()).unwrap_or_default(), None),
             };
             let ev =
-                tasks::eval::eval_nuscenes(&a.dataroot, &a.version, &a.split, &a.results, a.config.as_deref(), &out_dir, a.by)?;
+                tasks::eval::eval_nuscenes(&a.dataroot, &a.version, &a.split, &a.results, a.config.as_deref(), &out_dir, a.by, a.matches)?;
             if let Some(s) = summary {
                 let written = out_dir.join("metrics_summary.json");
                 if s != written {

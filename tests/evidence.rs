@@ -122,4 +122,38 @@ fn extent_probe_and_the_evidence_report() {
     let (clean, corrupted) = (nds(&ev.join("probe-random-s0/eval/metrics_summary.json")), nds(&d.join("metrics_summary.json")));
     let want = format!("| random | {:.2} | {:.2} | 100.00 | {:.2} |", 100.0 * clean, 100.0 * corrupted, 100.0 * corrupted / clean);
     assert!(md.contains(&want), "{want} not in\n{md}");
+
+    // The copy scripts/evidence keeps in the repository: no submission but the per-sample match
+    // table of `eval nuscenes --matches`, the extent histograms gzipped. The report renders the
+    // same per-encoder and contrast rows from it, bootstrap intervals included.
+    let kept = base.join("kept");
+    for run in ["probe-random-s0", "probe-dos-s0", "extent-random-s0", "extent-dos-s0"] {
+        common::copy_tree(&ev.join(run), &kept.join(run));
+        let eval = kept.join(run).join("eval");
+        if run.starts_with("probe") {
+            let m = eval.join("m");
+            common::gp_ok(&[
+                "eval", "nuscenes", "--dataroot", &root.display().to_string(), "--version", "v1.0-synth", "--split", "val",
+                "--results", &eval.join("results_nusc.json").display().to_string(), "--out", &m.display().to_string(),
+                "--by", "visibility", "--matches",
+            ].map(String::from));
+            std::fs::rename(m.join("sample_matches.json.gz"), eval.join("sample_matches.json.gz")).unwrap();
+            std::fs::remove_dir_all(&m).unwrap();
+            std::fs::remove_file(eval.join("results_nusc.json")).unwrap();
+        } else {
+            use std::io::Write as _;
+            let raw = std::fs::read(eval.join("extent_hist.safetensors")).unwrap();
+            let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+            gz.write_all(&raw).unwrap();
+            std::fs::write(eval.join("extent_hist.safetensors.gz"), gz.finish().unwrap()).unwrap();
+            std::fs::remove_file(eval.join("extent_hist.safetensors")).unwrap();
+        }
+    }
+    let kept_md = base.join("kept.md");
+    common::gp_ok(&["report".to_string(), "--evidence".into(), kept.display().to_string(), "--out".into(), kept_md.display().to_string()]);
+    let kept_md = std::fs::read_to_string(&kept_md).unwrap();
+    for prefix in ["| random |", "| dos |", "| dos − random |"] {
+        let from_kept = kept_md.lines().find(|l| l.starts_with(prefix)).unwrap_or_else(|| panic!("no row {prefix:?} in\n{kept_md}"));
+        assert_eq!(from_kept, row(prefix), "{prefix} from the kept copy");
+    }
 }

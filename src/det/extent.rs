@@ -342,20 +342,22 @@ impl ExtentHistograms {
     /// Read what [`ExtentHistograms::write`] wrote.
     pub fn read(dir: &std::path::Path) -> Result<ExtentHistograms> {
         let m: ExtentMetrics = crate::util::files::read_json(dir.join("extent_metrics.json"))?;
-        let path = dir.join("extent_hist.safetensors");
-        let named = Tensor::read_safetensors(&path).map_err(|e| Error::data(&path, e.to_string()))?;
-        let t = named
-            .into_iter()
-            .find(|(n, _)| n == "counts")
-            .map(|(_, t)| t)
-            .ok_or_else(|| Error::data(&path, "no `counts` tensor"))?;
+        // The run writes it plain; the copy kept in the repository is gzipped.
+        let plain = dir.join("extent_hist.safetensors");
+        let path = if plain.exists() { plain } else { dir.join("extent_hist.safetensors.gz") };
+        let bytes = crate::util::files::read_decompressed(&path)?;
+        let file = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| Error::data(&path, e.to_string()))?;
+        let t = file.tensor("counts").map_err(|_| Error::data(&path, "no `counts` tensor"))?;
         let classes: Vec<String> = m.per_class.iter().map(|(n, _)| n.clone()).collect();
         let bins = ScoreBins { lo: m.bins[0], hi: m.bins[1], n: m.bins[2] as usize };
-        let want = vec![m.samples.len() as i64, classes.len() as i64, 2, 2, bins.n as i64];
-        if t.size() != want {
-            return Err(Error::data(&path, format!("`counts` is {:?}, extent_metrics.json describes {want:?}", t.size())));
+        let want = vec![m.samples.len(), classes.len(), 2, 2, bins.n];
+        if t.shape() != want.as_slice() || t.dtype() != safetensors::Dtype::I32 {
+            return Err(Error::data(
+                &path,
+                format!("`counts` is {:?} {:?}, extent_metrics.json describes int32 {want:?}", t.dtype(), t.shape()),
+            ));
         }
-        let counts = Vec::<i32>::try_from(t.flatten(0, -1)).map_err(|e| Error::data(&path, e.to_string()))?;
+        let counts: Vec<i32> = t.data().chunks_exact(4).map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         Ok(ExtentHistograms {
             samples: m.samples,
             classes,

@@ -13,6 +13,9 @@ use crate::eval::waymo::{self, WaymoConfig, WaymoEvalBox, WaymoMetrics};
 use crate::geom::boxes::Box3d;
 use std::path::Path;
 
+/// The file `eval nuscenes --matches` writes into its output directory.
+pub const SAMPLE_MATCHES: &str = "sample_matches.json.gz";
+
 /// A breakdown of `eval nuscenes` beside the overall metrics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Breakdown {
@@ -22,7 +25,9 @@ pub enum Breakdown {
 }
 
 /// `ghostpoint eval nuscenes`: writes metrics_summary.json and metrics_details.json into `out_dir`
-/// (and `metrics_by_visibility.json` with `by`).
+/// (and `metrics_by_visibility.json` with `by`; with `matches`, `sample_matches.json.gz`: the
+/// per-sample matching outcomes a bootstrap resamples, [`nus::bootstrap::MatchSets`]).
+#[allow(clippy::too_many_arguments)]
 pub fn eval_nuscenes(
     dataroot: &Path,
     version: &str,
@@ -31,6 +36,7 @@ pub fn eval_nuscenes(
     config: Option<&Path>,
     out_dir: &Path,
     by: Option<Breakdown>,
+    matches: bool,
 ) -> Result<nus::Evaluation> {
     let db = NuScenesDb::load(dataroot, version)?;
     let gt = nuscenes_ground_truth(&db, split)?;
@@ -46,6 +52,17 @@ pub fn eval_nuscenes(
         let buckets = nus::metrics::evaluate_by_visibility(&gt, &sub, &cfg)?;
         let bytes = nus::metrics::by_visibility_json(&buckets).map_err(|e| Error::runtime(format!("json: {e}")))?;
         crate::util::files::write_atomic(out_dir.join("metrics_by_visibility.json"), &bytes)?;
+    }
+    if matches {
+        use nus::bootstrap::{visibility_set, write_sets, MatchSets, SampleMatches};
+        let mut sets = MatchSets::new();
+        sets.insert("all".into(), SampleMatches::new(&gt, &sub, &cfg, &|_| true)?);
+        if by == Some(Breakdown::Visibility) {
+            for (token, _) in nus::metrics::VISIBILITY_LEVELS {
+                sets.insert(visibility_set(token), SampleMatches::new(&gt, &sub, &cfg, &move |b| b.visibility == Some(token))?);
+            }
+        }
+        write_sets(&out_dir.join(SAMPLE_MATCHES), &sets)?;
     }
     Ok(ev)
 }

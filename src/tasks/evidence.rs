@@ -183,21 +183,36 @@ fn ground_truth(run: &Path) -> Result<GroundTruth> {
     Ok(crate::eval::nuscenes::ground_truth::nuscenes_ground_truth(&src.db, &view.split)?)
 }
 
+/// The matching tables of a finished probe run (all boxes; visibility 0–40 %): stored by `eval
+/// nuscenes --matches` (the copy kept in the repository), else computed from its submission (plain
+/// in a run of the protocol, gzipped in an older kept copy) and the val ground truth, read once.
+fn probe_matches(run: &Path, gt: &mut Option<GroundTruth>) -> Result<(SampleMatches, SampleMatches)> {
+    use crate::eval::nuscenes::bootstrap::{read_sets, visibility_set};
+    let stored = run.join("eval").join(crate::tasks::eval::SAMPLE_MATCHES);
+    if stored.exists() {
+        let mut sets = read_sets(&stored)?;
+        let mut take = |k: &str| sets.remove(k).ok_or_else(|| Error::data(&stored, format!("no {k:?} table (written without --by visibility?)")));
+        return Ok((take("all")?, take(&visibility_set(1))?));
+    }
+    if gt.is_none() {
+        *gt = Some(ground_truth(run)?);
+    }
+    let gt = gt.as_ref().ok_or_else(|| Error::runtime("ground truth"))?;
+    let plain = run.join("eval/results_nusc.json");
+    let results = if plain.exists() { plain } else { run.join("eval/results_nusc.json.gz") };
+    let cfg = DetectionConfig::default();
+    let sub = load_results(results, gt.samples.keys(), cfg.max_boxes_per_sample)?;
+    Ok((SampleMatches::new(gt, &sub, &cfg, &|_| true)?, SampleMatches::new(gt, &sub, &cfg, &|b| b.visibility == Some(1))?))
+}
+
 /// Detection metrics of a finished probe run, with the resampled mAP and bucket-1 mAP.
-fn detection_cell(run: &Path, gt: &GroundTruth, weights: &[Vec<u32>], cell: &mut Cell) -> Result<()> {
+fn detection_cell(run: &Path, matches: &(SampleMatches, SampleMatches), weights: &[Vec<u32>], cell: &mut Cell) -> Result<()> {
     let sum = crate::eval::nuscenes::metrics::SummaryHeadline::read(&run.join("eval/metrics_summary.json"))?;
     cell.value.insert(Metric::Nds, sum.nd_score);
     if let Some(v) = sum.label_ap(crate::data::classes::DetClass::Car, 2.0) {
         cell.value.insert(Metric::CarAp2m, v);
     }
-    let cfg = DetectionConfig::default();
-    // A run of the protocol has its submission plain; the copy kept in the repository, gzipped.
-    let plain = run.join("eval/results_nusc.json");
-    let results = if plain.exists() { plain } else { run.join("eval/results_nusc.json.gz") };
-    let sub = load_results(results, gt.samples.keys(), cfg.max_boxes_per_sample)?;
-    let all = SampleMatches::new(gt, &sub, &cfg, &|_| true)?;
-    let vis1 = SampleMatches::new(gt, &sub, &cfg, &|b| b.visibility == Some(1))?;
-    for (m, sm) in [(Metric::Map, &all), (Metric::MapVis1, &vis1)] {
+    for (m, sm) in [(Metric::Map, &matches.0), (Metric::MapVis1, &matches.1)] {
         cell.value.insert(m, sm.mean_ap(None));
         cell.resampled.insert(m, weights.par_iter().map(|w| sm.mean_ap(Some(w))).collect());
     }
@@ -276,12 +291,10 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
             }
         }
     }
-    let gt = match probe_runs.first() {
-        Some((_, p)) => Some(ground_truth(p)?),
-        None => None,
-    };
-    let tokens: Vec<String> = match (&gt, extent_runs.first()) {
-        (Some(g), _) => g.samples.keys().cloned().collect(),
+    let mut gt = None;
+    let matches: Vec<(SampleMatches, SampleMatches)> = probe_runs.iter().map(|(_, p)| probe_matches(p, &mut gt)).collect::<Result<_>>()?;
+    let tokens: Vec<String> = match (matches.first(), extent_runs.first()) {
+        (Some(m), _) => m.0.samples.clone(),
         (None, Some((_, p))) => {
             let mut t = ExtentHistograms::read(&p.join("eval"))?.samples;
             t.sort();
@@ -291,10 +304,11 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
     };
     let wf = resample_weights(tokens.len(), RESAMPLES, BOOT_SEED);
     let wu: Vec<Vec<u32>> = wf.iter().map(|w| w.iter().map(|&x| x as u32).collect()).collect();
-    if let Some(gt) = &gt {
-        for (k, p) in &probe_runs {
-            detection_cell(p, gt, &wu, cells.entry(k.clone()).or_default())?;
+    for ((k, p), m) in probe_runs.iter().zip(&matches) {
+        if m.0.samples != tokens {
+            return Err(Error::data(p, "its validation samples are not those of the other probe runs"));
         }
+        detection_cell(p, m, &wu, cells.entry(k.clone()).or_default())?;
     }
     for (k, p) in &extent_runs {
         extent_cell(p, &tokens, &wf, cells.entry(k.clone()).or_default())?;

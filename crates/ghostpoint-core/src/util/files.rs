@@ -47,6 +47,16 @@ pub fn write_json_atomic<T: serde::Serialize>(path: impl AsRef<Path>, value: &T)
     write_atomic(path, &bytes)
 }
 
+/// Serialize `value` as compact JSON, gzipped, atomically (read back with [`read_decompressed`]).
+pub fn write_json_gz_atomic<T: serde::Serialize>(path: impl AsRef<Path>, value: &T) -> Result<()> {
+    let bytes = serde_json::to_vec(value).map_err(|e| Error::runtime(format!("json: {e}")))?;
+    write_atomic_with(path, |w| {
+        let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::best());
+        enc.write_all(&bytes)?;
+        enc.finish().map(|_| ())
+    })
+}
+
 /// Atomically replace a directory: `fill` writes into a fresh temporary directory, which is then renamed
 /// onto `dir` (an existing `dir` is removed first). Used for checkpoint directories.
 pub fn write_dir_atomic<E: From<crate::error::Error>>(dir: impl AsRef<Path>, fill: impl FnOnce(&Path) -> Result<(), E>) -> Result<(), E> {
