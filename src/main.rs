@@ -188,13 +188,17 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Probe(a) => detect(&a, tasks::detect::Protocol::Probe)?,
         Command::Finetune(a) => detect(&a, tasks::detect::Protocol::Finetune)?,
-        Command::Predict(a) => {
-            let n = tasks::predict::run(&a)?;
-            println!("{} boxes on {} scans → {}", n.boxes, n.scans, a.out.display());
-            if let Some(list) = &n.skipped_list {
-                println!("{} bad scan(s) skipped, listed in {}", n.skipped, list.display());
+        Command::Predict(a) => match tasks::predict::predict(&a)? {
+            tasks::predict::Predicted::Boxes(n) => {
+                println!("{} boxes on {} scans → {}", n.boxes, n.scans, a.out.display());
+                if let Some(list) = &n.skipped_list {
+                    println!("{} bad scan(s) skipped, listed in {}", n.skipped, list.display());
+                }
             }
-        }
+            tasks::predict::Predicted::Labels { keyframes, task } => {
+                println!("{} labels for every point of {keyframes} keyframes → {}", task.name(), a.out.display());
+            }
+        },
         Command::Model(a) => {
             use ghostpoint::nn::ModelFile;
             let path = std::path::Path::new(&a.config);

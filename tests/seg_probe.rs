@@ -160,6 +160,40 @@ fn panoptic_probe_writes_both_layouts_with_stuff_as_instance_zero() {
         let m: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("eval").join(f)).unwrap()).unwrap();
         assert!(m["meta"]["keyframes"].as_u64().unwrap() > 0, "{f}");
     }
+
+    // `predict` with the run: the same checkpoint labels the same keyframes, so its files are the
+    // run's own validation files byte for byte, with the devkit's submission.json beside them, and
+    // `eval panoptic` scores them to the run's metrics.
+    let out = dir.join("predicted");
+    let root_s = root.display().to_string();
+    let args = ["predict", "--checkpoint", run.to_str().unwrap(), "--input", &root_s, "--split", "val", "--device", "cpu", "--out", out.to_str().unwrap()];
+    let said = common::gp_ok(&args.map(String::from));
+    assert!(String::from_utf8_lossy(&said.stdout).contains("panoptic labels for every point of 4 keyframes"), "{said:?}");
+    for layout in ["lidarseg", "panoptic"] {
+        let names = |d: &Path| -> Vec<(String, Vec<u8>)> {
+            let mut v: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().path()).collect();
+            v.sort();
+            v.into_iter().map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap())).collect()
+        };
+        let (mine, theirs) = (names(&out.join(layout).join("val")), names(&run.join("eval/predictions").join(layout).join("val")));
+        assert_eq!(mine.len(), 4);
+        assert!(mine == theirs, "{layout}: predict's files differ from the run's validation files");
+    }
+    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("val/submission.json")).unwrap()).unwrap();
+    assert_eq!((meta["meta"]["use_lidar"].as_bool(), meta["meta"]["task"].as_str()), (Some(true), Some("segmentation")));
+    let scored = dir.join("scored");
+    common::gp_ok(&["eval", "panoptic", "--dataroot", &root_s, "--version", "v1.0-synth", "--split", "val", "--predictions", out.to_str().unwrap(), "--out", scored.to_str().unwrap()].map(String::from));
+    let pq = |p: &Path| -> serde_json::Value { serde_json::from_slice::<serde_json::Value>(&std::fs::read(p).unwrap()).unwrap()["segmentation"]["all"].clone() };
+    assert_eq!(pq(&scored.join("panoptic_metrics.json")), pq(&run.join("eval/panoptic_metrics.json")));
+    // A file name where a folder is due, and a corruption (a detection-only option), are refused.
+    let mut bad = args.map(String::from).to_vec();
+    *bad.last_mut().unwrap() = dir.join("x.json").display().to_string();
+    let e = common::gp_output(&bad);
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("give --out a folder"), "{e:?}");
+    let mut bad = args.map(String::from).to_vec();
+    bad.extend(["--corrupt".to_string(), "fog:1".into()]);
+    let e = common::gp_output(&bad);
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("--corrupt"), "{e:?}");
 }
 
 /// A detection config given to a segmentation task, or the reverse, is refused (exit 2) by name.

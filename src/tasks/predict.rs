@@ -87,6 +87,38 @@ fn train_sweeps(src: &DataSource) -> usize {
     }
 }
 
+/// What `predict` wrote.
+#[derive(Debug)]
+pub enum Predicted {
+    Boxes(PredictSummary),
+    /// A segmentation run: every point of this many keyframes labelled, in the devkit's layout.
+    Labels { keyframes: usize, task: crate::tasks::seg::SegTask },
+}
+
+/// `ghostpoint predict`: a detection run writes boxes ([`run`]); a segmentation run labels every
+/// point of a nuScenes split in the devkit's submission layout ([`crate::tasks::seg::predict`]).
+pub fn predict(o: &PredictArgs) -> Result<Predicted> {
+    let Some(kind) = crate::tasks::seg::run_kind(&o.checkpoint)? else { return run(o).map(Predicted::Boxes) };
+    if o.corrupt.is_some() {
+        return Err(Error::config("--corrupt", "corrupted predictions are for detection runs (Robo3D's nuScenes-C detection)"));
+    }
+    if ["json", "bin", "mcap"].iter().any(|e| has_ext(&o.out, e)) {
+        return Err(Error::data(&o.out, "a segmentation run writes a directory (lidarseg/<split>/…, panoptic/<split>/…): give --out a folder"));
+    }
+    if detect_input(&o.input)? != InputKind::Nuscenes {
+        return Err(Error::data(&o.input, "a segmentation run predicts the keyframes of a nuScenes dataroot (the devkit's layouts are keyed by its tokens)"));
+    }
+    let version = match &o.version {
+        Some(v) => v.clone(),
+        None => nuscenes_version(&o.input)?.ok_or_else(|| Error::data(&o.input, "no table version folder"))?,
+    };
+    let device = crate::util::device::parse_device(&o.device)?;
+    // Keyframe points only: every prediction covers the rows of the keyframe file.
+    let view = NuScenesView { dataroot: o.input.clone(), version, split: o.split.clone(), sweeps: 1, point_labels: false };
+    let keyframes = crate::tasks::seg::predict(&o.checkpoint, kind, view, &o.out, device)?;
+    Ok(Predicted::Labels { keyframes, task: kind.0 })
+}
+
 pub fn run(o: &PredictArgs) -> Result<PredictSummary> {
     let device = crate::util::device::parse_device(&o.device)?;
     let (cfg, _vs, det) = load_detector(&o.checkpoint, o.which, device)?;

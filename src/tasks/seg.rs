@@ -349,6 +349,52 @@ pub fn run(cfg: SegConfig, args: SegArgs, run_dir: Option<&Path>, resume: Option
     Ok(run.path.clone())
 }
 
+/// The segmentation task and protocol of a run directory (its `run.json` `protocol`, e.g.
+/// `panoptic-probe`); None for a run of another kind (detection).
+pub fn run_kind(run_dir: &Path) -> Result<Option<(SegTask, Protocol)>> {
+    let path = run_dir.join("run.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let info: RunInfo = crate::util::files::read_json(&path)?;
+    let Some((task, protocol)) = info.protocol.as_deref().and_then(|p| p.split_once('-')) else { return Ok(None) };
+    let task = match task {
+        "semseg" => SegTask::Semseg,
+        "panoptic" => SegTask::Panoptic,
+        _ => return Ok(None),
+    };
+    let protocol = match protocol {
+        "probe" => Protocol::Probe,
+        "finetune" => Protocol::Finetune,
+        other => return Err(Error::data(&path, format!("protocol {:?}: {other:?} is neither probe nor finetune", info.protocol))),
+    };
+    Ok(Some((task, protocol)))
+}
+
+/// `ghostpoint predict --checkpoint <segmentation run>`: the run's last checkpoint labels every
+/// point of the keyframes of a nuScenes dataroot's split, written in the devkit's submission layout
+/// under `out` (`lidarseg/<split>/<token>_lidarseg.bin`, for panoptic runs also
+/// `panoptic/<split>/<token>_panoptic.npz`, and `<split>/submission.json`); returns the number of
+/// keyframes. `eval lidarseg` / `eval panoptic --predictions out` score it.
+pub fn predict(run_dir: &Path, (task, protocol): (SegTask, Protocol), view: crate::data::nuscenes::source::NuScenesView, out: &Path, device: Device) -> Result<usize> {
+    let cfg: SegConfig = crate::config::load(Some(&run_dir.join("config.yaml")), &[])?;
+    let mut vs = VarStore::new(device);
+    let probe = SegProbe::new(&vs, &cfg, protocol, task)?;
+    let root = run_dir.join("ckpt");
+    let found = crate::train::ckpt::find(&root, crate::train::ckpt::LATEST, None)?
+        .ok_or_else(|| Error::data(&root, "no checkpoint (ckpt/LATEST names none)"))?;
+    crate::train::ckpt::load_exact(&mut vs, &found.dir.join("model.safetensors"))?;
+    let src = DataSource::Nuscenes(view);
+    let frames = Keyframes::open(&src)?;
+    let n = predict_split(&probe, &cfg, &src, &frames, out, device, (0, 1))?;
+    let mut meta = serde_json::json!({"use_camera": false, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false});
+    if task == SegTask::Panoptic {
+        meta["task"] = "segmentation".into();
+    }
+    crate::util::files::write_json_atomic(out.join(&frames.split).join("submission.json"), &serde_json::json!({ "meta": meta }))?;
+    Ok(n)
+}
+
 /// `eval lidarseg` (and `eval panoptic`) of the predictions in `preds`, written into `out`.
 fn score(val: &DataSource, frames: &Keyframes, preds: &Path, out: &Path, task: SegTask) -> Result<()> {
     use crate::eval::seg::{files, output};
