@@ -8,18 +8,9 @@ use ghostpoint::tasks::detect::DetectConfig;
 use std::path::Path;
 
 fn sets(root: &Path) -> Vec<String> {
-    vec![
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        "threads=1".into(),
-        "device=cpu".into(),
-        "loader.batch_size=1".into(),
-        "loader.workers=1".into(),
-    ]
+    let mut v = common::small_world_sets(root);
+    v.extend(["threads=1", "device=cpu", "loader.batch_size=1", "loader.workers=1"].map(String::from));
+    v
 }
 
 fn gp(args: &[String]) -> std::process::Output {

@@ -259,32 +259,32 @@ fn torchrun_launches_the_binary_as_its_workers() {
     assert!(run.join("encoder.safetensors").exists());
 }
 
-fn finetune_args(root: &Path, sets: &[&str], dir: &Path) -> Vec<String> {
-    let mut a: Vec<String> = vec!["finetune".into(), "--config".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml").into()];
-    let base = [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        "threads=1".into(),
-        "device=cpu".into(),
-        "loader.batch_size=2".into(),
-        "dist.sync_bn=true".into(),
-        // As for pretraining: the update about lr·g, so equal parameters mean equal gradients.
-        "optim.adamw.eps=1.0".into(),
-        "loader.workers=1".into(),
-        "dist.check_every=1".into(),
-        "val_every=0".into(),
-    ];
-    for s in base.iter().cloned().chain(sets.iter().map(|s| s.to_string())) {
+/// `head… --set <small world> --set <base> --set <sets> --run-dir dir`.
+fn transfer_args(root: &Path, head: &[&str], base: &[&str], sets: &[&str], dir: &Path) -> Vec<String> {
+    let mut a: Vec<String> = head.iter().map(|s| s.to_string()).collect();
+    let all = common::small_world_sets(root).into_iter().chain(base.iter().chain(sets).map(|s| s.to_string()));
+    for s in all {
         a.push("--set".into());
         a.push(s);
     }
-    a.push("--run-dir".into());
-    a.push(dir.display().to_string());
+    a.extend(["--run-dir".to_string(), dir.display().to_string()]);
     a
+}
+
+fn finetune_args(root: &Path, sets: &[&str], dir: &Path) -> Vec<String> {
+    let head = ["finetune", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/detect/tiny.yaml")];
+    let base = [
+        "threads=1",
+        "device=cpu",
+        "loader.batch_size=2",
+        "dist.sync_bn=true",
+        // As for pretraining: the update about lr·g, so equal parameters mean equal gradients.
+        "optim.adamw.eps=1.0",
+        "loader.workers=1",
+        "dist.check_every=1",
+        "val_every=0",
+    ];
+    transfer_args(root, &head, &base, sets, dir)
 }
 
 /// Fine-tuning's float noise is larger than pretraining's (a fresh detector's focal loss is in the
@@ -540,34 +540,21 @@ fn sync_batch_norm_over_two_ranks_is_torch_batch_norm_over_all_rows() {
 }
 
 fn seg_args(root: &Path, protocol: &str, sets: &[&str], dir: &Path) -> Vec<String> {
-    let mut a: Vec<String> =
-        [protocol, "--task", "panoptic", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")].map(String::from).to_vec();
+    let head = [protocol, "--task", "panoptic", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/seg/tiny.yaml")];
     let base = [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        "threads=1".into(),
-        "device=cpu".into(),
-        "loader.batch_size=2".into(),
-        "loader.workers=1".into(),
-        "dist.sync_bn=true".into(),
-        "optim.adamw.eps=1.0".into(),
-        "dist.check_every=1".into(),
-        "optim.max_steps=3".into(),
-        "checkpoint_every=1".into(),
+        "threads=1",
+        "device=cpu",
+        "loader.batch_size=2",
+        "loader.workers=1",
+        "dist.sync_bn=true",
+        "optim.adamw.eps=1.0",
+        "dist.check_every=1",
+        "optim.max_steps=3",
+        "checkpoint_every=1",
         // 10× the default rate, so that three steps move the weights far above float rounding.
-        "optim.lr=2e-2".into(),
+        "optim.lr=2e-2",
     ];
-    for s in base.iter().cloned().chain(sets.iter().map(|s| s.to_string())) {
-        a.push("--set".into());
-        a.push(s);
-    }
-    a.push("--run-dir".into());
-    a.push(dir.display().to_string());
-    a
+    transfer_args(root, &head, &base, sets, dir)
 }
 
 /// Segmentation as ranks: the cross-entropy's mean and the offset L1 over every rank's points, the

@@ -8,19 +8,8 @@ use std::path::Path;
 
 fn sets(root: &Path) -> Vec<String> {
     let mut v = Vec::new();
-    for s in [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        "threads=1".into(),
-        "device=cpu".into(),
-        "loader.batch_size=1".into(),
-        "loader.workers=1".into(),
-        "optim.max_steps=2".into(),
-    ] {
+    let run = ["threads=1", "device=cpu", "loader.batch_size=1", "loader.workers=1", "optim.max_steps=2"].map(String::from);
+    for s in common::small_world_sets(root).into_iter().chain(run) {
         v.push("--set".to_string());
         v.push(s);
     }

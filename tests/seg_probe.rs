@@ -15,17 +15,8 @@ fn seg(protocol: &str, task: &str, root: &Path, run_flag: &str, run: &Path, step
         .map(String::from)
         .to_vec();
     args.push(run.display().to_string());
-    let sets = [
-        format!("train.dataroot={}", root.display()),
-        "train.version=v1.0-synth".into(),
-        "train.split=train".into(),
-        format!("val.dataroot={}", root.display()),
-        "val.version=v1.0-synth".into(),
-        "val.split=val".into(),
-        format!("optim.max_steps={steps}"),
-        "threads=1".into(),
-        "loader.workers=1".into(),
-    ];
+    let mut sets = common::small_world_sets(root);
+    sets.extend([format!("optim.max_steps={steps}"), "threads=1".into(), "loader.workers=1".into()]);
     for s in sets.iter().map(String::as_str).chain(extra.iter().copied()) {
         args.push("--set".into());
         args.push(s.into());

@@ -43,6 +43,19 @@ pub fn tiny_pretrain_args(root: &std::path::Path, sets: &[String]) -> Vec<String
     a
 }
 
+/// The `--set` values that point a transfer config's `train` and `val` at the small world at `root`
+/// (version v1.0-synth, splits train / val).
+pub fn small_world_sets(root: &std::path::Path) -> Vec<String> {
+    vec![
+        format!("train.dataroot={}", root.display()),
+        "train.version=v1.0-synth".into(),
+        "train.split=train".into(),
+        format!("val.dataroot={}", root.display()),
+        "val.version=v1.0-synth".into(),
+        "val.split=val".into(),
+    ]
+}
+
 /// A fresh scratch directory under the target dir, removed when the guard drops, unless the test is
 /// failing (a panicking thread keeps it, to look at) or `GHOSTPOINT_KEEP_SCRATCH` is set. Bind the
 /// guard for the whole test (`let dir = scratch(..)`): a temporary (`scratch(..).join(..)`) would
