@@ -145,4 +145,20 @@ fn extent_probe_and_the_evidence_report() {
         let from_kept = kept_md.lines().find(|l| l.starts_with(prefix)).unwrap_or_else(|| panic!("no row {prefix:?} in\n{kept_md}"));
         assert_eq!(from_kept, row(prefix), "{prefix} from the kept copy");
     }
+    assert!(!kept_md.contains("## Label efficiency"), "no label-efficiency runs, no table");
+
+    // A label-efficiency run (`labels10-<encoder>-s<seed>`) fills that table: here a copy of the
+    // probe run, so its mAP cell is the probe's and the contrast of two equal copies exactly 0.
+    for e in ["random", "dos"] {
+        common::copy_tree(&kept.join("probe-random-s0"), &kept.join(format!("labels10-{e}-s0")));
+    }
+    let labels_md = base.join("labels.md");
+    common::gp_ok(&["report".to_string(), "--evidence".into(), kept.display().to_string(), "--out".into(), labels_md.display().to_string()]);
+    let labels_md = std::fs::read_to_string(&labels_md).unwrap();
+    let table = &labels_md[labels_md.find("## Label efficiency (").expect("the label-efficiency table")..];
+    let map = 100.0 * summary["mean_ap"].as_f64().unwrap();
+    let nds = 100.0 * summary["nd_score"].as_f64().unwrap();
+    let want = format!("| random | – | – | {map:.2} (n=1) | {nds:.2} (n=1) |");
+    assert!(table.lines().any(|l| l == want), "{want} not in\n{table}");
+    assert!(table.lines().any(|l| l.starts_with("| dos − random | – | – | +0.00 (n=1) · [+0.00, +0.00] |")), "{table}");
 }

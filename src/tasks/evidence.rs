@@ -55,7 +55,16 @@ pub enum Metric {
     ExtentWith,
     ExtentWithout,
     ExtentCarWithout,
+    /// Fine-tuned on 1 % / 10 % of the training labels (the label-efficiency stage).
+    MapLabels1,
+    NdsLabels1,
+    MapLabels10,
+    NdsLabels10,
 }
+
+/// The label fractions (in %) of the label-efficiency stage (`scripts/evidence`'s `labels`): its
+/// runs are `labels<pct>-<encoder>-s<seed>`, and their metrics.
+const LABEL_PCTS: [(u32, Metric, Metric); 2] = [(1, Metric::MapLabels1, Metric::NdsLabels1), (10, Metric::MapLabels10, Metric::NdsLabels10)];
 
 impl Metric {
     pub const ALL: [Metric; 7] = [
@@ -67,6 +76,8 @@ impl Metric {
         Metric::ExtentWithout,
         Metric::ExtentCarWithout,
     ];
+    /// The label-efficiency table's columns.
+    pub const LABELS: [Metric; 4] = [Metric::MapLabels1, Metric::NdsLabels1, Metric::MapLabels10, Metric::NdsLabels10];
     pub fn title(self) -> &'static str {
         match self {
             Metric::Map => "mAP",
@@ -76,6 +87,10 @@ impl Metric {
             Metric::ExtentWith => "extent AP, returns",
             Metric::ExtentWithout => "extent AP, no returns",
             Metric::ExtentCarWithout => "car extent AP, no returns",
+            Metric::MapLabels1 => "mAP, 1 % labels",
+            Metric::NdsLabels1 => "NDS, 1 % labels",
+            Metric::MapLabels10 => "mAP, 10 % labels",
+            Metric::NdsLabels10 => "NDS, 10 % labels",
         }
     }
 }
@@ -205,14 +220,32 @@ fn probe_matches(run: &Path, gt: &mut Option<GroundTruth>) -> Result<(SampleMatc
     Ok((SampleMatches::new(gt, &sub, &cfg, &|_| true)?, SampleMatches::new(gt, &sub, &cfg, &|b| b.visibility == Some(1))?))
 }
 
-/// Detection metrics of a finished probe run, with the resampled mAP and bucket-1 mAP.
-fn detection_cell(run: &Path, matches: &(SampleMatches, SampleMatches), weights: &[Vec<u32>], cell: &mut Cell) -> Result<()> {
+/// Which detection run a cell's metrics come from: the probe (mAP, NDS, car AP, bucket-1 mAP) or a
+/// label-efficiency fine-tune (mAP and NDS under that fraction's metrics).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum DetRun {
+    Probe,
+    Labels { map: Metric, nds: Metric },
+}
+
+/// Detection metrics of a finished probe / fine-tune run, with the resampled mAP (and for the probe
+/// the resampled bucket-1 mAP).
+fn detection_cell(run: &Path, kind: DetRun, matches: &(SampleMatches, SampleMatches), weights: &[Vec<u32>], cell: &mut Cell) -> Result<()> {
     let sum = crate::eval::nuscenes::metrics::SummaryHeadline::read(&run.join("eval/metrics_summary.json"))?;
-    cell.value.insert(Metric::Nds, sum.nd_score);
-    if let Some(v) = sum.label_ap(crate::data::classes::DetClass::Car, 2.0) {
-        cell.value.insert(Metric::CarAp2m, v);
-    }
-    for (m, sm) in [(Metric::Map, &matches.0), (Metric::MapVis1, &matches.1)] {
+    let resampled: Vec<(Metric, &SampleMatches)> = match kind {
+        DetRun::Probe => {
+            cell.value.insert(Metric::Nds, sum.nd_score);
+            if let Some(v) = sum.label_ap(crate::data::classes::DetClass::Car, 2.0) {
+                cell.value.insert(Metric::CarAp2m, v);
+            }
+            vec![(Metric::Map, &matches.0), (Metric::MapVis1, &matches.1)]
+        }
+        DetRun::Labels { map, nds } => {
+            cell.value.insert(nds, sum.nd_score);
+            vec![(map, &matches.0)]
+        }
+    };
+    for (m, sm) in resampled {
         cell.value.insert(m, sm.mean_ap(None));
         cell.resampled.insert(m, weights.par_iter().map(|w| sm.mean_ap(Some(w))).collect());
     }
@@ -271,9 +304,12 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
     entries.sort();
     for p in &entries {
         let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        if let Some(k) = parse_run_name(&name, "probe") {
+        let label_run = LABEL_PCTS.iter().find_map(|&(pct, map, nds)| {
+            parse_run_name(&name, &format!("labels{pct}")).map(|k| (k, DetRun::Labels { map, nds }))
+        });
+        if let Some((k, kind)) = parse_run_name(&name, "probe").map(|k| (k, DetRun::Probe)).or(label_run) {
             if p.join("eval/metrics_summary.json").exists() {
-                probe_runs.push((k, p.clone()));
+                probe_runs.push((k, p.clone(), kind));
             }
         } else if let Some(k) = parse_run_name(&name, "extent") {
             if p.join("eval/extent_metrics.json").exists() {
@@ -292,7 +328,7 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
         }
     }
     let mut gt = None;
-    let matches: Vec<(SampleMatches, SampleMatches)> = probe_runs.iter().map(|(_, p)| probe_matches(p, &mut gt)).collect::<Result<_>>()?;
+    let matches: Vec<(SampleMatches, SampleMatches)> = probe_runs.iter().map(|(_, p, _)| probe_matches(p, &mut gt)).collect::<Result<_>>()?;
     let tokens: Vec<String> = match (matches.first(), extent_runs.first()) {
         (Some(m), _) => m.0.samples.clone(),
         (None, Some((_, p))) => {
@@ -304,19 +340,24 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
     };
     let wf = resample_weights(tokens.len(), RESAMPLES, BOOT_SEED);
     let wu: Vec<Vec<u32>> = wf.iter().map(|w| w.iter().map(|&x| x as u32).collect()).collect();
-    for ((k, p), m) in probe_runs.iter().zip(&matches) {
+    for ((k, p, kind), m) in probe_runs.iter().zip(&matches) {
         if m.0.samples != tokens {
             return Err(Error::data(p, "its validation samples are not those of the other probe runs"));
         }
-        detection_cell(p, m, &wu, cells.entry(k.clone()).or_default())?;
+        detection_cell(p, *kind, m, &wu, cells.entry(k.clone()).or_default())?;
     }
     for (k, p) in &extent_runs {
         extent_cell(p, &tokens, &wf, cells.entry(k.clone()).or_default())?;
     }
     let mut md = String::new();
     header(&mut md, dir, tokens.len())?;
-    encoder_table(&mut md, &cells);
-    contrast_table(&mut md, &cells);
+    encoder_table(&mut md, "## Per encoder (mean ± sd over seeds, in %)", &cells, &Metric::ALL);
+    contrast_table(&mut md, "## Paired contrasts (A − B, in points of %)", &cells, &Metric::ALL);
+    if cells.values().any(|c| Metric::LABELS.iter().any(|m| c.value.contains_key(m))) {
+        let note = "Fine-tuned end to end (`finetune --label-fraction`) on 1 % and 10 % of the training keyframes; `random` is the supervised CenterPoint from scratch (no encoder weights).";
+        encoder_table(&mut md, &format!("## Label efficiency (mean ± sd over seeds, in %)\n\n{note}"), &cells, &Metric::LABELS);
+        contrast_table(&mut md, "## Label efficiency: paired contrasts (A − B, in points of %)", &cells, &Metric::LABELS);
+    }
     segmentation_table(&mut md, dir)?;
     robustness_table(&mut md, dir)?;
     diagnostics_table(&mut md, &diags);
@@ -379,15 +420,15 @@ fn fmt_cell(v: &[f64]) -> String {
     }
 }
 
-fn encoder_table(md: &mut String, cells: &BTreeMap<(String, u64), Cell>) {
-    let _ = writeln!(md, "## Per encoder (mean ± sd over seeds, in %)\n");
-    let _ = writeln!(md, "| encoder | {} |", Metric::ALL.map(|m| m.title()).join(" | "));
-    let _ = writeln!(md, "|---|{}", "---|".repeat(Metric::ALL.len()));
+fn encoder_table(md: &mut String, title: &str, cells: &BTreeMap<(String, u64), Cell>, metrics: &[Metric]) {
+    let _ = writeln!(md, "{title}\n");
+    let _ = writeln!(md, "| encoder | {} |", metrics.iter().map(|m| m.title()).collect::<Vec<_>>().join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(metrics.len()));
     for e in ENCODERS {
         if CONTROLS.contains(&e) && !cells.keys().any(|(k, _)| k == e) {
             continue;
         }
-        let row: Vec<String> = Metric::ALL
+        let row: Vec<String> = metrics
             .iter()
             .map(|m| {
                 fmt_cell(
@@ -426,17 +467,17 @@ fn contrast(cells: &BTreeMap<(String, u64), Cell>, a: &str, b: &str, m: Metric) 
     Some((diffs, boot))
 }
 
-fn contrast_table(md: &mut String, cells: &BTreeMap<(String, u64), Cell>) {
-    let _ = writeln!(md, "## Paired contrasts (A − B, in points of %)\n");
+fn contrast_table(md: &mut String, title: &str, cells: &BTreeMap<(String, u64), Cell>, metrics: &[Metric]) {
+    let _ = writeln!(md, "{title}\n");
     let _ = writeln!(md, "Each cell: mean of the per-seed differences ± their sd (n seeds; no sd with one seed) · 95 % bootstrap interval over validation samples of the seed-mean difference. **Bold**: the interval excludes 0 and |mean| > 2 sd of the seeds.\n");
-    let _ = writeln!(md, "| A − B | {} |", Metric::ALL.map(|m| m.title()).join(" | "));
-    let _ = writeln!(md, "|---|{}", "---|".repeat(Metric::ALL.len()));
+    let _ = writeln!(md, "| A − B | {} |", metrics.iter().map(|m| m.title()).collect::<Vec<_>>().join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(metrics.len()));
     for (a, b) in CONTRASTS {
         let missing = |e: &str| CONTROLS.contains(&e) && !cells.keys().any(|(k, _)| k == e);
         if missing(a) || missing(b) {
             continue;
         }
-        let row: Vec<String> = Metric::ALL
+        let row: Vec<String> = metrics
             .iter()
             .map(|&m| match contrast(cells, a, b, m) {
                 None => "–".into(),
