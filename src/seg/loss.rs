@@ -133,7 +133,7 @@ mod tests {
         assert!((whole.double_value(&[]) - by_sort.double_value(&[])).abs() < 1e-6, "gathered order = sorted form");
         whole.backward();
         let g_whole = e.grad().copy();
-        e.grad().zero_();
+        let _ = e.grad().zero_();
         let (a, b) = (e.narrow(0, 0, 4), e.narrow(0, 4, 5));
         let shares = class_share(&a, &e, &fg, 0) + class_share(&b, &e, &fg, 4);
         assert!((shares.double_value(&[]) - whole.double_value(&[])).abs() < 1e-6);
