@@ -92,6 +92,28 @@ fn synth_then_inspect_a_tiny_world() {
     let info: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("w/synth.json")).unwrap()).unwrap();
     assert_eq!(info["config"]["beams"], 16);
     assert_eq!(info["config"]["seed"], 3);
+    // Boxes by lidar points, counted here from sample_annotation.json itself (not through the loader),
+    // in the buckets 0, 1-4, 5-14, 15+ (15 = the panoptic devkit's min_inst_points).
+    let anns: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(dir.join("w/v1.0-tiny/sample_annotation.json")).unwrap()).unwrap();
+    let mut want = [0u64; 4];
+    for a in &anns {
+        want[match a["num_lidar_pts"].as_u64().unwrap() {
+            0 => 0,
+            1..=4 => 1,
+            5..=14 => 2,
+            _ => 3,
+        }] += 1;
+    }
+    assert!(want[3] > 0 && want[1] + want[2] > 0, "the tiny world has small and large boxes: {want:?}");
+    let segs = &v["thing_segments"];
+    assert_eq!(segs["files_read"].as_u64().unwrap(), samples);
+    for (k, w) in ["0", "1-4", "5-14", "15+"].iter().zip(want) {
+        assert_eq!(v["box_lidar_points"][k], w, "boxes with {k} points");
+        // The simulator's num_lidar_pts counts the returns it labels with the box's instance, so the
+        // panoptic files' thing segments fall in the same buckets (none has 0 points).
+        assert_eq!(segs["by_points"][k], if *k == "0" { 0 } else { w }, "thing segments with {k} points");
+    }
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! `ghostpoint inspect PATH`: says what PATH is and what is in it. `--json` output has a `kind` and
 //! the fixed count keys `points`, `frames`, `labels_by_type`, `topics`, so scripts can read it.
-use crate::data::classes::{DetClass, NUSCENES_CATEGORIES};
+use crate::data::classes::{lidarseg_class, lidarseg_is_thing, DetClass, NUSCENES_CATEGORIES};
+use crate::eval::seg::panoptic::MIN_INST_POINTS;
 use crate::data::nuscenes::db::NuScenesDb;
 use crate::data::pcd;
 use crate::error::{Error, Result};
@@ -164,12 +165,55 @@ fn inspect_nuscenes(root: &Path, version: &str) -> Result<Value> {
         "lidarseg_files_read": seg_read,
         "lidarseg_points_by_class": lidarseg,
         "panoptic_files": db.panoptic.len(),
+        "box_lidar_points": box_lidar_points(&db),
+        "thing_segments": thing_segments(&db)?,
         "maps": db.map.len(),
         "splits": db.splits.as_ref().map(|s| s.iter().map(|(k, v)| (k.clone(), json!(v.len()))).collect::<serde_json::Map<_, _>>()),
         "missing_keyframe_files": missing,
         "scene_list": scenes,
         "topics": [],
     }))
+}
+
+/// Bucket edges of the point counts: 0, 1–4, 5–14 and at least the devkit's `min_inst_points` (15),
+/// below which a panoptic segment is neither matched nor penalised.
+const POINT_BUCKETS: [(&str, u64); 4] = [("0", 0), ("1-4", 1), ("5-14", 5), ("15+", MIN_INST_POINTS)];
+
+fn bucket_counts(counts: impl Iterator<Item = u64>) -> Value {
+    let mut n = [0u64; POINT_BUCKETS.len()];
+    for c in counts {
+        // The last bucket whose lower edge is ≤ c (edge 0 always is).
+        let b = POINT_BUCKETS.iter().rposition(|&(_, lo)| c >= lo).unwrap_or(0);
+        n[b] += 1;
+    }
+    POINT_BUCKETS.iter().zip(n).map(|(&(k, _), v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>().into()
+}
+
+/// Annotations by their `num_lidar_pts`: how many boxes a detector and a panoptic scorer can see.
+fn box_lidar_points(db: &NuScenesDb) -> Value {
+    bucket_counts(db.sample_annotation.iter().map(|a| a.num_lidar_pts.max(0) as u64))
+}
+
+/// Thing segments of the panoptic ground truth (a thing class, instance ≠ 0) by their point count,
+/// over the first `MAX_LIDARSEG_FILES` keyframes, with the number of files read.
+fn thing_segments(db: &NuScenesDb) -> Result<Value> {
+    let fine = |i: u16| -> Option<u8> {
+        let c = db.category.iter().find(|c| c.index == Some(u32::from(i)))?;
+        lidarseg_class(&c.name)
+    };
+    let mut sizes = Vec::new();
+    let mut read = 0;
+    for pf in db.panoptic.iter().take(MAX_LIDARSEG_FILES) {
+        let mut per_segment: BTreeMap<u16, u64> = BTreeMap::new();
+        for v in crate::util::npz::read_npz_u16(&db.dataroot.join(&pf.filename))? {
+            if v % 1000 != 0 {
+                *per_segment.entry(v).or_default() += 1;
+            }
+        }
+        sizes.extend(per_segment.into_iter().filter(|&(v, _)| fine(v / 1000).is_some_and(lidarseg_is_thing)).map(|(_, n)| n));
+        read += 1;
+    }
+    Ok(json!({"files_read": read, "segments": sizes.len(), "by_points": bucket_counts(sizes.into_iter())}))
 }
 
 /// The human-readable rendering of a report.
@@ -209,6 +253,19 @@ pub fn render(v: &Value) -> String {
                 for (k, n) in m {
                     s += &format!("    {k:>36}: {n}\n");
                 }
+            }
+            let buckets = |b: &Value| -> String {
+                POINT_BUCKETS.iter().map(|&(k, _)| format!("{k}: {}", b[k])).collect::<Vec<_>>().join(", ")
+            };
+            s += &format!("  boxes by lidar points: {}\n", buckets(&v["box_lidar_points"]));
+            let t = &v["thing_segments"];
+            if t["files_read"].as_u64().unwrap_or(0) > 0 {
+                s += &format!(
+                    "  panoptic thing segments: {} in {} files, by points: {}\n",
+                    t["segments"],
+                    t["files_read"],
+                    buckets(&t["by_points"])
+                );
             }
             if let Some(m) = v["splits"].as_object() {
                 let parts: Vec<String> = m.iter().map(|(k, n)| format!("{k} ({n} scenes)")).collect();
