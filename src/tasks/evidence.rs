@@ -201,23 +201,35 @@ fn ground_truth(run: &Path) -> Result<GroundTruth> {
 /// The matching tables of a finished probe run (all boxes; visibility 0–40 %): stored by `eval
 /// nuscenes --matches` (the copy kept in the repository), else computed from its submission (plain
 /// in a run of the protocol, gzipped in an older kept copy) and the val ground truth, read once.
-fn probe_matches(run: &Path, gt: &mut Option<GroundTruth>) -> Result<(SampleMatches, SampleMatches)> {
+fn probe_matches(run: &Path, kind: DetRun, gt: &mut Option<GroundTruth>) -> Result<DetMatches> {
     use crate::eval::nuscenes::bootstrap::{read_sets, visibility_set};
+    // Only the probe's cells use the visibility-1 table.
+    let with_vis1 = kind == DetRun::Probe;
     let stored = run.join("eval").join(crate::tasks::eval::SAMPLE_MATCHES);
     if stored.exists() {
         let mut sets = read_sets(&stored)?;
         let mut take = |k: &str| sets.remove(k).ok_or_else(|| Error::data(&stored, format!("no {k:?} table (written without --by visibility?)")));
-        return Ok((take("all")?, take(&visibility_set(1))?));
+        let all = take("all")?;
+        let vis1 = if with_vis1 { Some(take(&visibility_set(1))?) } else { None };
+        return Ok(DetMatches { all, vis1 });
     }
-    if gt.is_none() {
-        *gt = Some(ground_truth(run)?);
-    }
-    let gt = gt.as_ref().ok_or_else(|| Error::runtime("ground truth"))?;
+    let gt = match gt {
+        Some(gt) => gt,
+        None => gt.insert(ground_truth(run)?),
+    };
     let plain = run.join("eval/results_nusc.json");
     let results = if plain.exists() { plain } else { run.join("eval/results_nusc.json.gz") };
     let cfg = DetectionConfig::default();
     let sub = load_results(results, gt.samples.keys(), cfg.max_boxes_per_sample)?;
-    Ok((SampleMatches::new(gt, &sub, &cfg, &|_| true)?, SampleMatches::new(gt, &sub, &cfg, &|b| b.visibility == Some(1))?))
+    let all = SampleMatches::new(gt, &sub, &cfg, &|_| true)?;
+    let vis1 = if with_vis1 { Some(SampleMatches::new(gt, &sub, &cfg, &|b| b.visibility == Some(1))?) } else { None };
+    Ok(DetMatches { all, vis1 })
+}
+
+/// A detection run's per-sample match tables: over all boxes, and (probe runs) over visibility bucket 1.
+struct DetMatches {
+    all: SampleMatches,
+    vis1: Option<SampleMatches>,
 }
 
 /// Which detection run a cell's metrics come from: the probe (mAP, NDS, car AP, bucket-1 mAP) or a
@@ -230,7 +242,7 @@ enum DetRun {
 
 /// Detection metrics of a finished probe / fine-tune run, with the resampled mAP (and for the probe
 /// the resampled bucket-1 mAP).
-fn detection_cell(run: &Path, kind: DetRun, matches: &(SampleMatches, SampleMatches), weights: &[Vec<u32>], cell: &mut Cell) -> Result<()> {
+fn detection_cell(run: &Path, kind: DetRun, matches: &DetMatches, weights: &[Vec<u32>], cell: &mut Cell) -> Result<()> {
     let sum = crate::eval::nuscenes::metrics::SummaryHeadline::read(&run.join("eval/metrics_summary.json"))?;
     let resampled: Vec<(Metric, &SampleMatches)> = match kind {
         DetRun::Probe => {
@@ -238,11 +250,12 @@ fn detection_cell(run: &Path, kind: DetRun, matches: &(SampleMatches, SampleMatc
             if let Some(v) = sum.label_ap(crate::data::classes::DetClass::Car, 2.0) {
                 cell.value.insert(Metric::CarAp2m, v);
             }
-            vec![(Metric::Map, &matches.0), (Metric::MapVis1, &matches.1)]
+            let vis1 = matches.vis1.as_ref().ok_or_else(|| Error::runtime("a probe run's matches without the visibility-1 table"))?;
+            vec![(Metric::Map, &matches.all), (Metric::MapVis1, vis1)]
         }
         DetRun::Labels { map, nds } => {
             cell.value.insert(nds, sum.nd_score);
-            vec![(map, &matches.0)]
+            vec![(map, &matches.all)]
         }
     };
     for (m, sm) in resampled {
@@ -328,9 +341,9 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
         }
     }
     let mut gt = None;
-    let matches: Vec<(SampleMatches, SampleMatches)> = probe_runs.iter().map(|(_, p, _)| probe_matches(p, &mut gt)).collect::<Result<_>>()?;
+    let matches: Vec<DetMatches> = probe_runs.iter().map(|(_, p, kind)| probe_matches(p, *kind, &mut gt)).collect::<Result<_>>()?;
     let tokens: Vec<String> = match (matches.first(), extent_runs.first()) {
-        (Some(m), _) => m.0.samples.clone(),
+        (Some(m), _) => m.all.samples.clone(),
         (None, Some((_, p))) => {
             let mut t = ExtentHistograms::read(&p.join("eval"))?.samples;
             t.sort();
@@ -341,7 +354,7 @@ pub fn render(dir: &Path, files_dir: &Path, files_rel: &str) -> Result<String> {
     let wf = resample_weights(tokens.len(), RESAMPLES, BOOT_SEED);
     let wu: Vec<Vec<u32>> = wf.iter().map(|w| w.iter().map(|&x| x as u32).collect()).collect();
     for ((k, p, kind), m) in probe_runs.iter().zip(&matches) {
-        if m.0.samples != tokens {
+        if m.all.samples != tokens {
             return Err(Error::data(p, "its validation samples are not those of the other probe runs"));
         }
         detection_cell(p, *kind, m, &wu, cells.entry(k.clone()).or_default())?;

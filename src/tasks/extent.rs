@@ -20,7 +20,7 @@ use crate::records::detect::ExtentRow;
 use crate::train::adamw::AdamW;
 use crate::nn::span;
 use crate::train::dist::{self, Ranks, World};
-use crate::train::kit::{check_finite, epoch_loop_on, optimizer_step, resume_single, write_checkpoint, LoopRanks, Stepped, TrainState};
+use crate::train::kit::{check_finite, epoch_loop_on, optimizer_step, start_single, write_checkpoint, LoopRanks, Stepped, TrainState};
 use crate::util::progress::{self, timed};
 use crate::util::rng::Rng;
 use crate::util::rundir::{RunDir, RunInfo, Started};
@@ -251,13 +251,7 @@ pub fn run(
     }
     let mut opt = AdamW::new(cfg.optim.adamw);
     let mut state = TrainState::new(total, cfg.seed);
-    if let Some(r) = resume {
-        resume_single(&run, r, &mut vs, &mut opt, &mut state, &cfg, &changed, device)?;
-        state.batch_in_epoch = dist::resume_position(&state, cfg.loader.batch_size, &ranks.shard)?;
-    }
-    state.layout = ranks.layout();
-    // DDP's start: rank 0's weights everywhere (they already agree when seeded alike).
-    dist::broadcast_params(&ranks.world, &vs)?;
+    start_single(&run, resume, &mut vs, &mut opt, &mut state, (&cfg, cfg.loader.batch_size), &changed, device, &ranks)?;
     train(&mut run, &vs, &probe, &mut opt, &mut state, &loader, &cfg, device, &ranks)?;
     dist::check_in_step(&ranks.world, &vs, state.step, "extent probe")?;
     save_at(&run, &vs, &opt, &state)?;

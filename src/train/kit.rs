@@ -204,6 +204,29 @@ pub fn resume_single<C: Serialize>(
     run.record_resume(state.step, changed)
 }
 
+/// The start of a single-model run on `ranks` (the extent and segmentation tasks): `--resume` as
+/// [`resume_single`] plus this rank's place in the resumed epoch, the batch layout recorded, and rank
+/// 0's weights on every rank (DDP's start; they already agree when seeded alike).
+#[allow(clippy::too_many_arguments)]
+pub fn start_single<C: Serialize>(
+    run: &crate::util::rundir::RunDir,
+    resume: Option<&Path>,
+    vs: &mut VarStore,
+    opt: &mut AdamW,
+    state: &mut TrainState,
+    (cfg, batch_size): (&C, usize),
+    changed: &[(String, String, String)],
+    device: tch::Device,
+    ranks: &crate::train::dist::Ranks,
+) -> Result<()> {
+    if let Some(r) = resume {
+        resume_single(run, r, vs, opt, state, cfg, changed, device)?;
+        state.batch_in_epoch = crate::train::dist::resume_position(state, batch_size, &ranks.shard)?;
+    }
+    state.layout = ranks.layout();
+    crate::train::dist::broadcast_params(&ranks.world, vs)
+}
+
 /// The checkpoint policy of a training loop after its optimizer step: a checkpoint every
 /// `checkpoint_every` steps, and on a pending signal one more (unless this step has one) and the
 /// interrupted error. `saved_at` is the step of the newest checkpoint.
