@@ -164,6 +164,61 @@ fn two_ranks_of_one_scan_equal_one_process_of_two_scans_for_every_method() {
     }
 }
 
+/// The gradient average overlapped with the backward (`dist.overlap_grads`, the default: the shim's
+/// reducer with post-accumulation hooks) against the one after the backward: on 2 ranks the sum
+/// a + b is the same float whatever the bucket layout, so the parameters must agree bit for bit.
+/// Pretraining accumulates 2 micro-batches a step on each rank (only the second backward reduces),
+/// with buckets of 0.5 MiB so that there are several; fine-tuning trains a head on a frozen
+/// encoder, whose parameters get no gradient at all.
+#[test]
+fn the_overlapped_gradient_average_equals_the_one_after_the_backward() {
+    let root = common::small_world();
+    let base = common::scratch("dist-overlap");
+    let pre = ["ssl.method=ghostpoint", "optim.max_steps=2", "checkpoint_every=1", "optim.accum_steps=2", "dist.bucket_mb=0.5"];
+    let mut runs = Vec::new();
+    for overlap in ["true", "false"] {
+        let dir = base.join(format!("pretrain-{overlap}"));
+        let sets: Vec<String> = pre.iter().map(|s| s.to_string()).chain([format!("dist.overlap_grads={overlap}")]).collect();
+        let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+        let outs = wait_all(spawn_ranks(2, |_| {
+            let mut a = args(&root, &sets, "--run-dir", &dir);
+            a.push("-v".into());
+            a
+        }));
+        ok(&outs);
+        // The reducer ran: buckets started inside the backward (logged at the end of the loop).
+        let log = String::from_utf8_lossy(&outs[0].stderr).into_owned();
+        let early = log.lines().find_map(|l| l.split_once("gradient all-reduce: ").and_then(|(_, r)| r.split(' ').next()?.parse::<u64>().ok()));
+        match overlap {
+            "true" => assert!(early.is_some_and(|n| n > 0), "no bucket started during the backward: {early:?}"),
+            _ => assert_eq!(early, None, "the reducer ran with overlap_grads=false"),
+        }
+        let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("ckpt/step_2/state.json")).unwrap()).unwrap();
+        assert_eq!(state["layout"]["micro_batch"], 1, "{state}");
+        runs.push(dir);
+    }
+    for file in ["model.safetensors", "teacher.safetensors"] {
+        let d = max_diff(&params(&runs[0], 2, file), &params(&runs[1], 2, file));
+        assert_eq!(d, 0.0, "pretrain {file}: overlapped and after-backward averages differ by {d:e}");
+    }
+    assert!(moved(&runs[0], 2, 1) > 1e-5, "the weights moved");
+    let mut ft = Vec::new();
+    for overlap in ["true", "false"] {
+        let dir = base.join(format!("probe-{overlap}"));
+        let o = format!("dist.overlap_grads={overlap}");
+        let sets = ["optim.max_steps=2", "checkpoint_every=1", "dist.bucket_mb=0.5", o.as_str()];
+        ok(&wait_all(spawn_ranks(2, |_| {
+            let mut a = finetune_args(&root, &sets, &dir);
+            a[0] = "probe".into();
+            a
+        })));
+        ft.push(dir);
+    }
+    let d = max_diff(&params(&ft[0], 2, "model.safetensors"), &params(&ft[1], 2, "model.safetensors"));
+    assert_eq!(d, 0.0, "probe: overlapped and after-backward averages differ by {d:e}");
+    assert!(moved(&ft[0], 2, 1) > 1e-5, "the probe's head moved");
+}
+
 #[test]
 fn a_run_resumes_at_another_world_size() {
     let root = common::small_world();

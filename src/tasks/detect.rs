@@ -444,6 +444,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
         world.barrier().map_err(|e| Error::runtime(format!("distributed: after validation: {e}")))?;
         Ok((Some(v), best))
     };
+    let mut sync = dist::GradSync::new(&world, &vs, &cfg.dist)?;
     'outer: while state.train.step < total {
         let mut it = loader.epoch(state.train.epoch, state.train.batch_in_epoch);
         loop {
@@ -470,6 +471,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
                 (0.0, 0.0, 0.0)
             } else {
                 let scale = span::size() as f64 / accum as f64;
+                sync.before_backward((micro + 1) % accum == 0)?;
                 let m = micro_step(&det, &cfg, &samples, &mut rng, frozen, scale, step, &run.join("ckpt"), device)?;
                 (t_enc, t_head, t_bw) = (m.t_enc, m.t_head, m.t_bw);
                 (m.terms[0], m.terms[1], m.terms[2])
@@ -479,7 +481,7 @@ pub fn run(cfg: DetectConfig, args: DetectArgs, run_dir: Option<&Path>, resume: 
             if micro % accum != 0 {
                 continue;
             }
-            dist::average_grads(&world, &vs, cfg.dist.bucket_mb)?;
+            sync.average(&vs)?;
             let grad_norm = optimizer_step(&vs, &mut opt, lr, &lr_scale, cfg.optim.grad_clip);
             dist::broadcast_buffers(&world, &vs)?;
             state.train.step += 1;

@@ -300,6 +300,7 @@ fn train(
     let opt = std::cell::RefCell::new(opt);
     let run = std::cell::RefCell::new(run);
     let mut sums = StepSums::default();
+    let mut sync = dist::GradSync::new(world, vs, &cfg.dist)?;
     let step = |state: &TrainState, batch: Vec<Option<ExtentSample>>, load_ms: f64| -> Result<Stepped> {
         let samples: Vec<&ExtentSample> = batch.iter().flatten().collect();
         let has = if world.distributed() { dist::every_rank(world, !samples.is_empty())? } else { !samples.is_empty() };
@@ -318,6 +319,7 @@ fn train(
                 target.numel() as f64,
             ])?;
             check_finite(v[0], state.step, "extent BCE", &ckpt_dir)?;
+            sync.before_backward(sums.micro + 1 == accum)?;
             (loss * (span::size() as f64 / accum as f64)).backward();
             sums.with_data += 1;
             sums.loss += v[0];
@@ -334,7 +336,7 @@ fn train(
         if s.with_data == 0 {
             return Ok(Stepped::Skipped); // every rank agreed: no scan in the whole step
         }
-        dist::average_grads(world, vs, cfg.dist.bucket_mb)?;
+        sync.average(vs)?;
         let grad_norm = optimizer_step(vs, &mut opt.borrow_mut(), lr, &[], cfg.optim.grad_clip);
         dist::broadcast_buffers(world, vs)?;
         if cfg.dist.check_every > 0 && (state.step + 1).is_multiple_of(cfg.dist.check_every) {

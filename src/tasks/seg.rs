@@ -442,6 +442,7 @@ fn train(
     let opt = std::cell::RefCell::new(opt);
     let run = std::cell::RefCell::new(run);
     let mut sums = StepSums::default();
+    let mut sync = dist::GradSync::new(world, vs, &cfg.dist)?;
     let step = |state: &TrainState, batch: Vec<Option<SegSample>>, load_ms: f64| -> Result<Stepped> {
         let samples: Vec<&SegSample> = batch.iter().flatten().collect();
         let labels: Vec<i64> = samples.iter().flat_map(|s| s.labels.iter().map(|&l| l as i64 - 1)).collect();
@@ -476,6 +477,7 @@ fn train(
                 correct,
             ])?;
             check_finite(v[0], state.step, "segmentation loss", &ckpt_dir)?;
+            sync.before_backward(sums.micro + 1 == accum)?;
             (total_loss * (span::size() as f64 / accum as f64)).backward();
             sums.with_data += 1;
             (0..4).for_each(|k| sums.loss[k] += v[k]);
@@ -491,7 +493,7 @@ fn train(
         if s.with_data == 0 {
             return Ok(Stepped::Skipped); // every rank agreed: no labelled point in the whole step
         }
-        dist::average_grads(world, vs, cfg.dist.bucket_mb)?;
+        sync.average(vs)?;
         let grad_norm = optimizer_step(vs, &mut opt.borrow_mut(), lr, &lr_scale, cfg.optim.grad_clip);
         dist::broadcast_buffers(world, vs)?;
         if cfg.dist.check_every > 0 && (state.step + 1).is_multiple_of(cfg.dist.check_every) {

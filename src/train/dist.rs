@@ -8,8 +8,9 @@
 //! world size. Ranks read the epoch order as torch's `DistributedSampler` does (padded to a
 //! multiple of `W` by repeating its start, rank `r` taking every `W`-th scan from `r`), so the
 //! scans of one optimizer step are the same set at every world size. Gradients are averaged over
-//! ranks after the backward (DDP's semantics; no overlap with the backward: tch exposes no autograd
-//! hooks), in buckets of `dist.bucket_mb`. BatchNorm keeps per-rank statistics (DDP's default)
+//! ranks in buckets of `dist.bucket_mb` (DDP's semantics), overlapped with the backward of the
+//! step's last micro-batch through post-accumulation hooks installed by the shim (tch exposes no
+//! autograd hooks; [`GradSync`]), or after it with `dist.overlap_grads: false`. BatchNorm keeps per-rank statistics (DDP's default)
 //! unless `dist.sync_bn`; the pretraining objective's batch-wide normalisations run over all ranks
 //! (`dist.sync_marginals`, `nn::span`), and the step's random draws are per view
 //! (`ssl::objective::StepRng`): with both on, `W` ranks × `b` scans give the parameters of one
@@ -40,11 +41,16 @@ pub struct DistConfig {
     /// Sinkhorn marginals), so W ranks of b scans compute the loss of one batch of W·b scans.
     /// `false`: each rank normalises over its own micro-batch (one process accumulating W micro-batches).
     pub sync_marginals: bool,
+    /// Overlap the gradient all-reduce with the backward of each optimizer step's last micro-batch
+    /// (DDP's reducer: a bucket starts as soon as its gradients are accumulated; [`GradSync`]).
+    /// `false`: one bucketed all-reduce after the backward ([`average_grads`]). Both give the same
+    /// averages (bit for bit on 2 ranks; on more, up to the summation order of Gloo's ring).
+    pub overlap_grads: bool,
 }
 
 impl Default for DistConfig {
     fn default() -> Self {
-        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0, sync_bn: false, sync_marginals: true }
+        DistConfig { timeout_s: 1800, check_every: 100, bucket_mb: 25.0, sync_bn: false, sync_marginals: true, overlap_grads: true }
     }
 }
 
@@ -376,6 +382,63 @@ pub fn broadcast_buffers(world: &World, vs: &VarStore) -> Result<()> {
     })
 }
 
+/// The gradient average of a training loop over the ranks: overlapped with the backward of each
+/// optimizer step's last micro-batch (`dist.overlap_grads`, the shim's reducer with hooks on every
+/// trainable variable of `vs`, in [`named_trainable`] order), or after it ([`average_grads`]). On a
+/// single process both calls do nothing.
+pub struct GradSync<'w> {
+    world: &'w World,
+    reducer: Option<ghostpoint_dist::Reducer<'w>>,
+    bucket_mb: f64,
+    /// Optimizer steps and buckets so far, and the buckets that started during a backward.
+    pub steps: u64,
+    pub early_buckets: u64,
+}
+
+impl<'w> GradSync<'w> {
+    pub fn new(world: &'w World, vs: &VarStore, cfg: &DistConfig) -> Result<GradSync<'w>> {
+        let reducer = if world.distributed() && cfg.overlap_grads {
+            let params: Vec<Tensor> = named_trainable(vs).into_iter().map(|(_, t)| t).collect();
+            world.reducer(&params, bucket_numel(cfg.bucket_mb)).map_err(dist_err)?
+        } else {
+            None
+        };
+        Ok(GradSync { world, reducer, bucket_mb: cfg.bucket_mb, steps: 0, early_buckets: 0 })
+    }
+
+    /// Before a backward: `last` when it ends the optimizer step's accumulation.
+    pub fn before_backward(&mut self, last: bool) -> Result<()> {
+        match &mut self.reducer {
+            Some(r) if last => r.arm().map_err(dist_err),
+            _ => Ok(()),
+        }
+    }
+
+    /// After the step's last micro-batch (run or skipped): every gradient is the average over the ranks.
+    pub fn average(&mut self, vs: &VarStore) -> Result<()> {
+        self.steps += 1;
+        match &mut self.reducer {
+            Some(r) => {
+                self.early_buckets += r.finish().map_err(dist_err)? as u64;
+                Ok(())
+            }
+            None => average_grads(self.world, vs, self.bucket_mb),
+        }
+    }
+}
+
+impl Drop for GradSync<'_> {
+    fn drop(&mut self) {
+        if self.reducer.is_some() && self.steps > 0 {
+            tracing::info!("gradient all-reduce: {} bucket(s) started during the backward over {} step(s)", self.early_buckets, self.steps);
+        }
+    }
+}
+
+fn bucket_numel(bucket_mb: f64) -> i64 {
+    (bucket_mb * 1024.0 * 1024.0 / 4.0).max(1.0) as i64
+}
+
 /// Average the gradients of `vs` over the ranks, in buckets of `bucket_mb`. A parameter without a
 /// gradient on this rank takes part as zeros when another rank has one (a single process that
 /// accumulated those micro-batches would have it), and stays without one when no rank has.
@@ -399,7 +462,7 @@ pub fn average_grads(world: &World, vs: &VarStore, bucket_mb: f64) -> Result<()>
             }
             grads.push(p.grad());
         }
-        let cap = (bucket_mb * 1024.0 * 1024.0 / 4.0).max(1.0) as i64;
+        let cap = bucket_numel(bucket_mb);
         let w = world.size as f64;
         let mut start = 0;
         while start < grads.len() {

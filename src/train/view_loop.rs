@@ -70,6 +70,7 @@ pub fn run(
     let mut saved_at = (state.step > 0).then_some(state.step);
     let mut sparse = 0usize;
     let collective_loss = world.distributed() && (s.dist.sync_bn || s.dist.sync_marginals);
+    let mut sync = dist::GradSync::new(world, vs, s.dist)?;
     let save = |run: &RunDir, opt: &AdamW, state: &TrainState| if run.writes() { job.save(run, opt, state) } else { Ok(()) };
     'outer: while state.step < total {
         let (step0, micro0, full_epoch) = (state.step, micro, state.batch_in_epoch == 0);
@@ -111,6 +112,7 @@ pub fn run(
                 let terms = format!("sem_vis {} geo_vis {} sem_nvis {} geo_nvis {}", l.sem_vis, l.geo_vis, l.sem_nvis, l.geo_nvis);
                 check_finite(l.total, step, &terms, &run.join("ckpt"))?;
                 let t_bw = timed("backward");
+                sync.before_backward((micro + 1).is_multiple_of(accum))?;
                 let done = accumulate(&(loss * span::size() as f64), accum, &mut micro);
                 (st.timings.backward_ms, st.timings.load_ms) = (t_bw.ms(), load_ms);
                 last = Some(st);
@@ -120,7 +122,7 @@ pub fn run(
                 continue;
             }
             let lr = s.optim.lr_at(step, total);
-            dist::average_grads(world, vs, s.dist.bucket_mb)?;
+            sync.average(vs)?;
             let grad_norm = optimizer_step(vs, opt, lr, &[], s.optim.grad_clip);
             dist::broadcast_buffers(world, vs)?;
             let (phase, momentum) = job.stepped(ranks, step, total)?;

@@ -45,6 +45,10 @@ mod ffi {
         pub fn gp_all_gather(g: *mut Opaque, input: *mut c_void, out: *mut c_void) -> i32;
         pub fn gp_barrier(g: *mut Opaque) -> i32;
         pub fn gp_all_reduce_sum_autograd(g: *mut Opaque, input: *mut c_void, out: *mut *mut c_void) -> i32;
+        pub fn gp_reducer_new(g: *mut Opaque, params: *const *mut c_void, n: i64, bucket_numel: i64, out: *mut *mut Opaque) -> i32;
+        pub fn gp_reducer_free(r: *mut Opaque);
+        pub fn gp_reducer_arm(r: *mut Opaque) -> i32;
+        pub fn gp_reducer_finish(r: *mut Opaque, early: *mut i64) -> i32;
     }
 }
 
@@ -79,6 +83,16 @@ mod ffi {
         1
     }
     pub unsafe fn gp_all_reduce_sum_autograd(_: *mut Opaque, _: *mut c_void, _: *mut *mut c_void) -> i32 {
+        1
+    }
+    pub unsafe fn gp_reducer_new(_: *mut Opaque, _: *const *mut c_void, _: i64, _: i64, _: *mut *mut Opaque) -> i32 {
+        1
+    }
+    pub unsafe fn gp_reducer_free(_: *mut Opaque) {}
+    pub unsafe fn gp_reducer_arm(_: *mut Opaque) -> i32 {
+        1
+    }
+    pub unsafe fn gp_reducer_finish(_: *mut Opaque, _: *mut i64) -> i32 {
         1
     }
 }
@@ -293,6 +307,21 @@ impl World {
         Ok(unsafe { Tensor::from_ptr(out as *mut torch_sys::C_tensor) })
     }
 
+    /// A gradient reducer over `params` (trainable leaf tensors, in the same order on every rank)
+    /// that averages their gradients over the ranks while the backward runs ([`Reducer`]); `None` on
+    /// a single process.
+    pub fn reducer(&self, params: &[Tensor], bucket_numel: i64) -> Result<Option<Reducer<'_>>> {
+        let Some(g) = &self.group else { return Ok(None) };
+        let mut handles: Vec<Tensor> = params.iter().map(|p| p.shallow_clone()).collect();
+        let ptrs: Vec<*mut c_void> = handles.iter_mut().map(|t| t.as_mut_ptr() as *mut c_void).collect();
+        let mut out = std::ptr::null_mut();
+        // SAFETY: the handles are live for the call; the shim copies the tensors (sharing storage and
+        // autograd metadata) and returns an owned reducer.
+        let code = unsafe { ffi::gp_reducer_new(g.group, ptrs.as_ptr(), ptrs.len() as i64, bucket_numel, &mut out) };
+        check(code, "gradient reducer")?;
+        Ok(Some(Reducer { ptr: out, _world: std::marker::PhantomData }))
+    }
+
     /// Every rank waits until all have arrived.
     pub fn barrier(&self) -> Result<()> {
         let Some(g) = &self.group else { return Ok(()) };
@@ -305,6 +334,41 @@ impl World {
         let mut t = Tensor::from_slice(&[x]).to_kind(Kind::Double);
         self.all_reduce_sum(&mut t)?;
         Ok(t.double_value(&[0]))
+    }
+}
+
+/// DDP's overlap of the gradient all-reduce with the backward, in the shim (`gp_reducer`): a hook
+/// after each parameter's gradient accumulation; a bucket whose parameters are all ready starts its
+/// all-reduce at once, buckets always in the same order on every rank. Call [`Reducer::arm`] before the
+/// backward that ends an optimizer step's accumulation and [`Reducer::finish`] after it: the
+/// parameters' gradients are then the averages over the ranks. A parameter without a gradient on this
+/// rank takes part as zeros; one that no rank has a gradient for keeps none. Dropping the reducer
+/// removes its hooks.
+pub struct Reducer<'w> {
+    ptr: *mut ffi::Opaque,
+    _world: std::marker::PhantomData<&'w World>,
+}
+
+impl Reducer<'_> {
+    /// The next backward is the step's last: reduce as the gradients become ready.
+    pub fn arm(&mut self) -> Result<()> {
+        // SAFETY: the reducer is live (owned by self).
+        check(unsafe { ffi::gp_reducer_arm(self.ptr) }, "gradient reducer (arm)")
+    }
+
+    /// Every bucket reduced and written back; returns how many buckets started during the backward.
+    pub fn finish(&mut self) -> Result<usize> {
+        let mut early = 0i64;
+        // SAFETY: as for arm.
+        check(unsafe { ffi::gp_reducer_finish(self.ptr, &mut early) }, "gradient reducer (finish)")?;
+        Ok(early as usize)
+    }
+}
+
+impl Drop for Reducer<'_> {
+    fn drop(&mut self) {
+        // SAFETY: created by the shim, freed once; its group outlives it (the borrow of World).
+        unsafe { ffi::gp_reducer_free(self.ptr) }
     }
 }
 

@@ -67,6 +67,7 @@ fn rank_worker() {
             (y * (r as f64 + 1.0)).sum(tch::Kind::Float).backward();
             println!("@GRAD {:?}", Vec::<f32>::try_from(&x.grad()).unwrap());
         }
+        "reducer" => reducer_rank(&world),
         "killed" => {
             if world.rank == 1 {
                 std::process::exit(0); // leaves without a word: rank 0's collective must fail, not hang
@@ -113,4 +114,63 @@ fn the_differentiable_sum_sends_every_ranks_gradient_back() {
         assert_eq!(line(out, "Y "), "[1.0, 21.0]");
         assert_eq!(line(out, "GRAD "), "[3.0, 3.0]");
     }
+}
+
+/// Rank r of the reducer test: parameters a [3], b [2, 2], c [1] (used on rank 0 only), d [4] (used
+/// nowhere), buckets of at most 4 elements (so a, b, c and d are four buckets). Each optimizer step
+/// accumulates two micro-batches m = 0, 1 of L = Σ a·(r + 1 + m) + (r + 1)·Σ b² + [r = 0]·3·Σ c; only
+/// the second backward is armed. Prints the gradients after the first backward (this rank's own)
+/// and after each of two steps (the averages).
+fn reducer_rank(world: &World) {
+    let r = world.rank as f64;
+    let a = Tensor::zeros([3], (tch::Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+    let b = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).view([2, 2]).set_requires_grad(true);
+    let c = Tensor::from_slice(&[5.0f32]).set_requires_grad(true);
+    let d = Tensor::zeros([4], (tch::Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+    let show = |t: &Tensor| if t.grad().defined() { format!("{:?}", Vec::<f32>::try_from(&t.grad().flatten(0, -1)).unwrap()) } else { "none".into() };
+    let mut red = world.reducer(&[a.shallow_clone(), b.shallow_clone(), c.shallow_clone(), d.shallow_clone()], 4).unwrap().unwrap();
+    for step in 0..2 {
+        for m in 0..2 {
+            if m == 1 {
+                red.arm().unwrap();
+            }
+            let mut loss = (&a * (r + 1.0 + m as f64)).sum(tch::Kind::Float) + (&b * &b).sum(tch::Kind::Float) * (r + 1.0);
+            if world.rank == 0 {
+                loss = loss + (&c * 3.0).sum(tch::Kind::Float);
+            }
+            loss.backward();
+            if step == 0 && m == 0 {
+                println!("@OWN a {} b {}", show(&a), show(&b));
+            }
+        }
+        let early = red.finish().unwrap();
+        println!("@STEP{step} a {} b {} c {} d {}", show(&a), show(&b), show(&c), show(&d));
+        println!("@EARLY{step} {}", early > 0);
+        for t in [&a, &b, &c] {
+            let _ = t.grad().zero_();
+        }
+    }
+}
+
+/// The overlapped reducer, by hand: rank r's accumulated gradients are ∂a = (r+1) + (r+2) = 2r + 3,
+/// ∂b = 2·2(r+1)·b, ∂c = 2·3 on rank 0 only; their averages over 2 ranks are ∂a = (3 + 5)/2 = 4,
+/// ∂b = (4 + 8)/2·b = 6b, ∂c = (6 + 0)/2 = 3 (rank 1 takes part with zeros and ends with it), and d
+/// keeps no gradient. An unarmed backward leaves this rank's own gradient alone. The second step runs
+/// on the buckets rebuilt from rank 0's arrival order. Overlap: in the first step the buckets follow
+/// the reverse parameter order, so d's bucket (never ready) comes first and nothing starts before
+/// `finish`; rank 0's arrival order puts d last, so in the second step rank 0's first bucket starts
+/// during the backward.
+#[test]
+fn the_overlapped_reducer_averages_accumulated_gradients_over_ranks() {
+    let outs = launch(2, "reducer", Duration::from_secs(60));
+    for (rank, out) in outs.iter().enumerate() {
+        assert!(out.status.success(), "rank {rank}: {}", String::from_utf8_lossy(&out.stderr));
+        let own = if rank == 0 { "a [1.0, 1.0, 1.0] b [2.0, 4.0, 6.0, 8.0]" } else { "a [2.0, 2.0, 2.0] b [4.0, 8.0, 12.0, 16.0]" };
+        assert_eq!(line(out, "OWN "), own, "rank {rank}");
+        for step in ["STEP0 ", "STEP1 "] {
+            assert_eq!(line(out, step), "a [4.0, 4.0, 4.0] b [6.0, 12.0, 18.0, 24.0] c [3.0] d none", "rank {rank}, {step}");
+        }
+        assert_eq!(line(out, "EARLY0 "), "false", "rank {rank}");
+    }
+    assert_eq!(line(&outs[0], "EARLY1 "), "true");
 }
