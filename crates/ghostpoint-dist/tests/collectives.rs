@@ -136,7 +136,7 @@ fn reducer_rank(world: &World) {
             }
             let mut loss = (&a * (r + 1.0 + m as f64)).sum(tch::Kind::Float) + (&b * &b).sum(tch::Kind::Float) * (r + 1.0);
             if world.rank == 0 {
-                loss = loss + (&c * 3.0).sum(tch::Kind::Float);
+                loss += (&c * 3.0).sum(tch::Kind::Float);
             }
             loss.backward();
             if step == 0 && m == 0 {
