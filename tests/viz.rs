@@ -319,6 +319,23 @@ fn report_lays_out_the_paper_tables_from_fabricated_runs() {
     assert!(base.join("report_files/pre-gp-curves.png").exists());
     assert!(base.join("report_files/probe-gp-0-curves.png").exists());
     assert!(md.contains("probe-empty: no metrics.jsonl"), "{md}");
+    // Kept records (scripts/cnn-table) whose recorded parent path is gone: the parent is found as a
+    // sibling with its name; without it the run is reported with a note.
+    let kept = base.join("kept");
+    let gone = Path::new("/nonexistent/runs/pre-gp");
+    det_run(&kept, "probe-gp-0", "ghostpoint", "probe", 1.0, 0, 0.50, 0.55, Some(gone));
+    let pre = kept.join("pre-gp");
+    write(&pre.join("run.json"), &std::fs::read_to_string(gp_pre.join("run.json")).unwrap());
+    write(&pre.join("config.yaml"), "seed: 0\n");
+    let kept_md = base.join("kept.md");
+    ok(&["report", kept.join("probe-gp-0").to_str().unwrap(), "--out", kept_md.to_str().unwrap()]);
+    let md = std::fs::read_to_string(&kept_md).unwrap();
+    assert!(md.contains("| probe-gp-0 | GhostPoint | probe |") && md.contains("| `ghostpoint` |"), "{md}");
+    assert!(!md.contains("unreadable"), "{md}");
+    std::fs::remove_dir_all(&pre).unwrap();
+    ok(&["report", kept.join("probe-gp-0").to_str().unwrap(), "--out", kept_md.to_str().unwrap()]);
+    let md = std::fs::read_to_string(&kept_md).unwrap();
+    assert!(md.contains("parent run /nonexistent/runs/pre-gp unreadable"), "{md}");
     // A folder without runs is an error that names it.
     let bad = gp(&["report", base.join("report_files").to_str().unwrap()]);
     assert_eq!(bad.status.code(), Some(1));

@@ -186,9 +186,12 @@ pub fn read_run(dir: &Path) -> Result<Run> {
         config_name(&info).unwrap_or_else(|| run.method.clone())
     } else {
         let parent = info.parent_run.as_ref().map(PathBuf::from);
+        // The recorded path, else (a kept record whose runs are gone) a sibling of this run's
+        // directory with the parent's name, as `scripts/cnn-table` keeps them side by side.
         let pinfo = parent.as_ref().and_then(|p| {
             let p = if p.is_absolute() || p.exists() { p.clone() } else { dir.join(p) };
-            crate::util::files::read_json::<RunInfo>(p.join("run.json")).ok()
+            let sibling = p.file_name().zip(dir.parent()).map(|(name, up)| up.join(name));
+            std::iter::once(p).chain(sibling).find_map(|p| crate::util::files::read_json::<RunInfo>(p.join("run.json")).ok())
         });
         match (parent, pinfo) {
             (Some(_), Some(pi)) => config_name(&pi).unwrap_or_else(|| run.method.clone()),
