@@ -154,13 +154,17 @@ mod tests {
         let views = [view(1200, 6), view(1200, 7)];
         let mut opt = crate::train::adamw::AdamW::new(Default::default());
         let mut seen = Vec::new();
-        for _ in 0..30 {
+        // 60 steps: the initialisation draws from torch's global generator, which tests running
+        // beside this one share, so it varies between runs. Over 8 initialisations (seeds 0–7) the
+        // agreement gain after 30 steps fell below 0.1 for 3 of them (0.06–0.09); after 60 steps
+        // those 3 and seed 2 gained 0.15–0.30 and their loss fell by at least 96 %.
+        for _ in 0..60 {
             let (loss, st) = distill_loss(&s, &teacher, &ssl, &views, false, &mut Rng::new(0), false).unwrap();
             loss.backward();
             crate::train::kit::optimizer_step(&vs, &mut opt, 1e-3, &[], 3.0);
             seen.push((st.losses.total, st.counts.top1_agreement.unwrap()));
         }
-        let (first, last) = (seen[0], seen[29]);
+        let (first, last) = (seen[0], seen[59]);
         assert!(last.0 < 0.8 * first.0, "loss {} → {}", first.0, last.0);
         assert!(last.1 > first.1 + 0.1, "agreement {} → {}", first.1, last.1);
     }

@@ -69,26 +69,14 @@ impl Predictor {
         self.mask_token.as_ref().map(|m| self.proj_in.forward(&m.unsqueeze(0)))
     }
 
-    /// G(tokens) on Q. `tokens [M, C]`, `cells` the 0.2 m cells of Q, `centres` their metric centres,
-    /// `offsets` cumulative Q sizes per view (strictly increasing), `keys` the views' random keys
-    /// (drop path per view; `None`: one stream).
+    /// G's blocks on Q: tokens already in the predictor width (`x0 [M, C_G]` = `proj_in(tokens)`)
+    /// to the last block's output `[M, C_G]`. G's output is `proj_out` of it
+    /// ([`SslNet::predicted_features`]); the heads read it with `proj_out` folded into their first
+    /// layer ([`SslNet::heads_on_predicted`]). `cells` the 0.2 m cells of Q, `centres` their metric
+    /// centres, `offsets` cumulative Q sizes per view (strictly increasing), `keys` the views' random
+    /// keys (drop path per view; `None`: one stream).
     #[allow(clippy::too_many_arguments)]
-    pub fn forward(
-        &self,
-        tokens: &Tensor,
-        cells: &[[i32; 3]],
-        centres: &[[f32; 3]],
-        offsets: &[usize],
-        keys: Option<&[u64]>,
-        rng: &mut Rng,
-        train: bool,
-    ) -> Result<Tensor> {
-        self.forward_embedded(&self.proj_in.forward(tokens), cells, centres, offsets, keys, rng, train)
-    }
-
-    /// G on tokens already projected to the predictor width (`x0 [M, C_G]` = `proj_in(tokens)`).
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward_embedded(
+    pub fn forward_blocks(
         &self,
         x0: &Tensor,
         cells: &[[i32; 3]],
@@ -110,7 +98,7 @@ impl Predictor {
         for b in &self.blocks {
             x = b.forward(&x, &x, level, train, rng)?;
         }
-        Ok(self.proj_out.forward(&x))
+        Ok(x)
     }
 }
 
@@ -198,6 +186,25 @@ impl SslNet {
         let boxes = ssl.box_regression.as_ref().map(|b| BoxHead::new(&(p / "box"), channels, b.hidden as i64));
         let grid = crate::ssl::objective::LossGrid::from_model(&mcfg)?;
         Ok(SslNet { encoder, sem, off, predictor, boxes, channels, grid, frozen: false })
+    }
+
+    /// G's output `[L, C]` from rows of its blocks' output `g` ([`Predictor::forward_blocks`]); rows
+    /// already in C without a predictor (k-NN only).
+    pub fn predicted_features(&self, g: &Tensor) -> Tensor {
+        match &self.predictor {
+            Some(p) => p.proj_out.forward(g),
+            None => g.shallow_clone(),
+        }
+    }
+
+    /// The Softmap and offset heads on G's output at rows `g` of its blocks' output: `sem(proj_out(g))`
+    /// and `off(proj_out(g))` with `proj_out` folded into the heads' first layers (`ssl::heads`), so
+    /// the rows are never C wide. Without a predictor, the heads on `g` itself.
+    pub fn heads_on_predicted(&self, g: &Tensor) -> (Tensor, Tensor) {
+        match &self.predictor {
+            Some(p) => (self.sem.forward_after(g, &p.proj_out), self.off.forward_after(g, &p.proj_out)),
+            None => (self.sem.forward(g), self.off.forward(g)),
+        }
     }
 }
 

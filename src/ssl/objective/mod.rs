@@ -336,14 +336,14 @@ pub fn ssl_loss_parts(
     let x0 = tokens::student_tokens(student, &f_tok, &s, &join, &q, cfg.token_init);
     st.timings.sample_ms = ms(t0);
     let t0 = timed("predictor");
-    let h = predictor::student_predict(student, &x0, &f_tok, &join, &q, &mut draws.shared(Draw::StudentPredictor))?;
+    let g = predictor::student_predict(student, &x0, &q, &mut draws.shared(Draw::StudentPredictor))?;
     let loss_rows = predictor::loss_set(&q, cfg.variant, |key| draws.view(Draw::Swap, key));
     if span::count(loss_rows.len())? == 0 {
         st.timings.predictor_ms = ms(t0);
         return finish(parts, st);
     }
     let targets = predictor::teacher_targets(teacher, &t, &q, &loss_rows, cfg, &draws.shared(Draw::TeacherPredictor), dump)?;
-    let terms = predictor::terms(student, &h, &q, &loss_rows, &targets, &inst, cfg)?;
+    let terms = predictor::terms(student, &g, &q, &loss_rows, &targets, &inst, cfg)?;
     parts.sem_nvis = terms.sem;
     parts.geo_nvis = terms.geo;
     st.counts.offset_target_len_unobs = terms.unobs_target_len;
@@ -356,6 +356,7 @@ pub fn ssl_loss_parts(
     };
     st.timings.quality_ms = ms(t0);
     if dump {
+        let h = predictor::student_features(student, &g, &f_tok, &join, &q);
         st.dump = dump::step_dump(student, views, &t, &join, &inst, &q, &h, targets.unobs_all.as_ref(), grid);
     }
     finish(parts, st)

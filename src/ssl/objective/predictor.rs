@@ -31,23 +31,23 @@ pub fn asymmetric_targets(encoder_occ: &Tensor, predicted_unobs: &Tensor, kind: 
     merge_rows(&kind.iter().map(|k| *k != QKind::Unobs).collect::<Vec<_>>(), encoder_occ, predicted_unobs, false)
 }
 
-/// The student predictor's features on Q `[M, C]`, encoder features kept on Q_vis (`[0, C]` when
-/// this rank's views have no query).
-pub fn student_predict(
-    student: &SslNet,
-    x0: &Tensor,
-    f_tok: &Tensor,
-    join: &VisJoin,
-    q: &QuerySet,
-    rng: &mut Rng,
-) -> Result<Tensor> {
-    let h = match &student.predictor {
-        Some(p) if !q.is_empty() => p.forward_embedded(x0, &q.cells, &q.centres, &q.offsets, Some(&q.keys), rng, true)?,
-        _ => x0.shallow_clone(),
-    };
+/// The student predictor's blocks on Q: `[M, C_G]` before `proj_out` (`[M, C]`, the tokens
+/// themselves, without a predictor; `[0, ·]` when this rank's views have no query). The terms read
+/// only Q \ Q_vis, where the identity overwrite keeps G's output, so the overwrite is applied only
+/// where all of Q is wanted ([`student_features`]).
+pub fn student_predict(student: &SslNet, x0: &Tensor, q: &QuerySet, rng: &mut Rng) -> Result<Tensor> {
+    match &student.predictor {
+        Some(p) if !q.is_empty() => p.forward_blocks(x0, &q.cells, &q.centres, &q.offsets, Some(&q.keys), rng, true),
+        _ => Ok(x0.shallow_clone()),
+    }
+}
+
+/// The student's features on all of Q `[M, C]`: G's output with the identity overwrite (encoder
+/// features kept on Q_vis), from the blocks' output `g` of [`student_predict`].
+pub fn student_features(student: &SslNet, g: &Tensor, f_tok: &Tensor, join: &VisJoin, q: &QuerySet) -> Tensor {
     let vis: Vec<i64> =
         q.rows_of(QKind::Vis).iter().filter_map(|&i| join.student_row(q.occ[i] as usize)).map(|r| r as i64).collect();
-    Ok(overwrite_visible(&f_tok.index_select(0, &t_i64(&vis, f_tok.device())), &h, &q.kind))
+    overwrite_visible(&f_tok.index_select(0, &t_i64(&vis, f_tok.device())), &student.predicted_features(g), &q.kind)
 }
 
 /// The rows of Q the predictor terms average over: Q \ Q_vis; Q_mask only ("no hallucination");
@@ -114,16 +114,20 @@ pub fn teacher_targets(
             });
         }
         let tx0 = teacher_tokens(teacher, &t.u.feat, &t.batch, &t.centres, q, cfg.token_init);
-        let th = match &teacher.predictor {
-            Some(p) => p.forward_embedded(&tx0, &q.cells, &q.centres, &q.offsets, Some(&q.keys), &mut t_rng.clone(), true)?,
+        // [M, C_G] before proj_out.
+        let tg = match &teacher.predictor {
+            Some(p) => p.forward_blocks(&tx0, &q.cells, &q.centres, &q.offsets, Some(&q.keys), &mut t_rng.clone(), true)?,
             None => tx0,
         };
-        let th_l = th.index_select(0, &t_i64(&lu.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
-        let unobs_all = keep_all
-            .then(|| th.index_select(0, &t_i64(&q.rows_of(QKind::Unobs).iter().map(|&i| i as i64).collect::<Vec<_>>(), dev)));
+        let (z_un, o_un) =
+            teacher.heads_on_predicted(&tg.index_select(0, &t_i64(&lu.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev)));
+        let unobs_all = keep_all.then(|| {
+            let rows = t_i64(&q.rows_of(QKind::Unobs).iter().map(|&i| i as i64).collect::<Vec<_>>(), dev);
+            teacher.predicted_features(&tg.index_select(0, &rows))
+        });
         Ok(TeacherTargets {
-            z: asymmetric_targets(&z_occ, &teacher.sem.forward(&th_l), &loss_kind),
-            o: asymmetric_targets(&o_occ, &teacher.off.forward(&th_l), &loss_kind),
+            z: asymmetric_targets(&z_occ, &z_un, &loss_kind),
+            o: asymmetric_targets(&o_occ, &o_un, &loss_kind),
             unobs_all,
         })
     })
@@ -213,19 +217,20 @@ pub struct PredictorTerms {
     pub unobs_target_len: Option<f64>,
 }
 
-/// Student heads on the loss set against the teacher targets.
+/// Student heads on the loss set against the teacher targets; `g` the student predictor's blocks'
+/// output on Q ([`student_predict`]).
 pub fn terms(
     student: &SslNet,
-    h: &Tensor,
+    g: &Tensor,
     q: &QuerySet,
     loss_rows: &[usize],
     targets: &TeacherTargets,
     inst: &Instances,
     cfg: &SslConfig,
 ) -> Result<PredictorTerms> {
-    let dev = h.device();
-    let h_l = h.index_select(0, &t_i64(&loss_rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
-    let (pi, dg) = (student.sem.forward(&h_l), student.off.forward(&h_l));
+    let dev = g.device();
+    let g_l = g.index_select(0, &t_i64(&loss_rows.iter().map(|&i| i as i64).collect::<Vec<_>>(), dev));
+    let (pi, dg) = student.heads_on_predicted(&g_l);
     let unobs: Vec<bool> = loss_rows.iter().map(|&i| q.kind[i] == QKind::Unobs).collect();
     let (tg, has) = offset_targets(q, loss_rows, inst, &rows3(&targets.o), cfg);
     let lens: Vec<f64> =
