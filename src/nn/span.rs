@@ -72,6 +72,14 @@ fn to_cpu(t: &Tensor) -> Tensor {
     }
 }
 
+/// `x` summed element-wise over ranks (no gradient): `x` itself without a span.
+pub fn sum(x: &Tensor) -> Result<Tensor> {
+    let Some(w) = world() else { return Ok(x.shallow_clone()) };
+    let mut t = x.detach().to_device(tch::Device::Cpu).contiguous().copy();
+    w.all_reduce_sum(&mut t).map_err(err)?;
+    Ok(t.to_device(x.device()))
+}
+
 /// `log Σ_rows exp(x)` per column over the rows of every rank: `x [N, K] → [1, K]`, differentiable
 /// in `x`. With a span: each rank's column maxima are gathered (no gradient) and shift the exponent,
 /// the shifted column sums go through the differentiable all-reduce. A rank may have no rows.
