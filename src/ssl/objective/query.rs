@@ -9,6 +9,7 @@ use super::join::VisJoin;
 use super::{LossGrid, ViewInput};
 use crate::ssl::neighbourhood::{sample_neighbourhood, NeighbourhoodConfig, QKind};
 use crate::util::rng::Rng;
+use rayon::prelude::*;
 
 /// Q over all views, in view order.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -37,13 +38,21 @@ impl QuerySet {
         views: &[ViewInput],
         grid: LossGrid,
         cfg: &NeighbourhoodConfig,
-        view_rng: impl Fn(u64) -> Rng,
+        view_rng: impl Fn(u64) -> Rng + Sync,
     ) -> QuerySet {
+        // The views' neighbourhoods in parallel (each from its own stream), assembled in view order.
+        let hoods: Vec<_> = inst
+            .views
+            .par_iter()
+            .enumerate()
+            .map(|(b, vi)| {
+                let cells: Vec<[i32; 3]> = vi.rows.iter().map(|&i| t_grid[i].map(|x| x as i32)).collect();
+                let visible: Vec<bool> = vi.rows.iter().map(|&i| join.is_visible(i)).collect();
+                sample_neighbourhood(&cells, &visible, &vi.instances, cfg, &mut view_rng(views[b].key))
+            })
+            .collect();
         let mut q = QuerySet::default();
-        for (b, vi) in inst.views.iter().enumerate() {
-            let cells: Vec<[i32; 3]> = vi.rows.iter().map(|&i| t_grid[i].map(|x| x as i32)).collect();
-            let visible: Vec<bool> = vi.rows.iter().map(|&i| join.is_visible(i)).collect();
-            let n = sample_neighbourhood(&cells, &visible, &vi.instances, cfg, &mut view_rng(views[b].key));
+        for (b, (vi, n)) in inst.views.iter().zip(hoods).enumerate() {
             if n.cells.is_empty() {
                 continue;
             }
