@@ -197,10 +197,14 @@ fn box_lidar_points(db: &NuScenesDb) -> Value {
 /// Thing segments of the panoptic ground truth (a thing class, instance ≠ 0) by their point count,
 /// over the first `MAX_LIDARSEG_FILES` keyframes, with the number of files read.
 fn thing_segments(db: &NuScenesDb) -> Result<Value> {
-    let fine = |i: u16| -> Option<u8> {
-        let c = db.category.iter().find(|c| c.index == Some(u32::from(i)))?;
-        lidarseg_class(&c.name)
-    };
+    // Thing classes by the category's lidarseg index, built once.
+    let things: std::collections::HashSet<u32> = db
+        .category
+        .iter()
+        .filter_map(|c| Some((c.index?, lidarseg_class(&c.name)?)))
+        .filter(|&(_, class)| lidarseg_is_thing(class))
+        .map(|(i, _)| i)
+        .collect();
     let mut sizes = Vec::new();
     let mut read = 0;
     for pf in db.panoptic.iter().take(MAX_LIDARSEG_FILES) {
@@ -210,7 +214,7 @@ fn thing_segments(db: &NuScenesDb) -> Result<Value> {
                 *per_segment.entry(v).or_default() += 1;
             }
         }
-        sizes.extend(per_segment.into_iter().filter(|&(v, _)| fine(v / 1000).is_some_and(lidarseg_is_thing)).map(|(_, n)| n));
+        sizes.extend(per_segment.into_iter().filter(|&(v, _)| things.contains(&u32::from(v / 1000))).map(|(_, n)| n));
         read += 1;
     }
     Ok(json!({"files_read": read, "segments": sizes.len(), "by_points": bucket_counts(sizes.into_iter())}))
