@@ -27,7 +27,7 @@ pub fn measure(
     // Every containment test below is behind a bounding-sphere pre-filter (exact: a point in a box
     // is within its half-diagonal of the centre), its candidates taken from (x, y) bins of the view's
     // points and queries, and the dilation test behind the instance's cell bounds; boxes run in
-    // parallel. The result equals the plain loops' (tested).
+    // parallel. The result equals the brute-force definition's (tested).
     let radius =
         |b: &crate::geom::boxes::Box3d| 0.5 * (b.size[0] * b.size[0] + b.size[1] * b.size[1] + b.size[2] * b.size[2]).sqrt();
     let radii: Vec<Vec<f64>> = views.iter().map(|v| v.boxes.iter().map(radius).collect()).collect();
@@ -326,9 +326,10 @@ mod tests {
     use crate::data::transforms::ViewTransform;
     use crate::geom::boxes::Box3d;
 
-    /// The measure as plain loops over every box, point and query (the code before the bins and the
-    /// parallel boxes), the reference the binned measure must equal exactly.
-    fn measure_plain(
+    /// The measure from its definition, by brute force: every point, voxel and query tested
+    /// against every box, the dilation as a Chebyshev distance to every instance cell; sums in point,
+    /// member and query order (the order the measure sums in), so the two agree bit for bit.
+    fn measure_brute(
         views: &[ViewInput],
         inst: &Instances,
         t_xyz: &[[f32; 3]],
@@ -337,108 +338,52 @@ mod tests {
         ks: usize,
         grid: LossGrid,
     ) -> Quality {
-        let (q_centres, q_kind, q_view) = (&q.centres, &q.kind, &q.view);
-        if views.iter().all(|v| v.boxes.is_empty()) {
+        let f64s = |p: [f32; 3]| [p[0] as f64, p[1] as f64, p[2] as f64];
+        let unobs: Vec<usize> = (0..q.len()).filter(|&i| q.kind[i] == QKind::Unobs).collect();
+        if views.iter().all(|v| v.boxes.is_empty()) || unobs.is_empty() {
             return Quality::default();
         }
-        // Every containment test below is behind a bounding-sphere pre-filter (exact: a point in a box
-        // is within its half-diagonal of the centre), and the dilation test behind the instance's cell
-        // bounds, so the cost is no longer boxes × all points × ks³ lookups.
-        let radius =
-            |b: &crate::geom::boxes::Box3d| 0.5 * (b.size[0] * b.size[0] + b.size[1] * b.size[1] + b.size[2] * b.size[2]).sqrt();
-        let near_box = |b: &crate::geom::boxes::Box3d, r: f64, p: [f64; 3]| {
-            (p[0] - b.center[0]).abs() <= r && (p[1] - b.center[1]).abs() <= r && (p[2] - b.center[2]).abs() <= r && b.contains(p)
-        };
-        let radii: Vec<Vec<f64>> = views.iter().map(|v| v.boxes.iter().map(radius).collect()).collect();
-        let (mut inside, mut unobs) = (0usize, 0usize);
-        for (i, c) in q_centres.iter().enumerate() {
-            if q_kind[i] == QKind::Unobs {
-                unobs += 1;
-                let p = [c[0] as f64, c[1] as f64, c[2] as f64];
-                let v = q_view[i];
-                if views[v].boxes.iter().zip(&radii[v]).any(|(b, &r)| near_box(b, r, p)) {
-                    inside += 1;
-                }
-            }
-        }
-        if unobs == 0 {
-            return Quality::default();
-        }
+        let inside =
+            unobs.iter().filter(|&&i| views[q.view[i]].boxes.iter().any(|b| b.contains(f64s(q.centres[i])))).count();
         let r = (ks / 2) as i64;
         let (mut n, mut e_vis, mut e_hal) = (0usize, 0f64, 0f64);
         for (b, v) in views.iter().enumerate() {
             let (rows, instances) = (&inst.views[b].rows, &inst.views[b].instances);
-            // The view's Q_unobs centres and their loss-level cells.
-            let unobs_b: Vec<([f32; 3], [i64; 3])> = q_centres
-                .iter()
-                .enumerate()
-                .filter(|&(i, _)| q_view[i] == b && q_kind[i] == QKind::Unobs)
-                .map(|(_, c)| (*c, grid.cell_of(*c, v.origin)))
-                .collect();
-            let view_pts: Vec<[f64; 3]> = v.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
-            for (bx, &rad) in v.boxes.iter().zip(&radii[b]) {
-                // The object's observed returns (all of the view's points: the LiDAR's visible surface).
-                let pts: Vec<[f64; 3]> = view_pts.iter().copied().filter(|p| near_box(bx, rad, *p)).collect();
+            for bx in &v.boxes {
+                let pts: Vec<[f64; 3]> =
+                    v.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).filter(|p| bx.contains(*p)).collect();
                 if pts.len() < 5 {
                     continue;
                 }
-                // The pseudo-instance with most voxels in the box.
-                let best = instances
-                    .iter()
-                    .map(|ins| {
-                        (
-                            ins.iter()
-                                .filter(|&&j| {
-                                    let x = t_xyz[rows[j]];
-                                    near_box(bx, rad, [x[0] as f64, x[1] as f64, x[2] as f64])
-                                })
-                                .count(),
-                            ins,
-                        )
-                    })
-                    .max_by_key(|(c, _)| *c);
-                let Some((hits, ins)) = best else { continue };
-                if hits == 0 {
+                let counts: Vec<usize> =
+                    instances.iter().map(|ins| ins.iter().filter(|&&j| bx.contains(f64s(t_xyz[rows[j]]))).count()).collect();
+                // The last instance of the largest count (what `max_by_key` returns).
+                let Some(best) = (0..counts.len()).max_by_key(|&i| (counts[i], i)) else { continue };
+                if counts[best] == 0 {
                     continue;
                 }
-                let cells: crate::geom::hash::FxHashSet<[i64; 3]> = ins.iter().map(|&j| t_grid[rows[j]]).collect();
-                let (mut lo, mut hi) = ([i64::MAX; 3], [i64::MIN; 3]);
-                for c in &cells {
-                    for a in 0..3 {
-                        lo[a] = lo[a].min(c[a] - r);
-                        hi[a] = hi[a].max(c[a] + r);
+                let ins = &instances[best];
+                let mut xy: Vec<[f64; 2]> = ins.iter().map(|&j| [t_xyz[rows[j]][0] as f64, t_xyz[rows[j]][1] as f64]).collect();
+                for &i in unobs.iter().filter(|&&i| q.view[i] == b) {
+                    let g = grid.cell_of(q.centres[i], v.origin);
+                    let dilated = ins.iter().any(|&j| (0..3).all(|a| (g[a] - t_grid[rows[j]][a]).abs() <= r));
+                    if dilated {
+                        xy.push([q.centres[i][0] as f64, q.centres[i][1] as f64]);
                     }
                 }
-                // Q_unobs cell of this view within the dilation of the instance.
-                let near = |g: &[i64; 3]| -> bool {
-                    (0..3).all(|a| (lo[a]..=hi[a]).contains(&g[a]))
-                        && (-r..=r).any(|dx| (-r..=r).any(|dy| (-r..=r).any(|dz| cells.contains(&[g[0] + dx, g[1] + dy, g[2] + dz]))))
+                let mean = |v: &[[f64; 2]]| {
+                    let s = v.iter().fold([0f64; 2], |a, p| [a[0] + p[0], a[1] + p[1]]);
+                    [s[0] / v.len() as f64, s[1] / v.len() as f64]
                 };
-                let mut acc = [0f64; 2];
-                let mut m = 0usize;
-                for &j in ins {
-                    let x = t_xyz[rows[j]];
-                    acc[0] += x[0] as f64;
-                    acc[1] += x[1] as f64;
-                    m += 1;
-                }
-                for (c, g) in &unobs_b {
-                    if near(g) {
-                        acc[0] += c[0] as f64;
-                        acc[1] += c[1] as f64;
-                        m += 1;
-                    }
-                }
-                let vc = pts.iter().fold([0f64; 2], |a, p| [a[0] + p[0], a[1] + p[1]]);
-                let vc = [vc[0] / pts.len() as f64, vc[1] / pts.len() as f64];
-                let hc = [acc[0] / m as f64, acc[1] / m as f64];
+                let vc = mean(&pts.iter().map(|p| [p[0], p[1]]).collect::<Vec<_>>());
+                let hc = mean(&xy);
                 e_vis += ((vc[0] - bx.center[0]).powi(2) + (vc[1] - bx.center[1]).powi(2)).sqrt();
                 e_hal += ((hc[0] - bx.center[0]).powi(2) + (hc[1] - bx.center[1]).powi(2)).sqrt();
                 n += 1;
             }
         }
         Quality {
-            unobs_in_box: Some(inside as f64 / unobs as f64),
+            unobs_in_box: Some(inside as f64 / unobs.len() as f64),
             objects: Some(n),
             visible_centroid_err: (n > 0).then(|| e_vis / n as f64),
             halluc_centroid_err: (n > 0).then(|| e_hal / n as f64),
@@ -448,9 +393,9 @@ mod tests {
 
     /// A random scene of 3 views with rotated boxes, returns in and around them, pseudo-instances of
     /// voxels near boxes, and queries of every kind around them: the binned, parallel measure equals
-    /// the plain loops bit for bit (the sums run in the same order).
+    /// the brute-force definition bit for bit (the sums run in the same order).
     #[test]
-    fn binned_measure_equals_the_plain_loops() {
+    fn binned_measure_equals_the_brute_force_definition() {
         let mut rng = crate::util::rng::Rng::new(9);
         let grid = LossGrid { voxel: 0.05, stride: 4 };
         let (mut views, mut t_xyz, mut inst_views) = (Vec::new(), Vec::new(), Vec::new());
@@ -505,7 +450,7 @@ mod tests {
         let t_grid: Vec<[i64; 3]> = t_xyz.iter().map(|p| grid.cell_of(*p, [0; 3])).collect();
         let inst = Instances { views: inst_views, ..Default::default() };
         for ks in [3, 5] {
-            let want = measure_plain(&views, &inst, &t_xyz, &t_grid, &q, ks, grid);
+            let want = measure_brute(&views, &inst, &t_xyz, &t_grid, &q, ks, grid);
             assert!(want.objects.unwrap_or(0) > 10 && want.unobs_in_box.unwrap_or(0.0) > 0.05, "scene too thin: {want:?}");
             assert_eq!(measure(&views, &inst, &t_xyz, &t_grid, &q, ks, grid), want);
         }
